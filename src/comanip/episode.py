@@ -1,0 +1,245 @@
+"""One episode: the bench, a leader and a follower, stepped until both are done.
+
+The loop reads each arm's own sensor and stage, hands each planner only those,
+executes both increments, and logs every signal as it goes. It returns one
+:class:`EpisodeResult` (the per-step log as arrays, the metrics and the scenario)
+that the CLI, the figures and the evaluations all use.
+
+Timeline of step k: the bench's true state gives ``F_b(k)``; each sensor reads
+it; each planner plans ``Δx(k)`` from its own reading and position; both stages
+execute; the next step reads the new state.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from comanip.bench import ForceSensor, SimStage, Wire
+from comanip.planners import CompensationFollower, FollowerPlanner, LeaderPlanner
+from comanip.planners.params import PlannerParams, load_params
+from comanip.scenarios import Scenario, load_scenario
+
+__all__ = ["EpisodeResult", "run_episode", "METHODS", "make_planners", "compute_metrics"]
+
+#: Method name -> (leader method, follower class, follower method).
+METHODS = {
+    "proposed": ("paper", FollowerPlanner, "paper"),
+    "comparative": ("paper", CompensationFollower, "paper"),
+    "robust": ("robust", FollowerPlanner, "robust"),
+}
+
+# Log columns: name -> width (1 for scalars, 3 for vectors).
+_VECTORS = ("x_a", "x_b", "force_b", "force_b_meas", "force_a_meas", "step_a", "step_b",
+            "compensation", "direction_compensation", "magnitude_compensation", "following",
+            "estimate", "reconstructed")
+_SCALARS = ("force_norm", "xi_a", "confidence", "xi_c", "case", "theta", "angle_step",
+            "prediction_error", "leader_done", "follower_done", "slack")
+_TEXT = ("leader_mode", "follower_mode")
+
+
+@dataclass
+class EpisodeResult:
+    """An episode's log (arrays over steps), its metrics and where it came from.
+
+    ``log[name]`` has shape (n_steps, 3) for vectors (um or mN) and (n_steps,) for
+    scalars; row k is step k. Positions ``x_a``/``x_b`` and ``force_b`` are the
+    bench's truth; ``force_*_meas`` what each sensor read.
+    """
+
+    scenario: Scenario
+    method: str
+    params: PlannerParams
+    log: dict[str, np.ndarray]
+    metrics: dict[str, float]
+    seed: int = 0
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def n_steps(self) -> int:
+        return len(self.log["force_norm"])
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """The log flattened to 1-D columns (``x_a_x``, ``x_a_y``, ...), for CSV or a DataFrame."""
+        out: dict[str, np.ndarray] = {"step": np.arange(self.n_steps)}
+        for name, arr in self.log.items():
+            if arr.ndim == 2:
+                for i, axis in enumerate("xyz"):
+                    out[f"{name}_{axis}"] = arr[:, i]
+            else:
+                out[name] = arr
+        return out
+
+    def to_pandas(self):
+        """The log as a pandas DataFrame (pandas is not a dependency of comanip)."""
+        import pandas as pd
+        return pd.DataFrame(self.columns())
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Write the per-step log as CSV (one row a step)."""
+        path = Path(path)
+        cols = self.columns()
+        with path.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(cols)
+            for row in zip(*cols.values()):
+                w.writerow([_fmt(v) for v in row])
+        return path
+
+    def summary(self) -> dict:
+        return {"scenario": self.scenario.name, "method": self.method, "seed": self.seed,
+                **self.metrics}
+
+    def save(self, directory: str | Path, stem: str | None = None) -> dict[str, Path]:
+        """Write ``<stem>.csv`` (log) and ``<stem>.json`` (metrics, scenario) into ``directory``."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        stem = stem or f"{self.scenario.name}-{self.method}"
+        csv_path = self.to_csv(directory / f"{stem}.csv")
+        json_path = directory / f"{stem}.json"
+        json_path.write_text(json.dumps({"metrics": self.metrics, "method": self.method, "seed": self.seed,
+                                         "scenario": self.scenario.to_dict()}, indent=2, default=float))
+        return {"log": csv_path, "metrics": json_path}
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (float, np.floating)):
+        return f"{v:.9g}"
+    return str(v)
+
+
+def make_planners(scenario: Scenario, method: str = "proposed", params: PlannerParams | None = None):
+    """The leader and the follower of ``method`` for ``scenario``: each gets only what its arm knows."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+    params = load_params(params)
+    leader_method, follower_cls, follower_method = METHODS[method]
+    from dataclasses import replace
+    lp = replace(params.leader, method=leader_method)
+    fp = replace(params.follower, method=follower_method)
+    s = scenario
+    leader = LeaderPlanner(goal=s.leader.goal_um, stiffness=s.wire.stiffness, max_force=s.max_force_mN,
+                           max_step=s.leader.max_step_um, params=lp)
+    follower = follower_cls(desired_force=s.follower.desired_force_mN, stiffness=s.wire.stiffness,
+                            natural_length=s.wire.natural_length, max_force=s.max_force_mN,
+                            max_step=s.follower.max_step_um, params=fp)
+    return leader, follower
+
+
+def _bench(scenario: Scenario, seed: int):
+    s = scenario
+    wire = Wire(s.wire.stiffness, s.wire.natural_length)
+    x_a0 = np.asarray(s.leader.start_um, float)
+    x_b0 = wire.follower_position_for(x_a0, s.follower.initial_force_mN)
+    rng_a, rng_b = (np.random.default_rng(ss) for ss in np.random.SeedSequence(seed).spawn(2))
+    sens = s.sensor
+    sensor_a = ForceSensor(sens.noise_mN, rng_a, sens.quantum_mN, sens.bias_mN, sens.averaging)
+    sensor_b = ForceSensor(sens.noise_mN, rng_b, sens.quantum_mN, sens.bias_mN, sens.averaging)
+    stage_a = SimStage(x_a0, s.stage.resolution_um, s.stage.travel_um)
+    stage_b = SimStage(x_b0, s.stage.resolution_um, s.stage.travel_um, origin_um=s.follower.frame_offset_um)
+    return wire, sensor_a, sensor_b, stage_a, stage_b
+
+
+def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
+                params: PlannerParams | str | None = None, seed: int | None = None,
+                max_steps: int | None = None, settle_steps: int = 0,
+                on_step: Callable[[int, dict], None] | None = None) -> EpisodeResult:
+    """Run one episode and return its :class:`EpisodeResult`.
+
+    ``seed`` defaults to the scenario's; ``max_steps`` to its ``max_steps``. The run
+    ends when both planners report done (then ``settle_steps`` more steps are
+    logged, to show that they stay put) or at ``max_steps``. ``on_step(k, row)``
+    is called with each logged row as it is made (for live logs).
+    """
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    params = load_params(params)
+    seed = scenario.seed if seed is None else int(seed)
+    max_steps = scenario.max_steps if max_steps is None else int(max_steps)
+    wire, sensor_a, sensor_b, stage_a, stage_b = _bench(scenario, seed)
+    leader, follower = make_planners(scenario, method, params)
+
+    rows: dict[str, list] = {k: [] for k in (*_VECTORS, *_SCALARS, *_TEXT)}
+    both_done_at = None
+    for k in range(max_steps):
+        xa, xb = stage_a.true_position, stage_b.true_position
+        f_b = wire.force_on_follower(xa, xb)
+        f_b_meas = sensor_b.read(f_b)
+        f_a_meas = sensor_a.read(-f_b)
+        step_a = leader.step(f_a_meas, stage_a.read_position())
+        step_b = follower.step(f_b_meas, stage_b.read_position())
+        ld, fdg = leader.diagnostics, follower.diagnostics
+        row = {
+            "x_a": xa, "x_b": xb, "force_b": f_b, "force_b_meas": f_b_meas, "force_a_meas": f_a_meas,
+            "step_a": step_a, "step_b": step_b, "compensation": fdg.compensation,
+            "direction_compensation": fdg.direction_compensation,
+            "magnitude_compensation": fdg.magnitude_compensation, "following": fdg.following,
+            "estimate": fdg.estimate, "reconstructed": fdg.reconstructed,
+            "force_norm": float(np.linalg.norm(f_b)), "xi_a": ld.xi, "confidence": fdg.confidence,
+            "xi_c": fdg.xi_c, "case": fdg.case, "theta": fdg.theta, "angle_step": fdg.angle_step,
+            "prediction_error": fdg.prediction_error, "leader_done": float(leader.done),
+            "follower_done": float(follower.done), "slack": float(np.linalg.norm(f_b) == 0.0),
+            "leader_mode": ld.mode, "follower_mode": fdg.mode,
+        }
+        for name, value in row.items():
+            rows[name].append(value)
+        if on_step is not None:
+            on_step(k, row)
+        stage_a.move_by(step_a)
+        stage_b.move_by(step_b)
+        if leader.done and follower.done:
+            if both_done_at is None:
+                both_done_at = k
+            if k - both_done_at >= settle_steps:
+                break
+        else:
+            both_done_at = None
+
+    log = {}
+    for name, values in rows.items():
+        if name in _VECTORS:
+            log[name] = np.asarray(values, float).reshape(-1, 3)
+        elif name in _TEXT:
+            log[name] = np.asarray(values, dtype=object)
+        else:
+            log[name] = np.asarray(values, float)
+    metrics = compute_metrics(log, scenario, both_done_at)
+    return EpisodeResult(scenario=scenario, method=method, params=params, log=log, metrics=metrics,
+                         seed=seed)
+
+
+def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, both_done_at: int | None) -> dict:
+    """The metrics of one episode (forces mN, positions um, counts in steps).
+
+    ``settle_step``: the first step from which the force stays within 10 % of the
+    desired force (``|F - F_d| <= 0.1 |F_d|``) to the end; ``done_step``: the first
+    step at which both planners report done and stay so (NaN if never);
+    ``slack_events``: taut-to-slack transitions of the true wire.
+    """
+    fd = np.asarray(scenario.follower.desired_force_mN, float)
+    err = np.linalg.norm(log["force_b"] - fd, axis=1)
+    within = err <= 0.1 * np.linalg.norm(fd)
+    outside = np.flatnonzero(~within)
+    settle = 0 if outside.size == 0 else (int(outside[-1]) + 1 if outside[-1] + 1 < len(err) else np.nan)
+    slack = log["slack"].astype(bool)
+    final_x_a = log["x_a"][-1] + log["step_a"][-1]
+    return {
+        "peak_force_mN": float(log["force_norm"].max()),
+        "peak_force_measured_mN": float(np.linalg.norm(log["force_b_meas"], axis=1).max()),
+        "settle_step": float(settle),
+        "done_step": float(both_done_at) if both_done_at is not None else float("nan"),
+        "steps": float(len(err)),
+        "final_force_error_mN": float(err[-1]),
+        "final_position_error_um": float(np.linalg.norm(final_x_a - np.asarray(scenario.leader.goal_um))),
+        "rms_force_error_mN": float(np.sqrt(np.mean(err ** 2))),
+        "slack_events": float(np.count_nonzero(slack[1:] & ~slack[:-1])),
+        "over_limit_steps": float(np.count_nonzero(log["force_norm"] > scenario.max_force_mN)),
+        "success": float(both_done_at is not None and err[-1] <= 10.0
+                         and np.linalg.norm(final_x_a - np.asarray(scenario.leader.goal_um)) <= 1.0
+                         and log["force_norm"].max() <= scenario.max_force_mN),
+    }

@@ -1,0 +1,122 @@
+"""The follower's compensation motion, eqs. 6-11.
+
+Two incremental PI laws act on what the follower's own sensor reads: one turns
+the wire towards the desired force's direction (eqs. 6-9), the other drives the
+force's magnitude to the desired one (eq. 10). Eq. 11 adds them.
+
+Forces in mN, stiffness in mN/um, lengths and increments in um, angles in rad.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from comanip.wire import wire_vector
+
+__all__ = [
+    "angle_to_desired",
+    "angle_step",
+    "rotation_towards",
+    "direction_compensation",
+    "magnitude_compensation",
+    "Compensation",
+    "compensate",
+]
+
+
+def angle_to_desired(force_mN: np.ndarray, desired_force_mN: np.ndarray) -> float:
+    """Eq. 6: the angle (rad) between the measured and the desired force.
+
+    The cosine is clipped to [-1, 1] so that rounding never yields NaN.
+    """
+    f = np.asarray(force_mN, float)
+    fd = np.asarray(desired_force_mN, float)
+    denom = np.linalg.norm(f) * np.linalg.norm(fd)
+    if denom == 0.0:
+        return 0.0
+    return float(np.arccos(np.clip(f @ fd / denom, -1.0, 1.0)))
+
+
+def angle_step(theta: float, theta_prev: float, k_p1: float, k_i1: float,
+               max_angle_step: float) -> float:
+    """Eq. 7: the incremental PI law on the angle, ``k_p1 (θ(k) - θ(k-1)) + k_i1 θ(k)``.
+
+    The paper caps the step above at ``Δθ_m``; it is capped below at ``-Δθ_m`` too,
+    so that a fast fall of ``θ`` cannot command a large turn the other way, and
+    never beyond ``θ`` itself, so that one step never turns past the desired
+    direction. Angles in rad.
+    """
+    step = k_p1 * (theta - theta_prev) + k_i1 * theta
+    return float(min(max(step, -max_angle_step), max_angle_step, theta))
+
+
+def rotation_towards(force_mN: np.ndarray, desired_force_mN: np.ndarray, angle: float) -> np.ndarray:
+    """Eq. 8: ``R = Rot(F × F_d / |F × F_d|, Δθ)``, the turn by ``angle`` rad towards ``F_d``.
+
+    Parallel (or zero) forces have no rotation axis; the rotation is then the identity.
+    Returns a 3x3 rotation matrix.
+    """
+    axis = np.cross(force_mN, desired_force_mN)
+    n = np.linalg.norm(axis)
+    if n < 1e-12 or angle == 0.0:
+        return np.eye(3)
+    return Rotation.from_rotvec(axis * (angle / n)).as_matrix()
+
+
+def direction_compensation(force_mN: np.ndarray, rotation: np.ndarray, stiffness: float,
+                           natural_length: float) -> np.ndarray:
+    """Eq. 9: ``Δc_b1 = (I - R)(F/K + l0 F/|F|)``, in um.
+
+    The follower moves so that the wire vector ``d`` becomes ``R d``: the wire turns
+    by the angle of ``R`` and keeps its length, so the force keeps its magnitude.
+    """
+    d = wire_vector(force_mN, stiffness, natural_length)
+    return d - rotation @ d
+
+
+def magnitude_compensation(force_norm: float, force_norm_prev: float, desired_norm: float,
+                           direction: np.ndarray, stiffness: float, k_p2: float,
+                           k_i2: float) -> np.ndarray:
+    """Eq. 10: the incremental PI law on the force's magnitude, in um.
+
+    ``[k_p2 (|F(k)| - |F(k-1)|) + k_i2 (|F(k)| - |F_d|)] / K`` along ``direction``,
+    which is the rotated wire direction ``R F / |F|``. A force above the desired one
+    gives a step towards the leader, which shortens the wire.
+    """
+    gain = (k_p2 * (force_norm - force_norm_prev) + k_i2 * (force_norm - desired_norm)) / stiffness
+    return gain * np.asarray(direction, float)
+
+
+@dataclass(frozen=True)
+class Compensation:
+    """The parts of one compensation step (eq. 11): all in um except ``theta`` and ``angle_step`` (rad)."""
+
+    total: np.ndarray
+    direction: np.ndarray
+    magnitude: np.ndarray
+    theta: float
+    angle_step: float
+
+
+def compensate(force_mN: np.ndarray, force_prev_mN: np.ndarray, theta_prev: float,
+               desired_force_mN: np.ndarray, stiffness: float, natural_length: float,
+               k_p1: float, k_i1: float, max_angle_step: float, k_p2: float,
+               k_i2: float) -> Compensation:
+    """Eqs. 6-11: the compensation ``Δc_b = Δc_b1 + Δc_b2`` for a taut wire.
+
+    ``force_prev_mN`` and ``theta_prev`` are the previous step's force and angle;
+    at the first step pass the current ones (no proportional term yet).
+    """
+    f = np.asarray(force_mN, float)
+    fd = np.asarray(desired_force_mN, float)
+    theta = angle_to_desired(f, fd)
+    dtheta = angle_step(theta, theta_prev, k_p1, k_i1, max_angle_step)
+    rot = rotation_towards(f, fd, dtheta)
+    c1 = direction_compensation(f, rot, stiffness, natural_length)
+    norm = float(np.linalg.norm(f))
+    c2 = magnitude_compensation(norm, float(np.linalg.norm(force_prev_mN)), float(np.linalg.norm(fd)),
+                                rot @ (f / norm), stiffness, k_p2, k_i2)
+    return Compensation(total=c1 + c2, direction=c1, magnitude=c2, theta=theta, angle_step=dtheta)

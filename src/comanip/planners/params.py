@@ -1,0 +1,166 @@
+"""The planners' parameters: typed records whose defaults live in ``parameters.toml``.
+
+The paper's Table II is missing, so every value is a choice of this project; the
+file ``comanip/parameters.toml`` holds each one with a comment on why, and
+``docs/parameters.md`` says how they were chosen. A parameter file written by
+``comanip tune`` has the same two tables and overrides any subset of them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any, Mapping
+
+from comanip.config import ConfigError, build, field, load_toml, record_to_dict
+
+__all__ = ["LeaderParams", "FollowerParams", "PlannerParams", "load_params", "default_params"]
+
+
+def _defaults() -> dict:
+    with resources.files("comanip").joinpath("parameters.toml").open("rb") as fh:
+        import tomllib
+        return tomllib.load(fh)
+
+
+_DEFAULTS = _defaults()
+
+
+def _d(section: str, name: str):
+    try:
+        return _DEFAULTS[section][name]
+    except KeyError:  # pragma: no cover - a packaging error, caught by the tests
+        raise ConfigError(f"parameters.toml: {section}.{name} missing") from None
+
+
+@dataclass(frozen=True)
+class LeaderParams:
+    """What the leader's planner can be tuned by (eqs. 2-4, 22-24, 26-27). Units in each field."""
+
+    method: str = field(_d("leader", "method"), check="choice:paper|robust")
+    initial_step_fraction: float = field(_d("leader", "initial_step_fraction"), check="unit",
+                                         doc="share of the eq. 22 bound taken as the first step")
+    k_dF: float = field(_d("leader", "k_dF"), check="positive", unit="mN", doc="k_ΔF of eq. 3")
+    k_F: float = field(_d("leader", "k_F"), check="positive", unit="mN", doc="k_F of eq. 3")
+    reference_force: float = field(_d("leader", "reference_force"), check="nonneg", unit="mN",
+                                   doc="force at which the exponential of eq. 3 is 1")
+    xi_min: float = field(_d("leader", "xi_min"), check="positive", doc="lower clip of ξ_a")
+    xi_max: float = field(_d("leader", "xi_max"), check="positive", doc="upper clip of ξ_a")
+    min_step: float = field(_d("leader", "min_step"), check="nonneg", unit="um",
+                            doc="floor of the step length while the goal is not reached")
+    goal_tolerance: float = field(_d("leader", "goal_tolerance"), check="positive", unit="um",
+                                  doc="ε_a of eq. 24")
+    approach_gain_max: float = field(_d("leader", "approach_gain_max"), check="unit",
+                                     doc="upper bound of ξ_a in eq. 27")
+    ramp_steps: int = field(_d("leader", "ramp_steps"), check="int_nonneg",
+                            doc="robust method: steps over which the first step ramps up")
+
+    def __post_init__(self):
+        if self.xi_min > self.xi_max:
+            raise ValueError(f"xi_min ({self.xi_min}) must not exceed xi_max ({self.xi_max})")
+
+
+@dataclass(frozen=True)
+class FollowerParams:
+    """What the follower's planner can be tuned by (eqs. 5-21, 25, 28-31). Units in each field."""
+
+    method: str = field(_d("follower", "method"), check="choice:paper|robust")
+    k_p1: float = field(_d("follower", "k_p1"), check="nonneg", doc="eq. 7")
+    k_i1: float = field(_d("follower", "k_i1"), check="nonneg", doc="eq. 7")
+    max_angle_step: float = field(_d("follower", "max_angle_step"), check="positive", unit="rad",
+                                  doc="Δθ_m of eq. 7")
+    k_p2: float = field(_d("follower", "k_p2"), check="nonneg", doc="eq. 10")
+    k_i2: float = field(_d("follower", "k_i2"), check="nonneg", doc="eq. 10")
+    window: int = field(_d("follower", "window"), check="int_positive", doc="n1 of eq. 14")
+    gamma1: float = field(_d("follower", "gamma1"), check="positive", doc="γ1 of eq. 14")
+    initial_confidence: float = field(_d("follower", "initial_confidence"), check="unit", doc="C(0)")
+    min_confidence: float = field(_d("follower", "min_confidence"), check="unit",
+                                  doc="floor of C (eq. 18 is multiplicative)")
+    eps_confidence: float = field(_d("follower", "eps_confidence"), check="positive", unit="mN",
+                                  doc="ε of eq. 19")
+    k_xi1: float = field(_d("follower", "k_xi1"), check="nonneg", unit="1/mN", doc="eq. 19")
+    k_slow: float = field(_d("follower", "k_slow"), check="nonneg", unit="1/mN", doc="k_s of eq. 20")
+    k_moderate: float = field(_d("follower", "k_moderate"), check="nonneg", unit="1/mN",
+                              doc="k_m of eq. 20")
+    k_quick: float = field(_d("follower", "k_quick"), check="nonneg", unit="1/mN", doc="k_l of eq. 20")
+    expected_force: str = field(_d("follower", "expected_force"), check="choice:estimate|wire|literal",
+                                doc="form of eq. 15")
+    done_tolerance: float = field(_d("follower", "done_tolerance"), check="positive", unit="mN",
+                                  doc="ε_b of eq. 25")
+    done_window: int = field(_d("follower", "done_window"), check="int_nonneg", doc="n2 of eq. 25")
+    leader_still: float = field(_d("follower", "leader_still"), check="positive", unit="um",
+                                doc="largest estimated leader step that counts as stopped")
+    slack_force: float = field(_d("follower", "slack_force"), check="nonneg", unit="mN",
+                               doc="a reading below this is a slack wire")
+    slack_repeat_step: float = field(_d("follower", "slack_repeat_step"), check="positive", unit="um",
+                                     doc="cap of the repeated recovery steps after the first")
+    slack_confidence: float = field(_d("follower", "slack_confidence"), check="unit",
+                                    doc="factor on C when the wire goes slack")
+
+    def __post_init__(self):
+        if self.gamma1 > 1:
+            raise ValueError(f"gamma1 must be in (0, 1], got {self.gamma1}")
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """Both planners' parameters, as one file holds them."""
+
+    leader: LeaderParams = field(record=LeaderParams)
+    follower: FollowerParams = field(record=FollowerParams)
+
+
+def default_params() -> PlannerParams:
+    """The project's chosen values (``parameters.toml``)."""
+    return PlannerParams()
+
+
+def load_params(source: str | Path | Mapping[str, Any] | PlannerParams | None = None) -> PlannerParams:
+    """Parameters from a TOML file, a mapping with ``leader``/``follower`` tables, or the defaults.
+
+    Entries not given keep their defaults; unknown keys and bad values raise
+    :class:`~comanip.config.ConfigError` naming the entry.
+    """
+    if source is None:
+        return default_params()
+    if isinstance(source, PlannerParams):
+        return source
+    if isinstance(source, (str, Path)):
+        where = str(source)
+        data = load_toml(source)
+    else:
+        where, data = "params", dict(source)
+    data.pop("meta", None)  # free-form provenance written by `comanip tune`
+    return build(PlannerParams, data, where)
+
+
+def params_to_toml(params: PlannerParams, header: str = "") -> str:
+    """A parameter file that :func:`load_params` reads back to ``params``."""
+    lines = [f"# {line}" for line in header.splitlines()] if header else []
+    for section, record in (("leader", params.leader), ("follower", params.follower)):
+        lines.append(f"\n[{section}]")
+        for key, value in record_to_dict(record).items():
+            if isinstance(value, str):
+                lines.append(f'{key} = "{value}"')
+            elif isinstance(value, bool):
+                lines.append(f"{key} = {str(value).lower()}")
+            else:
+                lines.append(f"{key} = {value!r}")
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def replace(params: PlannerParams, **overrides: Any) -> PlannerParams:
+    """A copy with ``leader.x`` / ``follower.y`` style overrides, validated."""
+    data = {"leader": record_to_dict(params.leader), "follower": record_to_dict(params.follower)}
+    for key, value in overrides.items():
+        section, _, name = key.partition(".")
+        if section not in data or not name:
+            raise ConfigError(f"{key}: expected leader.<name> or follower.<name>")
+        data[section][name] = value
+    return build(PlannerParams, data, "params")
+
+
+__all__ += ["params_to_toml", "replace"]
+_ = dataclasses
