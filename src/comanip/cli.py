@@ -1,0 +1,62 @@
+"""The ``comanip`` command: a thin layer over the Python API.
+
+Each subcommand lives in the module that does its work and offers two functions,
+``add_arguments(parser)`` and ``run(args) -> int``; this file only lists them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from comanip.config import ConfigError
+from comanip.planners import PlannerInputError
+
+#: subcommand -> (module, one-line help)
+COMMANDS = {
+    "paper": ("comanip.commands.paper", "run the paper's experiment (Sec. IV) and write its figures, logs and metrics"),
+    "run": ("comanip.commands.run", "run one episode of any scenario and method"),
+    "scenarios": ("comanip.commands.scenarios", "list the shipped scenarios, or print one"),
+    "evaluate": ("comanip.evaluate", "Monte Carlo evaluation of every method over random episodes"),
+    "tune": ("comanip.tune", "search the planner parameters with Optuna"),
+    "bench": ("comanip.hardware.benchd", "serve a simulated bench over Net F/T and stage protocols"),
+    "agent": ("comanip.hardware.agent", "run one arm (leader or follower) against its own sensor and stage"),
+    "demo": ("comanip.hardware.demo", "start the bench and both agents as separate processes"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="comanip", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module, help_text) in COMMANDS.items():
+        try:
+            mod = importlib.import_module(module)
+        except ModuleNotFoundError as exc:
+            if exc.name and exc.name.startswith("comanip"):
+                continue  # a subcommand whose module is not part of this build
+            raise
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        mod.add_arguments(p)
+        p.set_defaults(_run=mod.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except (ConfigError, PlannerInputError) as exc:
+        print(f"comanip: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("comanip: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""The subcommands of ``comanip`` that belong to no other module."""

@@ -1,0 +1,88 @@
+"""One interface for running many independent jobs: a local process pool or a Dask cluster.
+
+``get_executor()`` gives a local pool of processes; ``get_executor("tcp://host:8786")``
+a client of a running Dask scheduler (``pip install comanip[dask]``). Both offer
+``map(fn, items, desc=...)``, which yields ``(index, result)`` pairs as jobs finish
+and shows a progress bar, so a caller can write results as they come and resume.
+``fn`` and the items must be picklable (module-level functions, plain data).
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Any, Callable, Iterable, Iterator
+
+from tqdm.auto import tqdm
+
+__all__ = ["LocalExecutor", "DaskExecutor", "SerialExecutor", "get_executor"]
+
+
+class SerialExecutor:
+    """Runs jobs one by one in this process (for tests, debugging and ``--workers 1``)."""
+
+    def map(self, fn: Callable, items: Iterable, desc: str = "", progress: bool = True) -> Iterator[tuple[int, Any]]:
+        items = list(items)
+        for i, item in enumerate(tqdm(items, desc=desc, disable=not progress)):
+            yield i, fn(item)
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class LocalExecutor(SerialExecutor):
+    """A pool of ``workers`` local processes (default: every core)."""
+
+    def __init__(self, workers: int | None = None):
+        self.workers = workers or os.cpu_count() or 1
+        self._pool = ProcessPoolExecutor(max_workers=self.workers)
+
+    def map(self, fn, items, desc="", progress=True):
+        items = list(items)
+        futures = {self._pool.submit(fn, item): i for i, item in enumerate(items)}
+        with tqdm(total=len(items), desc=desc, disable=not progress) as bar:
+            for fut in as_completed(futures):
+                bar.update(1)
+                yield futures[fut], fut.result()
+
+    def close(self) -> None:
+        self._pool.shutdown(cancel_futures=True)
+
+
+class DaskExecutor(SerialExecutor):
+    """Jobs sent to a Dask scheduler at ``address`` (``tcp://host:port``)."""
+
+    def __init__(self, address: str, timeout_s: float = 10.0):
+        try:
+            from dask.distributed import Client
+        except ImportError:  # pragma: no cover - depends on the install
+            raise RuntimeError("a Dask scheduler needs `pip install comanip[dask]`") from None
+        self._client = Client(address, timeout=timeout_s)
+
+    def map(self, fn, items, desc="", progress=True):
+        from dask.distributed import as_completed as dask_completed
+        items = list(items)
+        futures = self._client.map(fn, items, pure=False)
+        index = {f.key: i for i, f in enumerate(futures)}
+        with tqdm(total=len(items), desc=desc, disable=not progress) as bar:
+            for fut in dask_completed(futures):
+                bar.update(1)
+                yield index[fut.key], fut.result()
+
+    def close(self) -> None:
+        self._client.close()
+
+
+def get_executor(scheduler: str | None = None, workers: int | None = None):
+    """A Dask executor for a scheduler address, else a local pool (serial for ``workers=1``)."""
+    if scheduler:
+        return DaskExecutor(scheduler)
+    if workers == 1:
+        return SerialExecutor()
+    return LocalExecutor(workers)
