@@ -10,9 +10,10 @@ the follower's following motion then:
   ``s`` that explains the slack: the smallest root of
   ``s² - 2 s (d·e) + |d|² - l0² = 0`` (eq. 29); the follower steps back by ``s``
   along ``e`` (eq. 30);
-* otherwise the leader is put on the perpendicular through its last position, and
-  the follower moves to the point ``l0`` from it across ``e`` (eq. 31), which is
-  taut whatever the leader's position along ``e``.
+* otherwise the leader is put on the perpendicular through the follower's position
+  across ``e``, ``l0`` away, and the vector from there to the leader's last known
+  position is its error ``Δm̃ = d - l0 w/|w|`` (``w`` the part of ``d`` across ``e``);
+  the follower repeats that error, ``Δx_b = -Δm̃`` (eq. 31).
 
 The same step is repeated until a force is read again. Lengths in um.
 """
@@ -65,9 +66,10 @@ def recovery_step(wire_um: np.ndarray, following_um: np.ndarray, natural_length:
         shortfall = s
     else:                                           # eq. 31
         w = d - de * e                              # e × (d × e): d across e
-        step = d - l0 * unit(w)
+        error = d - l0 * unit(w)                    # Δm̃: the leader's error against the estimate
+        step = -error                               # the follower repeats it
         rule = "eq31"
-        shortfall = float(np.linalg.norm(step))
+        shortfall = float(np.linalg.norm(error))
     n = float(np.linalg.norm(step))
     if n > max_step_um:
         step = step * (max_step_um / n)

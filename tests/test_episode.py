@@ -1,0 +1,56 @@
+"""The episode loop, the bench and the command line."""
+
+import json
+
+import numpy as np
+import pytest
+
+from comanip.bench import SimStage, Wire
+from comanip.cli import main
+from comanip.episode import run_episode
+from comanip.planners.params import load_params, params_to_toml
+
+
+def test_same_scenario_same_numbers():
+    a = run_episode("paper", "proposed", max_steps=60)
+    b = run_episode("paper", "proposed", max_steps=60)
+    c = run_episode("paper", "proposed", max_steps=60, seed=5)
+    assert np.array_equal(a.log["force_b_meas"], b.log["force_b_meas"])
+    assert not np.array_equal(a.log["force_b_meas"], c.log["force_b_meas"])
+
+
+def test_initial_force_is_the_scenarios():
+    r = run_episode("paper", "proposed", max_steps=1)
+    assert np.allclose(r.log["force_b"][0], [55.1, 42.8, 37.4])
+
+
+def test_stage_resolution_limits_and_frame():
+    st = SimStage([1.0, 2.0, 3.0], resolution_um=0.5, travel_um=10, origin_um=[1, 2, 3])
+    assert np.allclose(st.read_position(), 0)
+    assert np.allclose(st.move_by([0.3, -0.2, 0.0]), [0.5, 0.0, 0.0])
+    st.move_by([100, 0, 0])
+    assert st.read_position()[0] == 10
+    with pytest.raises(ValueError, match="stiffness"):
+        Wire(-1, 3200)
+
+
+def test_params_file_round_trip(tmp_path):
+    p = load_params()
+    path = tmp_path / "p.toml"
+    path.write_text(params_to_toml(p, header="test"))
+    assert load_params(path) == p
+
+
+def test_cli_paper_writes_everything(tmp_path, capsys):
+    assert main(["paper", "--out", str(tmp_path)]) == 0
+    for name in ("fig7.png", "fig8.png", "fig9.png", "proposed.csv", "comparative.csv", "metrics.json"):
+        assert (tmp_path / name).stat().st_size > 0
+    summary = json.loads((tmp_path / "metrics.json").read_text())
+    assert summary["ratios_comparative_over_proposed"]["peak_force"] > 1
+    assert "peak force (mN)" in capsys.readouterr().out
+
+
+def test_cli_bad_override_is_one_line(capsys):
+    assert main(["run", "--set", "wire.stiffness=-1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("comanip:") and "stiffness" in err and "\n" not in err

@@ -1,0 +1,64 @@
+"""The paper's experiment end to end: what Fig. 7 shows, and the comparison of Fig. 9."""
+
+import numpy as np
+import pytest
+
+from comanip.episode import run_episode
+from comanip.scenarios import load_scenario
+
+
+@pytest.fixture(scope="module")
+def runs():
+    scenario = load_scenario("paper")
+    return (run_episode(scenario, "proposed", seed=0), run_episode(scenario, "comparative", seed=0))
+
+
+def test_proposed_succeeds(runs):
+    m = runs[0].metrics
+    assert m["success"] == 1.0
+    assert m["final_position_error_um"] < 1.0 and m["final_force_error_mN"] < 10.0
+    assert m["done_step"] < 1000 and m["peak_force_mN"] <= 291.0
+
+
+def test_confidence_low_early_then_one(runs):
+    c = runs[0].log["confidence"]
+    assert c[:5].max() < 0.9
+    assert np.any(c[:60] == 1.0)
+
+
+def test_leader_increments_grow_to_x_am(runs):
+    steps = np.linalg.norm(runs[0].log["step_a"], axis=1)
+    assert steps[0] == pytest.approx(2.5, abs=0.01)        # half the eq. 22 bound
+    first_full = int(np.argmax(steps >= 5.0 - 1e-9))
+    assert 0 < first_full < 40 and steps.max() <= 5.0 + 1e-9
+
+
+def test_direction_compensation_lasts_tens_of_steps(runs):
+    theta = runs[0].log["theta"]
+    assert theta[0] > 0.15                                 # 9.4 deg at the start
+    aligned = int(np.argmax(theta < 0.01))
+    assert 20 <= aligned <= 150
+
+
+def test_leader_overshoots_a_little_and_returns(runs):
+    L, s = runs[0].log, runs[0].scenario
+    goal, start = np.asarray(s.leader.goal_um), np.asarray(s.leader.start_um)
+    along = (L["x_a"] - goal) @ ((goal - start) / np.linalg.norm(goal - start))
+    assert 0 < along.max() < 5.0                           # passed the goal, by less than a step
+    assert np.linalg.norm(L["x_a"][-1] - goal) < 1.0
+
+
+def test_follower_recovers_from_slack(runs):
+    r = runs[0]
+    slack = r.log["slack"].astype(bool)
+    assert r.metrics["slack_events"] >= 1
+    last = int(np.flatnonzero(slack)[-1])
+    assert set(r.log["follower_mode"][slack]) == {"slack"}   # it knew, and stepped back
+    assert not slack[last + 1:].any() and r.metrics["final_force_error_mN"] < 10.0
+
+
+def test_comparative_has_larger_forces(runs):
+    p, c = runs[0].metrics, runs[1].metrics
+    assert c["peak_force_mN"] > p["peak_force_mN"]
+    assert c["rms_force_error_mN"] > p["rms_force_error_mN"]
+    assert c["slack_events"] == 0                           # no prejudgement, no slack

@@ -1,0 +1,69 @@
+"""Scenario files: every shipped one loads; bad entries get one line naming the key."""
+
+import pytest
+
+from comanip.config import ConfigError
+from comanip.scenarios import load_scenario, scenario_names
+
+PAPER = """
+name = "t"
+[wire]
+stiffness = {k}
+natural_length = 3200.0
+[leader]
+goal_um = [400.0, 500.0, 100.0]
+[follower]
+desired_force_mN = {fd}
+initial_force_mN = [55.1, 42.8, 37.4]
+{extra}
+"""
+
+
+def write(tmp_path, k="69.3", fd="[70.0, 50.0, 30.0]", extra=""):
+    path = tmp_path / "s.toml"
+    path.write_text(PAPER.format(k=k, fd=fd, extra=extra))
+    return path
+
+
+@pytest.mark.parametrize("name", scenario_names())
+def test_shipped_scenarios_load(name):
+    assert load_scenario(name).name == name
+
+
+def test_paper_numbers():
+    s = load_scenario("paper")
+    assert s.wire.stiffness == 69.3 and s.wire.natural_length == 3200
+    assert s.leader.goal_um == (400, 500, 100) and s.follower.desired_force_mN == (70, 50, 30)
+    assert s.follower.initial_force_mN == (55.1, 42.8, 37.4) and s.leader.max_step_um == 5
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"k": "-69.3"}, "wire.stiffness: must be > 0"),
+    ({"k": "nan"}, "wire.stiffness: must be finite"),
+    ({"fd": "[700.0, 0.0, 0.0]"}, "desired_force_mN: magnitude 700.0 mN is not below max_force_mN"),
+    ({"fd": "[70.0, 50.0]"}, "follower.desired_force_mN: expected 3 numbers"),
+    ({"extra": "[sensor]\nnoise = 1.0"}, "sensor: unknown key 'noise'"),
+    ({"extra": "colour = 'red'"}, "unknown key 'colour'"),
+])
+def test_bad_entries(tmp_path, kwargs, message):
+    with pytest.raises(ConfigError) as exc:
+        load_scenario(write(tmp_path, **kwargs))
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_unknown_scenario_and_bad_toml(tmp_path):
+    with pytest.raises(ConfigError, match="unknown scenario 'nope'"):
+        load_scenario("nope")
+    bad = tmp_path / "b.toml"
+    bad.write_text("x = [")
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_scenario(bad)
+
+
+def test_overrides_are_validated():
+    s = load_scenario("paper").with_overrides(**{"sensor.noise_mN": 0.5})
+    assert s.sensor.noise_mN == 0.5
+    with pytest.raises(ConfigError, match="must be >= 0"):
+        load_scenario("paper").with_overrides(**{"sensor.noise_mN": -1})
+    with pytest.raises(ConfigError, match="unknown key"):
+        load_scenario("paper").with_overrides(**{"sensor.nois_mN": 1})
