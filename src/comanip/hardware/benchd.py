@@ -1,0 +1,331 @@
+"""``comanip bench``: a simulated bench served over the same protocols as the real one.
+
+One process holds the wire physics and serves, per arm, a Net F/T-compatible sensor
+endpoint (:class:`~comanip.hardware.netft.NetFTServer`, UDP RDT) and a stage endpoint
+(:class:`~comanip.hardware.stage.StageServer` in front of a
+:class:`~comanip.hardware.stage.SimulatedStage`, TCP line protocol), each on its own
+port. An arm's program (``comanip agent``) talks only to its own two endpoints.
+
+Physics. The leader's stage frame is the bench frame; the follower's stage reads zero
+at its own origin, ``follower.frame_offset_um`` in the bench frame. The true force on
+the follower is ``Wire.force_on_follower(x_a, x_b)``, the leader's sensor reads minus
+that. Each sensor record is computed when the box samples it (``--sensor-rate``, 1000 Hz
+by default) from the stages' positions at that instant, so a record sampled after a
+stage move has completed reflects it; noise, rounding, bias, drift, spikes, dropouts and
+saturation come from the scenario's ``[sensor]`` table through
+:class:`~comanip.bench.sensor.ForceSensor`, seeded like the in-process episode. The
+stages round to ``stage.resolution_um`` and refuse moves beyond ``stage.travel_um``.
+The scenario's ``[faults]`` (step-indexed) are not applied here.
+
+Every stage move updates the true force at once and the bench keeps the peak of ``|F|``
+over every state the stages were ever in (no state between two log rows is missed).
+
+Log. JSON Lines, appended and flushed line by line (readable after a crash): a
+``{"event": "start", ...}`` line with the addresses, then one ``{"event": "state", ...}``
+row per physics tick (``--rate``, 200 Hz by default: ``t`` (s since start), ``x_a``,
+``x_b`` (um, bench frame), ``force_b`` (mN), ``force_norm``, ``peak_mN`` (peak of |F|
+since the previous row), ``moves_a``/``moves_b``, ``stops_a``/``stops_b``), and on a
+clean stop a ``{"event": "stop", ...}`` line with the final state and the overall peak.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from comanip.bench import Wire
+from comanip.bench.sensor import ForceSensor
+from comanip.hardware.netft import NetFTServer
+from comanip.hardware.stage import SimulatedStage, StageServer
+from comanip.scenarios import Scenario, load_scenario
+
+__all__ = ["Bench", "WatchedStage", "add_arguments", "run"]
+
+ARMS = ("leader", "follower")
+
+
+class WatchedStage(SimulatedStage):
+    """A :class:`SimulatedStage` that tells the bench after every move and counts stops."""
+
+    def __init__(self, *args, on_move=None, **kwargs):
+        self.stop_count = 0
+        self._on_move = on_move
+        super().__init__(*args, **kwargs)
+
+    def move_to(self, target_um) -> None:
+        super().move_to(target_um)
+        if self._on_move is not None:
+            self._on_move()
+
+    def move_by(self, delta_um) -> None:
+        super().move_by(delta_um)
+        if self._on_move is not None:
+            self._on_move()
+
+    def stop(self) -> None:
+        with self._lock:
+            self.stop_count += 1
+
+
+def _vec(v) -> list[float]:
+    return [round(float(x), 6) for x in v]
+
+
+class Bench:
+    """The simulated bench: both arms' sensors and stages over sockets, and the true state.
+
+    ``scenario`` (a :class:`Scenario` or a name), ``seed`` (default: the scenario's),
+    ``host`` to listen on, ``rate_hz`` of the physics/log thread, ``sensor_rate_hz`` of
+    each simulated Net F/T box, ``log_path`` for the JSONL true-state log (None: no log),
+    ``ports`` an optional ``{"leader": {"sensor": p, "stage": p}, ...}`` of fixed ports
+    (0 or missing: ephemeral). ``start()`` binds everything; :attr:`addresses` then says where.
+    """
+
+    def __init__(self, scenario: Scenario | str = "paper", seed: int | None = None, *,
+                 host: str = "127.0.0.1", rate_hz: float = 200.0, sensor_rate_hz: float = 1000.0,
+                 log_path: str | Path | None = None, ports: dict | None = None):
+        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        s = self.scenario
+        self.seed = s.seed if seed is None else int(seed)
+        self.host = host
+        self.rate_hz = float(rate_hz)
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f"rate_hz: expected a positive number, got {rate_hz!r}")
+        self.sensor_rate_hz = float(sensor_rate_hz)
+        self.log_path = Path(log_path) if log_path is not None else None
+        self._ports = ports or {}
+        self.wire = Wire(s.wire.stiffness, s.wire.natural_length)
+        self.offset_b = np.asarray(s.follower.frame_offset_um, float)
+        x_a0 = np.asarray(s.leader.start_um, float)
+        if s.follower.initial_slack_um > 0:      # as comanip.episode._bench
+            u = np.asarray(s.follower.initial_force_mN, float)
+            x_b0 = x_a0 - (s.wire.natural_length - s.follower.initial_slack_um) * u / np.linalg.norm(u)
+        else:
+            x_b0 = self.wire.follower_position_for(x_a0, s.follower.initial_force_mN)
+        travel = [[-s.stage.travel_um, s.stage.travel_um]] * 3
+        res = max(s.stage.resolution_um, 1e-6)
+        self._lock = threading.Lock()
+        # The follower's stage starts on its step grid; the sub-step remainder goes into where its
+        # zero lies, so the bench starts at exactly the scenario's initial force.
+        own_b0 = np.round((x_b0 - self.offset_b) / res) * res
+        self.offset_b = x_b0 - own_b0
+        self.stages = {
+            "leader": WatchedStage(x_a0, travel, res, on_move=self._on_move),
+            "follower": WatchedStage(own_b0, travel, res, on_move=self._on_move),
+        }
+        rng_a, rng_b, aux_a, aux_b, _rng_f = (np.random.default_rng(ss)
+                                              for ss in np.random.SeedSequence(self.seed).spawn(5))
+        sens = s.sensor
+        extra = dict(drift_mN=sens.drift_mN, spike_rate=sens.spike_rate, spike_mN=sens.spike_mN,
+                     dropout_rate=sens.dropout_rate, saturation_mN=sens.saturation_mN)
+        self.sensors = {
+            "leader": ForceSensor(sens.noise_mN, rng_a, sens.quantum_mN, sens.bias_mN, sens.samples,
+                                  aux_rng=aux_a, **extra),
+            "follower": ForceSensor(sens.noise_mN, rng_b, sens.quantum_mN, sens.bias_mN, sens.samples,
+                                    aux_rng=aux_b, **extra),
+        }
+        f0 = self.true_force()
+        self._peak = float(np.linalg.norm(f0))
+        self._peak_since_row = self._peak
+        self.netft: dict[str, NetFTServer] = {}
+        self.stage_servers: dict[str, StageServer] = {}
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._log_fh = None
+        self._t0 = 0.0
+        self.rows = 0
+
+    # -- physics
+
+    def true_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(x_a, x_b)`` (um) in the bench frame, now."""
+        return (self.stages["leader"].get_position(),
+                self.stages["follower"].get_position() + self.offset_b)
+
+    def true_force(self) -> np.ndarray:
+        """The true force on the follower (mN) for the stages' positions now."""
+        xa, xb = self.true_positions()
+        return self.wire.force_on_follower(xa, xb)
+
+    def _on_move(self) -> None:
+        n = float(np.linalg.norm(self.true_force()))
+        with self._lock:
+            self._peak = max(self._peak, n)
+            self._peak_since_row = max(self._peak_since_row, n)
+
+    @property
+    def peak_force_mN(self) -> float:
+        """The largest true |F| (mN) of any state since the bench was made."""
+        with self._lock:
+            return self._peak
+
+    def _source(self, arm: str):
+        sensor = self.sensors[arm]
+        sign = 1.0 if arm == "follower" else -1.0
+
+        def source():
+            return sensor.read(sign * self.true_force())
+        return source
+
+    def state(self) -> dict:
+        """The true state now, as logged."""
+        xa, xb = self.true_positions()
+        f = self.wire.force_on_follower(xa, xb)
+        a, b = self.stages["leader"], self.stages["follower"]
+        return {"x_a": _vec(xa), "x_b": _vec(xb), "force_b": _vec(f),
+                "force_norm": round(float(np.linalg.norm(f)), 6),
+                "moves_a": a.move_count, "moves_b": b.move_count,
+                "stops_a": a.stop_count, "stops_b": b.stop_count}
+
+    # -- lifecycle
+
+    def start(self) -> "Bench":
+        """Bind every endpoint, open the log and start the physics thread; returns self."""
+        if self._thread is not None:
+            raise RuntimeError("Bench already started")
+        try:
+            for arm in ARMS:
+                ports = self._ports.get(arm, {})
+                self.netft[arm] = NetFTServer(self.host, int(ports.get("sensor", 0)), source=self._source(arm),
+                                              rate_hz=self.sensor_rate_hz).start()
+                self.stage_servers[arm] = StageServer(self.stages[arm], self.host, int(ports.get("stage", 0)))
+            if self.log_path is not None:
+                self.log_path.parent.mkdir(parents=True, exist_ok=True)
+                self._log_fh = self.log_path.open("a", encoding="utf-8")
+        except BaseException:
+            self.close()
+            raise
+        self._t0 = time.monotonic()
+        self._write({"event": "start", "wall": time.time(), "scenario": self.scenario.name, "seed": self.seed,
+                     "rate_hz": self.rate_hz, "sensor_rate_hz": self.sensor_rate_hz,
+                     "addresses": self.addresses, **self.state()})
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name="Bench:physics", daemon=True)
+        self._thread.start()
+        return self
+
+    @property
+    def addresses(self) -> dict:
+        """``{"leader": {"sensor": [host, port], "stage": [host, port]}, "follower": {...}}``."""
+        return {arm: {"sensor": list(self.netft[arm].address), "stage": list(self.stage_servers[arm].address)}
+                for arm in ARMS if arm in self.netft and arm in self.stage_servers}
+
+    def stage_url(self, arm: str) -> str:
+        """``socket://host:port`` of an arm's stage endpoint."""
+        return self.stage_servers[arm].url
+
+    def _write(self, row: dict) -> None:
+        if self._log_fh is None:
+            return
+        row = {"t": round(time.monotonic() - self._t0, 6), **row}
+        self._log_fh.write(json.dumps(row) + "\n")
+        self._log_fh.flush()
+
+    def _run(self) -> None:
+        period = 1.0 / self.rate_hz
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            st = self.state()
+            with self._lock:
+                peak, self._peak_since_row = self._peak_since_row, st["force_norm"]
+            self._write({"event": "state", **st, "peak_mN": round(max(peak, st["force_norm"]), 6)})
+            self.rows += 1
+            next_t += period
+            now = time.monotonic()
+            if next_t < now - 10 * period:
+                next_t = now  # fell far behind: resume the rate, don't burst
+            self._stop.wait(max(next_t - now, 0.0))
+
+    def close(self) -> None:
+        """Stop the physics thread and every server, write the stop line; safe to call twice."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+            self._thread = None
+            self._write({"event": "stop", "wall": time.time(), **self.state(), "peak_force_mN": self.peak_force_mN})
+        for server in list(self.stage_servers.values()) + list(self.netft.values()):
+            server.close()
+        if self._log_fh is not None:
+            self._log_fh.close()
+            self._log_fh = None
+
+    def __enter__(self) -> "Bench":
+        if self._thread is None:
+            self.start()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def read_log(path: str | Path) -> list[dict]:
+    """The rows of a bench log; a torn last line (a crash mid-write) is skipped."""
+    rows = []
+    with Path(path).open(encoding="utf-8") as fh:
+        for line in fh:
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                continue
+    return rows
+
+
+# --------------------------------------------------------------------------- CLI
+
+def add_arguments(p) -> None:
+    from comanip.commands._common import add_scenario_arguments
+    add_scenario_arguments(p)
+    p.add_argument("--host", default="127.0.0.1", help="address to listen on (default: %(default)s)")
+    p.add_argument("--rate", type=float, default=200.0, help="physics/log rate in Hz (default: %(default)s)")
+    p.add_argument("--sensor-rate", type=float, default=1000.0,
+                   help="records per second of each simulated Net F/T box (default: %(default)s)")
+    p.add_argument("--log", default=None, help="true-state log (JSON Lines, appended; default: none)")
+    p.add_argument("--ports-file", default=None, help="also write the addresses as JSON to this file")
+    p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until signalled)")
+
+
+def run(args) -> int:
+    from comanip.commands._common import scenario_from_args
+    scenario = scenario_from_args(args)
+    stop = threading.Event()
+
+    def on_signal(signum, _frame):
+        stop.set()
+
+    old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        bench = Bench(scenario, args.seed, host=args.host, rate_hz=args.rate, sensor_rate_hz=args.sensor_rate,
+                      log_path=args.log).start()
+        try:
+            addresses = bench.addresses
+            line = json.dumps({"pid": os.getpid(), **addresses})
+            if args.ports_file:
+                tmp = Path(str(args.ports_file) + ".tmp")
+                tmp.write_text(line + "\n")
+                os.replace(tmp, args.ports_file)   # readers never see half a file
+            print(line, flush=True)
+            deadline = None if args.duration is None else time.monotonic() + args.duration
+            while not stop.is_set():
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+                stop.wait(0.1)
+        finally:
+            bench.close()
+        print(json.dumps({"event": "stopped", "peak_force_mN": bench.peak_force_mN}), flush=True)
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from comanip.cli import main
+    sys.exit(main(["bench", *sys.argv[1:]]))
