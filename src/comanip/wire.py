@@ -16,14 +16,24 @@ Every function works on the last axis and broadcasts over any leading batch axes
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-__all__ = ["wire_vector", "tension", "unit"]
+__all__ = ["wire_vector", "tension", "unit", "norm3"]
+
+
+def norm3(v: np.ndarray) -> float:
+    """``|v|`` of one 3-vector (a float), without the overhead of ``np.linalg.norm``."""
+    return math.sqrt(float(v @ v))
 
 
 def unit(v: np.ndarray, tiny: float = 1e-12) -> np.ndarray:
     """``v / |v|`` along the last axis; zero where ``|v| <= tiny``."""
     v = np.asarray(v, dtype=float)
+    if v.ndim == 1:                     # one vector: the planners' hot path
+        n = norm3(v)
+        return v / n if n > tiny else np.zeros_like(v)
     n = np.linalg.norm(v, axis=-1, keepdims=True)
     return np.where(n > tiny, v / np.where(n > tiny, n, 1.0), 0.0)
 
@@ -36,6 +46,9 @@ def wire_vector(force_mN: np.ndarray, stiffness: float, natural_length: float) -
     a slack wire's geometry must handle it themselves.
     """
     f = np.asarray(force_mN, dtype=float)
+    if f.ndim == 1:
+        n = norm3(f)
+        return f * (1.0 / stiffness + natural_length / n) if n > 1e-12 else f / stiffness
     return f / stiffness + natural_length * unit(f)
 
 
@@ -46,6 +59,9 @@ def tension(wire_um: np.ndarray, stiffness: float, natural_length: float) -> np.
     taut wire and zero for a slack one. The wire never pushes.
     """
     d = np.asarray(wire_um, dtype=float)
+    if d.ndim == 1:
+        n1 = norm3(d)
+        return d * (stiffness * (n1 - natural_length) / n1) if n1 > natural_length else np.zeros(3)
     n = np.linalg.norm(d, axis=-1, keepdims=True)
     stretch = np.maximum(n - natural_length, 0.0)
     return stiffness * stretch * unit(d)

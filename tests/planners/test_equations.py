@@ -149,3 +149,21 @@ def test_cap_step_keeps_priority():
     assert np.linalg.norm(step) == pytest.approx(5.0) and s == pytest.approx(0.4)
     step, s = cap_step(np.array([8.0, 0, 0]), np.array([0, 1.0, 0]), 5.0)
     assert np.allclose(step, [5, 0, 0]) and s == 0.0
+
+
+def test_eq8_fast_path_equals_scipy():
+    from comanip.planners.compensation import rodrigues
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        f, fd = rng.normal(size=3) * 100, rng.normal(size=3) * 100
+        angle = rng.uniform(-0.5, 0.5)
+        assert np.allclose(rodrigues(f, fd, angle), rotation_towards(f, fd, angle), atol=1e-13)
+    assert np.array_equal(rodrigues([1, 0, 0], [2, 0, 0], 0.1), np.eye(3))
+
+
+def test_wire_fast_path_equals_batched_path():
+    rng = np.random.default_rng(1)
+    f = rng.normal(size=(50, 3)) * 100
+    d = rng.normal(size=(50, 3)) * 3300
+    assert np.allclose(np.array([wire_vector(x, 69.3, 3200) for x in f]), wire_vector(f, 69.3, 3200), atol=1e-12)
+    assert np.allclose(np.array([tension(x, 69.3, 3200) for x in d]), tension(d, 69.3, 3200), atol=1e-12)

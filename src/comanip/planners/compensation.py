@@ -9,17 +9,19 @@ Forces in mN, stiffness in mN/um, lengths and increments in um, angles in rad.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from comanip.wire import wire_vector
+from comanip.wire import norm3, wire_vector
 
 __all__ = [
     "angle_to_desired",
     "angle_step",
     "rotation_towards",
+    "rodrigues",
     "direction_compensation",
     "magnitude_compensation",
     "Compensation",
@@ -34,10 +36,10 @@ def angle_to_desired(force_mN: np.ndarray, desired_force_mN: np.ndarray) -> floa
     """
     f = np.asarray(force_mN, float)
     fd = np.asarray(desired_force_mN, float)
-    denom = np.linalg.norm(f) * np.linalg.norm(fd)
+    denom = norm3(f) * norm3(fd)
     if denom == 0.0:
         return 0.0
-    return float(np.arccos(np.clip(f @ fd / denom, -1.0, 1.0)))
+    return math.acos(min(max(float(f @ fd) / denom, -1.0), 1.0))
 
 
 def angle_step(theta: float, theta_prev: float, k_p1: float, k_i1: float,
@@ -64,6 +66,26 @@ def rotation_towards(force_mN: np.ndarray, desired_force_mN: np.ndarray, angle: 
     if n < 1e-12 or angle == 0.0:
         return np.eye(3)
     return Rotation.from_rotvec(axis * (angle / n)).as_matrix()
+
+
+def rodrigues(force_mN: np.ndarray, desired_force_mN: np.ndarray, angle: float) -> np.ndarray:
+    """Eq. 8 by Rodrigues' formula: the same matrix as :func:`rotation_towards`, faster.
+
+    ``R = I + sin(α) [k]x + (1 - cos(α)) [k]x²`` with ``k`` the unit axis ``F × F_d``.
+    The planner's step uses this; a test holds it equal to scipy's ``Rotation``.
+    """
+    f1, f2, f3 = float(force_mN[0]), float(force_mN[1]), float(force_mN[2])
+    g1, g2, g3 = float(desired_force_mN[0]), float(desired_force_mN[1]), float(desired_force_mN[2])
+    a1, a2, a3 = f2 * g3 - f3 * g2, f3 * g1 - f1 * g3, f1 * g2 - f2 * g1
+    n = math.sqrt(a1 * a1 + a2 * a2 + a3 * a3)
+    if n < 1e-12 or angle == 0.0:
+        return np.eye(3)
+    k1, k2, k3 = a1 / n, a2 / n, a3 / n
+    s, c = math.sin(angle), math.cos(angle)
+    v = 1.0 - c
+    return np.array([[c + k1 * k1 * v, k1 * k2 * v - k3 * s, k1 * k3 * v + k2 * s],
+                     [k2 * k1 * v + k3 * s, c + k2 * k2 * v, k2 * k3 * v - k1 * s],
+                     [k3 * k1 * v - k2 * s, k3 * k2 * v + k1 * s, c + k3 * k3 * v]])
 
 
 def direction_compensation(force_mN: np.ndarray, rotation: np.ndarray, stiffness: float,
@@ -114,9 +136,9 @@ def compensate(force_mN: np.ndarray, force_prev_mN: np.ndarray, theta_prev: floa
     fd = np.asarray(desired_force_mN, float)
     theta = angle_to_desired(f, fd)
     dtheta = angle_step(theta, theta_prev, k_p1, k_i1, max_angle_step)
-    rot = rotation_towards(f, fd, dtheta)
+    rot = rodrigues(f, fd, dtheta)
     c1 = direction_compensation(f, rot, stiffness, natural_length)
-    norm = float(np.linalg.norm(f))
-    c2 = magnitude_compensation(norm, float(np.linalg.norm(force_prev_mN)), float(np.linalg.norm(fd)),
+    norm = norm3(f)
+    c2 = magnitude_compensation(norm, norm3(np.asarray(force_prev_mN, float)), norm3(fd),
                                 rot @ (f / norm), stiffness, k_p2, k_i2)
     return Compensation(total=c1 + c2, direction=c1, magnitude=c2, theta=theta, angle_step=dtheta)

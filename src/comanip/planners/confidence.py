@@ -16,7 +16,7 @@ import math
 
 import numpy as np
 
-from comanip.wire import tension, wire_vector
+from comanip.wire import norm3, tension, wire_vector
 
 __all__ = [
     "expected_force",
@@ -59,7 +59,7 @@ def expected_force(force_prev_mN: np.ndarray, compensation_prev_um: np.ndarray, 
 
 def force_offset(force_mN: np.ndarray, desired_norm_mN: float) -> float:
     """Eq. 17: ``f(F) = |F| - |F_d|``, positive for a force above the desired one (mN)."""
-    return float(np.linalg.norm(force_mN)) - desired_norm_mN
+    return norm3(np.asarray(force_mN, float)) - desired_norm_mN
 
 
 # The rate of each case of Sec. III-C (Table I): which of k_s, k_m, k_l applies.
@@ -99,7 +99,7 @@ def confidence_factor(error_norm_mN: float, f_expected: float, f_measured: float
     if error_norm_mN <= eps_mN:
         return math.exp(-k_xi1 * (error_norm_mN - eps_mN)), 0
     case = confidence_case(f_expected, f_measured)
-    rate = {"slow": k_slow, "moderate": k_moderate, "quick": k_quick}[CASE_RATE[case]]
+    rate = k_slow if CASE_RATE[case] == "slow" else k_moderate if CASE_RATE[case] == "moderate" else k_quick
     return math.exp(-rate * error_norm_mN), case
 
 

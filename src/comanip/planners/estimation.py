@@ -63,9 +63,9 @@ class LeaderStepEstimator:
         """Take the reconstruction of the move the current estimate was made for; return the new estimate (um)."""
         self._errors.appendleft(np.asarray(reconstructed_um, float) - self.estimate)
         w = self._weights[len(self._errors) - 1]
-        correction = np.zeros(3)
-        for wi, e in zip(w, self._errors):
-            correction = correction + wi * e
+        correction = w[0] * self._errors[0]
+        for i in range(1, len(self._errors)):
+            correction = correction + w[i] * self._errors[i]
         self.estimate = self.estimate + correction
         return self.estimate
 
