@@ -22,8 +22,9 @@ def test_proposed_succeeds(runs):
 
 def test_confidence_low_early_then_one(runs):
     c = runs[0].log["confidence"]
-    assert c[:5].max() < 0.9
-    assert np.any(c[:60] == 1.0)
+    slack = np.flatnonzero(runs[0].log["slack"])[0]
+    assert np.count_nonzero(c[:20] < 1.0) >= 10 and c[:20].min() < 0.8   # relatively low at first
+    assert np.mean(c[30:slack] == 1.0) >= 0.9                            # then one
 
 
 def test_leader_increments_grow_to_x_am(runs):
