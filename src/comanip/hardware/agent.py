@@ -1,0 +1,394 @@
+"""``comanip agent leader|follower``: one arm's program, alone with its own sensor and stage.
+
+The agent reads only its own Net F/T endpoint (:class:`~comanip.hardware.netft.NetFTClient`)
+and drives only its own stage endpoint (:class:`~comanip.hardware.stage.LineStageDriver`,
+``socket://host:port`` or a serial device). It shares nothing with the other arm.
+
+Each cycle, on a deadline scheduler at ``--rate`` Hz (``time.monotonic``; it sleeps until the
+next tick, and a cycle that overran its period starts the next one at once, no burst):
+
+1. read the newest sensor record (:class:`~comanip.hardware.netft.SensorTimeout` after
+   ``--sensor-timeout`` s stops the stage and ends the run);
+2. read the stage position, plan one increment with the arm's planner, pass it through the
+   :class:`~comanip.planners.guard.SafetyGuard` (force limit, sensor faults);
+3. command the move (``MOVA`` to position + increment) and wait until the stage reports it
+   has stopped, then discard every sensor record already queued, so the next planning step
+   uses a record sampled after the move: the timeline read, plan, execute, read of the
+   in-process episode.
+
+It stops its stage (``STOP``) on SIGINT/SIGTERM, on a sensor timeout, on a latched guard
+(force above ``max_force``, saturation, repeated faults) and on a reading above
+``max_force``; it exits when its planner has been done for ``--done-cycles`` cycles in a
+row, or after ``--max-steps`` cycles.
+
+Log: JSON Lines, appended and flushed per line: a ``start`` line, one ``step`` line per cycle
+(``k``, ``t`` (s since start), ``t_wall``, ``force`` (mN), ``seq``, ``status``, ``position``
+(um, the stage's own frame), ``step`` (um, executed increment), ``planned`` (um, before the
+guard), ``done``, ``guard``, ``mode``, ``work_ms``, ``late``), and an ``end`` line with the
+reason and the timing. The timing is printed on stdout as one JSON line at the end:
+``cycles``, ``rate_hz`` achieved, ``period_ms`` mean/std, ``jitter_ms`` (start lateness
+against the schedule: mean, p99, max), ``work_ms`` mean/max, ``late_cycles`` (work overran
+the period) and ``late_pct``.
+
+Exit codes: 0 done or ``--max-steps`` reached, 3 sensor timeout, 4 force limit or guard
+stop, 5 stage error, 130 SIGINT, 143 SIGTERM.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import signal
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from comanip.hardware.netft import NetFTClient, SensorTimeout
+from comanip.hardware.stage import LineStageDriver, StageError
+from comanip.planners import FollowerPlanner, LeaderPlanner
+from comanip.planners.params import load_params
+from comanip.scenarios import Scenario
+
+try:  # the safety guard (comanip.planners.guard); without it the agent's own checks still apply
+    from comanip.planners.guard import SafetyGuard
+except ImportError:  # pragma: no cover
+    SafetyGuard = None
+
+__all__ = ["make_planner", "make_guard", "Agent", "add_arguments", "run", "timing_report"]
+
+ROLES = ("leader", "follower")
+EXIT_OK, EXIT_SENSOR, EXIT_FORCE, EXIT_STAGE = 0, 3, 4, 5
+EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
+
+
+def make_planner(role: str, scenario: Scenario, method: str = "proposed", params=None):
+    """The planner of one arm, given only what that arm knows of ``scenario``.
+
+    The leader: its goal, the wire's stiffness, ``max_force`` and its step limit. The
+    follower: the desired force, stiffness, natural length, ``max_force`` and its step limit.
+    """
+    from comanip.episode import METHODS
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+    params = load_params(params)
+    leader_method, follower_cls, follower_method = METHODS[method]
+    s = scenario
+    if role == "leader":
+        return LeaderPlanner(goal=s.leader.goal_um, stiffness=s.wire.stiffness, max_force=s.max_force_mN,
+                             max_step=s.leader.max_step_um, params=replace(params.leader, method=leader_method))
+    if role == "follower":
+        fp = replace(params.follower, method=follower_method)
+        if follower_method == "robust":
+            fp = replace(fp, force_noise=max(s.sensor.reading_noise_mN, 0.01))
+        return follower_cls(desired_force=s.follower.desired_force_mN, stiffness=s.wire.stiffness,
+                            natural_length=s.wire.natural_length, max_force=s.max_force_mN,
+                            max_step=s.follower.max_step_um, params=fp)
+    raise ValueError(f"role must be leader or follower, got {role!r}")
+
+
+def make_guard(role: str, scenario: Scenario):
+    """The arm's :class:`SafetyGuard` (as ``comanip.episode.make_guards``), or None without one."""
+    if SafetyGuard is None:
+        return None
+    s = scenario
+    step = s.leader.max_step_um if role == "leader" else s.follower.max_step_um
+    return SafetyGuard(s.wire.stiffness, s.wire.natural_length, s.max_force_mN, max_step_um=step,
+                       noise_mN=s.sensor.reading_noise_mN, reserve_mN=0.2 * s.max_force_mN,
+                       saturation_mN=s.sensor.saturation_mN)
+
+
+def timing_report(starts: list[float], scheduled: list[float], works: list[float], late: int,
+                  period: float) -> dict:
+    """Timing of a run: achieved rate, period spread, start jitter, work time, late cycles."""
+    n = len(starts)
+    out = {"cycles": n, "target_hz": round(1.0 / period, 3), "late_cycles": int(late),
+           "late_pct": round(100.0 * late / n, 3) if n else 0.0}
+    if n >= 2:
+        periods = np.diff(starts)
+        out["rate_hz"] = round((n - 1) / (starts[-1] - starts[0]), 3)
+        out["period_ms"] = {"mean": round(1e3 * periods.mean(), 4), "std": round(1e3 * periods.std(), 4),
+                            "max": round(1e3 * periods.max(), 4)}
+    else:
+        out["rate_hz"] = 0.0
+    if n:
+        lag = 1e3 * (np.asarray(starts) - np.asarray(scheduled))
+        w = 1e3 * np.asarray(works)
+        out["jitter_ms"] = {"mean": round(float(lag.mean()), 4), "p99": round(float(np.percentile(lag, 99)), 4),
+                            "max": round(float(lag.max()), 4)}
+        out["work_ms"] = {"mean": round(float(w.mean()), 4), "p99": round(float(np.percentile(w, 99)), 4),
+                          "max": round(float(w.max()), 4)}
+    return out
+
+
+def _vec(v) -> list[float]:
+    return [round(float(x), 6) for x in v]
+
+
+class Agent:
+    """One arm: its planner (through its guard) between its own sensor and stage.
+
+    ``sensor`` is a started :class:`NetFTClient`-like object (``read(timeout)``), ``stage``
+    a :class:`Stage`. ``stop_requested`` is polled each cycle (set it from a signal handler).
+    """
+
+    def __init__(self, role: str, scenario: Scenario, sensor, stage, *, rate_hz: float = 100.0,
+                 max_steps: int = 10_000, done_cycles: int = 1, sensor_timeout_s: float = 0.1,
+                 move_timeout_s: float = 1.0, log_path: str | Path | None = None, method: str = "proposed",
+                 params=None, guard: bool = True, move_phase: float = 0.3):
+        if role not in ROLES:
+            raise ValueError(f"role must be leader or follower, got {role!r}")
+        self.role, self.scenario = role, scenario
+        self.sensor, self.stage = sensor, stage
+        self.rate_hz = float(rate_hz)
+        if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
+            raise ValueError(f"rate_hz: expected a positive number, got {rate_hz!r}")
+        self.max_steps = int(max_steps)
+        self.done_cycles = max(int(done_cycles), 1)
+        self.sensor_timeout_s = float(sensor_timeout_s)
+        self.move_timeout_s = float(move_timeout_s)
+        self.planner = make_planner(role, scenario, method, params)
+        self.guard = make_guard(role, scenario) if guard else None
+        self.max_force = float(scenario.max_force_mN)
+        self.move_phase = float(move_phase)
+        if not 0.0 <= self.move_phase < 1.0:
+            raise ValueError(f"move_phase: expected a fraction of the period in [0, 1), got {move_phase!r}")
+        self.log_path = Path(log_path) if log_path is not None else None
+        self.stop_requested: int | None = None   # a signal number once asked to stop
+        self.reason = ""
+        self.timing: dict = {}
+        self.steps = 0
+
+    def _stop_stage(self) -> None:
+        try:
+            self.stage.stop()
+        except Exception as e:  # the stage may be gone; nothing else to do
+            print(f"comanip agent {self.role}: STOP failed: {e}", file=sys.stderr)
+
+    def _step(self, reading, position) -> tuple[np.ndarray, np.ndarray]:
+        """(planned, safe) increments (um) for one reading."""
+        force = np.asarray(reading.force_mN, float)
+        bad = (not reading.ok) or not np.isfinite(force).all()
+        g = self.guard
+        if g is None:
+            planned = np.zeros(3) if bad else self.planner.step(force, position)
+            return planned, planned
+        if g.stopped:
+            return np.zeros(3), np.zeros(3)
+        if bad:   # a faulty reading never reaches the planner
+            return np.zeros(3), g.filter(np.zeros(3), np.full(3, np.nan), reading.rdt_sequence)
+        planned = self.planner.step(force, position)
+        return planned, g.filter(planned, force, reading.rdt_sequence)
+
+    def run(self, start_at_monotonic: float | None = None) -> int:
+        """Run until done, ``max_steps``, a stop request or a fault; returns the exit code.
+
+        Tick ``k`` is at ``start_at_monotonic + k / rate_hz`` (default: now). The sensor is read
+        at the tick; the move is commanded ``move_phase`` periods after it (at once if planning
+        took longer), so two arms on one time base both read before either moves, as in the
+        in-process episode.
+        """
+        fh = None
+        if self.log_path is not None:
+            self.log_path.parent.mkdir(parents=True, exist_ok=True)
+            fh = self.log_path.open("a", encoding="utf-8")
+        t0 = time.monotonic()
+
+        def log(row: dict) -> None:
+            if fh is not None:
+                fh.write(json.dumps({"role": self.role, "t": round(time.monotonic() - t0, 6), **row}) + "\n")
+                fh.flush()
+
+        period = 1.0 / self.rate_hz
+        starts: list[float] = []
+        scheduled: list[float] = []
+        works: list[float] = []
+        late = 0
+        done_in_row = 0
+        code = EXIT_OK
+        log({"event": "start", "t_wall": time.time(), "scenario": self.scenario.name, "rate_hz": self.rate_hz,
+             "guard": self.guard is not None, "max_steps": self.max_steps})
+        next_t = time.monotonic() if start_at_monotonic is None else float(start_at_monotonic)
+        try:
+            for k in range(self.max_steps):
+                if self.stop_requested is not None:
+                    break
+                now = time.monotonic()
+                if next_t > now:
+                    time.sleep(next_t - now)
+                    if self.stop_requested is not None:
+                        break
+                t_start = time.monotonic()
+                starts.append(t_start)
+                scheduled.append(next_t)
+                try:
+                    reading = self.sensor.read(self.sensor_timeout_s)
+                except SensorTimeout as e:
+                    self.reason, code = f"sensor_timeout: {e}", EXIT_SENSOR
+                    break
+                position = self.stage.get_position()
+                planned, step = self._step(reading, position)
+                force_norm = float(np.linalg.norm(reading.force_mN)) if reading.ok else float("nan")
+                if force_norm > self.max_force:
+                    step = np.zeros(3)
+                if np.any(step != 0):
+                    wait = next_t + self.move_phase * period - time.monotonic()
+                    if wait > 0:
+                        time.sleep(wait)
+                    self.stage.move_to(position + step)
+                    self.stage.wait_move(self.move_timeout_s)
+                    try:   # records sampled before the move ended are stale now
+                        self.sensor.read(0)
+                    except SensorTimeout:
+                        pass
+                done = bool(self.planner.done)
+                done_in_row = done_in_row + 1 if done else 0
+                work = time.monotonic() - t_start
+                works.append(work)
+                is_late = time.monotonic() > next_t + period
+                late += is_late
+                diag = self.planner.diagnostics
+                log({"event": "step", "k": k, "t_wall": time.time(), "force": _vec(reading.force_mN),
+                     "seq": reading.rdt_sequence, "status": reading.status, "position": _vec(position),
+                     "step": _vec(step), "planned": _vec(planned), "done": done,
+                     "guard": self.guard.reason if self.guard is not None else "",
+                     "mode": getattr(diag, "mode", ""), "work_ms": round(1e3 * work, 4), "late": bool(is_late)})
+                self.steps = k + 1
+                if self.guard is not None and self.guard.stopped:
+                    self.reason, code = f"guard: {self.guard.reason}", EXIT_FORCE
+                    break
+                if force_norm > self.max_force:
+                    self.reason, code = f"force_limit: |F| = {force_norm:.1f} mN > {self.max_force:g} mN", EXIT_FORCE
+                    break
+                if done_in_row >= self.done_cycles:
+                    self.reason = "done"
+                    break
+                next_t += period
+                now = time.monotonic()
+                if next_t < now:
+                    next_t = now     # overran: start the next cycle now, don't burst to catch up
+            else:
+                self.reason = "max_steps"
+            if self.stop_requested is not None:
+                self.reason = f"signal {signal.Signals(self.stop_requested).name}"
+                code = EXIT_SIGNAL.get(self.stop_requested, 1)
+        except StageError as e:
+            self.reason, code = f"stage_error: {e}", EXIT_STAGE
+        finally:
+            if self.reason != "done" and self.reason != "max_steps":
+                self._stop_stage()
+            self.timing = timing_report(starts, scheduled, works, late, period)
+            log({"event": "end", "t_wall": time.time(), "reason": self.reason or "error", "code": code,
+                 "steps": self.steps, "done": bool(self.planner.done), "timing": self.timing})
+            if fh is not None:
+                fh.close()
+        return code
+
+
+# --------------------------------------------------------------------------- CLI
+
+def add_arguments(p) -> None:
+    from comanip.commands._common import add_scenario_arguments
+    p.add_argument("role", choices=ROLES, help="which arm this program drives")
+    add_scenario_arguments(p)
+    p.add_argument("--host", default="127.0.0.1", help="host of this arm's sensor and stage (default: %(default)s)")
+    p.add_argument("--sensor-port", type=int, default=None, help="this arm's Net F/T (RDT, UDP) port")
+    p.add_argument("--stage-port", type=int, default=None, help="this arm's stage (line protocol, TCP) port")
+    p.add_argument("--stage-url", default=None, help="a pyserial URL of the stage instead (e.g. /dev/ttyUSB0)")
+    p.add_argument("--ports-file", default=None,
+                   help="read this arm's ports from the file `comanip bench --ports-file` wrote")
+    p.add_argument("--rate", type=float, default=100.0, help="planning rate in Hz (default: %(default)s)")
+    p.add_argument("--max-steps", type=int, default=10_000, help="stop after this many cycles (default: %(default)s)")
+    p.add_argument("--done-cycles", type=int, default=1,
+                   help="exit once the planner has been done this many cycles in a row (default: %(default)s)")
+    p.add_argument("--sensor-timeout", type=float, default=0.1, help="seconds without a record before stopping")
+    p.add_argument("--startup-timeout", type=float, default=5.0, help="seconds to wait for the first record")
+    p.add_argument("--method", default="proposed", help="planner method (default: %(default)s)")
+    p.add_argument("--no-guard", action="store_true", help="run without the safety guard (own checks only)")
+    p.add_argument("--start-at", type=float, default=None,
+                   help="wall-clock time (time.time(), s) of tick 0: arms on synchronised clocks then tick together")
+    p.add_argument("--wait-start", action="store_true",
+                   help="once connected and streaming, print a ready line and read the start time "
+                        "(a number, time.time() s) from a line on stdin: the operator's common 'go'")
+    p.add_argument("--move-phase", type=float, default=0.3,
+                   help="command the move this fraction of a period after the tick's read (default: %(default)s)")
+    p.add_argument("--log", default=None, help="step log (JSON Lines, appended)")
+    p.add_argument("--timing-file", default=None, help="also write the timing JSON to this file")
+
+
+def _endpoints(args) -> tuple[str, int, str]:
+    host, sensor_port, stage_port = args.host, args.sensor_port, args.stage_port
+    if args.ports_file:
+        info = json.loads(Path(args.ports_file).read_text())[args.role]
+        host = info["sensor"][0]
+        sensor_port = sensor_port or info["sensor"][1]
+        stage_port = stage_port or info["stage"][1]
+        stage_host = info["stage"][0]
+    else:
+        stage_host = host
+    if sensor_port is None or (stage_port is None and args.stage_url is None):
+        raise SystemExit("comanip agent: give --ports-file, or --sensor-port and --stage-port (or --stage-url)")
+    url = args.stage_url or f"socket://{stage_host}:{stage_port}"
+    return host, int(sensor_port), url
+
+
+def run(args) -> int:
+    from comanip.commands._common import scenario_from_args
+    scenario = scenario_from_args(args)
+    host, sensor_port, url = _endpoints(args)
+    with NetFTClient(host, sensor_port, timeout_s=args.sensor_timeout) as sensor, \
+            LineStageDriver(url, timeout_s=1.0) as stage:
+        agent = Agent(args.role, scenario, sensor, stage, rate_hz=args.rate, max_steps=args.max_steps,
+                      done_cycles=args.done_cycles, sensor_timeout_s=args.sensor_timeout, log_path=args.log,
+                      method=args.method, params=args.params, guard=not args.no_guard,
+                      move_phase=args.move_phase)
+
+        def on_signal(signum, _frame):
+            agent.stop_requested = signum
+
+        old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            sensor.start()
+            try:
+                sensor.read(args.startup_timeout)
+            except SensorTimeout as e:
+                print(f"comanip agent {args.role}: {e}", file=sys.stderr)
+                agent._stop_stage()
+                return EXIT_SENSOR
+            start_at = args.start_at
+            if args.wait_start:
+                import select
+                print(json.dumps({"event": "ready", "role": args.role}), flush=True)
+                ready, _, _ = select.select([sys.stdin], [], [], args.startup_timeout * 12)
+                line = sys.stdin.readline().strip() if ready else ""
+                if not line:
+                    print(f"comanip agent {args.role}: no start time on stdin", file=sys.stderr)
+                    return EXIT_SENSOR
+                start_at = float(line)
+            start_mono = None
+            if start_at is not None:
+                start_mono = time.monotonic() + (start_at - time.time())
+                while time.monotonic() < start_mono - 0.002 and agent.stop_requested is None:
+                    time.sleep(min(0.01, max(start_mono - 0.002 - time.monotonic(), 0.0)))
+            try:
+                sensor.read(0)     # what was queued while waiting is stale
+            except SensorTimeout:
+                pass
+            code = agent.run(start_mono)
+        finally:
+            for sig, handler in old.items():
+                signal.signal(sig, handler)
+    report = {"role": args.role, "reason": agent.reason, "code": code, "steps": agent.steps,
+              "guard": agent.guard is not None, **agent.timing}
+    text = json.dumps(report)
+    if args.timing_file:
+        Path(args.timing_file).write_text(text + "\n")
+    print(text, flush=True)
+    return code
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from comanip.cli import main
+    sys.exit(main(["agent", *sys.argv[1:]]))
