@@ -38,11 +38,10 @@ import numpy as np
 
 from comanip.episode import METHODS, compute_metrics
 from comanip.planners.compensation import magnitude_compensation
-from comanip.planners.confidence import CASE_RATE, expected_force
+from comanip.planners.confidence import CASE_RATE
 from comanip.planners.estimation import estimator_weights, following_motion
 from comanip.planners.params import PlannerParams, load_params
 from comanip.scenarios import Scenario, load_scenario
-from comanip.wire import tension, unit, wire_vector
 
 __all__ = ["run_batch", "BatchResult", "LEADER_MODES", "FOLLOWER_MODES", "SLACK_RULES",
            "METRIC_NAMES", "sweep", "run_chunk", "check_supported", "log_metrics",
@@ -80,6 +79,43 @@ def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.vecdot(a, b)
 
 
+# The wire law (comanip.wire), batched with the formulas of its one-vector path, so that a
+# batched episode is the plain one bit for bit (its batched path rounds differently).
+def unit(v: np.ndarray, tiny: float = 1e-12) -> np.ndarray:
+    """comanip.wire.unit: ``v / |v|``, zero where ``|v| <= tiny``."""
+    n = _c(_norm(v))
+    return np.where(n > tiny, v / np.where(n > tiny, n, 1.0), 0.0)
+
+
+def wire_vector(f: np.ndarray, K: np.ndarray, l0: np.ndarray) -> np.ndarray:
+    """comanip.wire.wire_vector: ``F (1/K + l0/|F|)`` (um); ``F/K`` for a zero force."""
+    n = _c(_norm(f))
+    return np.where(n > 1e-12, f * (1.0 / K + l0 / np.where(n > 1e-12, n, 1.0)), f / K)
+
+
+def tension(d: np.ndarray, K: np.ndarray, l0: np.ndarray) -> np.ndarray:
+    """comanip.wire.tension: ``d K (|d| - l0)/|d|`` (mN) for a taut wire, else 0."""
+    n1 = _c(_norm(d))
+    return np.where(n1 > l0, d * (K * (n1 - l0) / np.where(n1 > 0, n1, 1.0)), 0.0)
+
+
+def _expected_force(force_prev, comp_prev, K, l0, model, estimate_prev, following_prev):
+    """planners.confidence.expected_force (eq. 15) with the batched wire law."""
+    if model == "literal":
+        return force_prev - K * comp_prev
+    d = wire_vector(force_prev, K, l0) - comp_prev
+    if model == "estimate":
+        d = d + estimate_prev - following_prev
+    return tension(d, K, l0)
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a × b`` over the last axis (np.cross's formula, without its overhead)."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
+
+
 def _c(x: np.ndarray) -> np.ndarray:
     """A batch of scalars as a column, to scale a batch of vectors."""
     return x[:, None]
@@ -100,7 +136,7 @@ class _State:
 # The bench: comanip.bench.{Wire, ForceSensor, SimStage}, batched.
 # ---------------------------------------------------------------------------------------------
 class _Bench(_State):
-    def __init__(self, scenarios: Sequence[Scenario], seeds: Sequence[int]):
+    def __init__(self, scenarios: Sequence[Scenario], seeds: Sequence[int], noise: str = "episode"):
         S = scenarios
         self.K = np.array([s.wire.stiffness for s in S], float)
         self.l0 = np.array([s.wire.natural_length for s in S], float)
@@ -122,14 +158,24 @@ class _Bench(_State):
         self.averaging = np.array([getattr(s.sensor, "samples", s.sensor.averaging) for s in S], int)
         self.amax = int(self.averaging.max())
         # comanip.episode._bench: (leader's sensor, follower's sensor) generators per episode.
-        self.rngs = [tuple(np.random.default_rng(ss) for ss in np.random.SeedSequence(int(seed)).spawn(2))
-                     for seed in seeds]
+        self.shared = noise == "batch"
+        if self.shared:
+            self.rngs = [None] * len(S)
+            self.rng = np.random.default_rng(np.random.SeedSequence([int(x) for x in seeds]))
+        else:
+            self.rngs = [tuple(np.random.default_rng(ss) for ss in np.random.SeedSequence(int(seed)).spawn(2))
+                         for seed in seeds]
         self._block_start = None
 
     def noise_for(self, k: int) -> tuple[np.ndarray, np.ndarray]:
         """The standard-normal samples of step k for sensor a and b: ``nbatch x amax x 3`` each."""
         if self._block_start is None or k - self._block_start >= _NOISE_BLOCK or len(self._za) != len(self.rngs):
             n = len(self.rngs)
+            if self.shared:
+                self._za = self.rng.standard_normal((n, _NOISE_BLOCK, self.amax, 3))
+                self._zb = self.rng.standard_normal((n, _NOISE_BLOCK, self.amax, 3))
+                self._block_start = k
+                return self._za[:, 0], self._zb[:, 0]
             za = np.zeros((n, _NOISE_BLOCK, self.amax, 3))
             zb = np.zeros((n, _NOISE_BLOCK, self.amax, 3))
             for i, (ra, rb) in enumerate(self.rngs):
@@ -326,22 +372,25 @@ def _angle_step(theta, theta_prev, k_p1, k_i1, max_angle_step):
 
 
 def _rotate_towards(f, fd, angle, vectors):
-    """planners.compensation.rotation_towards (eq. 8) applied to each of ``vectors``.
+    """planners.compensation.rodrigues (eq. 8), the matrix built as there, applied to ``vectors``.
 
-    Rodrigues' formula about ``f × fd / |f × fd|``; the identity where the axis is
-    shorter than 1e-12 or the angle is 0, as in the plain function.
+    ``R = I + sin(α) [k]x + (1 - cos(α)) [k]x²`` about ``k = F × F_d / |F × F_d|``; the
+    identity where ``|F × F_d| < 1e-12`` or the angle is 0.
     """
-    axis = np.cross(f, fd)
-    n = _norm(axis)
+    f1, f2, f3 = f[:, 0], f[:, 1], f[:, 2]
+    g1, g2, g3 = fd[:, 0], fd[:, 1], fd[:, 2]
+    a1, a2, a3 = f2 * g3 - f3 * g2, f3 * g1 - f1 * g3, f1 * g2 - f2 * g1
+    n = np.sqrt(a1 * a1 + a2 * a2 + a3 * a3)
     ident = (n < 1e-12) | (angle == 0.0)
-    k = axis / _c(np.where(ident, 1.0, n))
-    a = np.where(ident, 0.0, angle)
-    c, s = np.cos(a), np.sin(a)
-    out = []
-    for v in vectors:
-        r = v * _c(c) + np.cross(k, v) * _c(s) + k * _c(_dot(k, v) * (1.0 - c))
-        out.append(np.where(_c(ident), v, r))
-    return out
+    n = np.where(ident, 1.0, n)
+    k1, k2, k3 = a1 / n, a2 / n, a3 / n
+    s, c = np.sin(angle), np.cos(angle)
+    v = 1.0 - c
+    R = np.stack([np.stack([c + k1 * k1 * v, k1 * k2 * v - k3 * s, k1 * k3 * v + k2 * s], -1),
+                  np.stack([k2 * k1 * v + k3 * s, c + k2 * k2 * v, k2 * k3 * v - k1 * s], -1),
+                  np.stack([k3 * k1 * v - k2 * s, k3 * k2 * v + k1 * s, c + k3 * k3 * v], -1)], -2)
+    R = np.where(ident[:, None, None], np.eye(3), R)
+    return [(R @ x[:, :, None])[:, :, 0] for x in vectors]
 
 
 def _compensate(F: _Follower, f, f_prev, theta_prev):
@@ -352,7 +401,7 @@ def _compensate(F: _Follower, f, f_prev, theta_prev):
     dtheta = _angle_step(theta, theta_prev, p.k_p1, p.k_i1, p.max_angle_step)
     norm = _norm(f)
     d = wire_vector(f, _c(F.K), _c(F.l0))
-    rd, ru = _rotate_towards(f, fd, dtheta, (d, f / _c(np.where(norm > 0, norm, 1.0))))
+    rd, ru = _rotate_towards(f, fd, dtheta, (d, f / _c(np.where(norm > 0, norm, 1.0))))   # R d, R F/|F|
     c1 = d - rd                                                                  # eq. 9
     c2 = magnitude_compensation(_c(norm), _c(_norm(f_prev)), _c(_norm(fd)), ru, _c(F.K),
                                 p.k_p2, p.k_i2)                                  # eq. 10
@@ -419,7 +468,7 @@ def _taut_step(F: _Follower, f, fn, executed, k: int, taut: np.ndarray):
     if F.following and track.any():
         K, l0 = _c(F.K), _c(F.l0)
         rec = executed + wire_vector(f, K, l0) - wire_vector(F.force_prev, K, l0)     # eq. 13
-        expected = expected_force(F.force_prev, F.comp_prev, K, l0, p.expected_force,
+        expected = _expected_force(F.force_prev, F.comp_prev, K, l0, p.expected_force,
                                   F.estimate, F.follow_prev)                         # eq. 15
         error = expected - f                                                          # eq. 16
         pe = _norm(error)
@@ -489,7 +538,7 @@ def _recovery_step(d, m, l0, max_step):
     sign = np.where(np.sign(de) == 0, 1.0, np.sign(de))
     s30 = -_c(s) * e * _c(sign)                                                  # eq. 30
     w = d - _c(de) * e
-    s31 = d - _c(l0) * unit(w)                                                   # eq. 31
+    s31 = -(d - _c(l0) * unit(w))                                                # eq. 31: -Δm̃
     step = np.where(_c(retreat), -unit(d) * _c(max_step), np.where(_c(line), s30, s31))
     rule = np.where(retreat, _R["retreat"], np.where(line, _R["eq30"], _R["eq31"]))
     n = _norm(step)
@@ -539,7 +588,7 @@ def _slack_step(F: _Follower, slack: np.ndarray):
     return step, rule
 
 
-def _follower_step(F: _Follower, f, x, k: int):
+def _follower_step(F: _Follower, f, x, k: int, diagnostics: bool = True):
     """FollowerPlanner.step for every episode at once: (step ``nbatch x 3`` um, diagnostics)."""
     p = F.p
     fn = _norm(f)
@@ -558,6 +607,8 @@ def _follower_step(F: _Follower, f, x, k: int):
         step = np.where(_c(slack), step_s, step_t)
     else:
         rule, step = np.zeros(n, int), step_t
+    if not diagnostics:
+        return step, None
     # FollowerDiagnostics of the step (slack: the defaults but confidence/estimate/rule).
     z, nan, s = np.zeros((n, 3)), np.full(n, np.nan), _c(slack)
     d = diag or dict(mode=np.zeros(n, int), compensation=z, direction_compensation=z,
@@ -713,7 +764,8 @@ def _as_list(scenarios, seeds):
 
 def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", method: str = "proposed",
               params: PlannerParams | str | None = None, seeds: int | Iterable[int] | None = None,
-              max_steps: int | None = None, settle_steps: int = 0, keep_log: bool = False) -> BatchResult:
+              max_steps: int | None = None, settle_steps: int = 0, keep_log: bool = False,
+              noise: str = "episode") -> BatchResult:
     """Run ``nbatch`` episodes together; the same result as ``run_episode`` on each.
 
     ``scenarios``: one scenario (name, path or :class:`Scenario`), repeated for every
@@ -721,7 +773,14 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
     seed). ``max_steps``: for all (default: each scenario's own). ``params``: one
     :class:`PlannerParams` for the whole batch. ``keep_log`` keeps the per-step log
     (``nbatch x nstep x 3``; memory grows with both).
+
+    ``noise="episode"`` (default) draws each episode's sensor noise from its own two
+    generators, exactly as :func:`run_episode` does; ``noise="batch"`` draws the whole
+    batch's from one generator seeded by all the seeds: the same distribution, other
+    draws, and much faster for large batches (one call instead of 2 x nbatch).
     """
+    if noise not in ("episode", "batch"):
+        raise ValueError(f"noise must be 'episode' or 'batch', got {noise!r}")
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
     if fp_method_unsupported(method):
@@ -739,21 +798,28 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
     N = len(scenarios)
     limit = np.array([s.max_steps if max_steps is None else int(max_steps) for s in scenarios])
     nstep = int(limit.max())
-    bench = _Bench(scenarios, seeds)
+    bench = _Bench(scenarios, seeds, noise)
     leader = _Leader(scenarios, lp)
     follower = _Follower(scenarios, fp, following)
     states = (bench, leader, follower)
 
-    # Streaming metrics (compute_metrics, one step at a time).
-    fd = np.array([s.follower.desired_force_mN for s in scenarios], float)
-    goal = np.array([s.leader.goal_um for s in scenarios], float)
-    fmax = np.array([s.max_force_mN for s in scenarios], float)
-    tol_in = 0.1 * _norm(fd)
-    idx = np.arange(N)
-    acc = dict(peak=np.zeros(N), peak_meas=np.zeros(N), last_out=np.full(N, -1), err_sq=np.zeros(N),
-               err=np.zeros(N), slack_events=np.zeros(N), over=np.zeros(N), prev_slack=np.zeros(N, bool),
-               final_x_a=np.zeros((N, 3)), both_done_at=np.full(N, -1), steps=np.zeros(N, int))
-    out_done_at = np.full(N, -1)
+    # Streaming metrics (compute_metrics, one step at a time): a state like the others,
+    # compacted with them; an episode's values are written out when it ends.
+    acc = _State()
+    acc.fd = np.array([s.follower.desired_force_mN for s in scenarios], float)
+    acc.fmax = np.array([s.max_force_mN for s in scenarios], float)
+    acc.tol_in = 0.1 * _norm(acc.fd)
+    acc.limit = limit
+    acc.idx = np.arange(N)
+    acc.peak, acc.peak_meas, acc.err_sq, acc.err = (np.zeros(N) for _ in range(4))
+    acc.last_out, acc.both_done_at = np.full(N, -1), np.full(N, -1)
+    acc.slack_events, acc.over, acc.steps = (np.zeros(N, int) for _ in range(3))
+    acc.prev_slack = np.zeros(N, bool)
+    acc.final_x_a = np.zeros((N, 3))
+    keys = ("peak", "peak_meas", "err_sq", "err", "last_out", "both_done_at", "slack_events", "over",
+            "steps", "final_x_a")
+    out = {name: np.empty_like(getattr(acc, name)) for name in keys}
+    states = (bench, leader, follower, acc)
     log = None
     if keep_log:
         log = {name: np.full((N, nstep, 3), np.nan) for name in _VECTORS}
@@ -762,7 +828,7 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
 
     with np.errstate(invalid="ignore", divide="ignore"):
         for k in range(nstep):
-            if len(idx) == 0:
+            if len(acc.idx) == 0:
                 break
             xa, xb = bench.x_a, bench.x_b
             f_b = bench.force_on_follower()
@@ -770,7 +836,7 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
             f_b_meas = bench.read(f_b, zb)
             f_a_meas = bench.read(-f_b, za)
             step_a = _leader_step(leader, f_a_meas, xa - bench.origin_a, k)
-            step_b, fdg = _follower_step(follower, f_b_meas, xb - bench.origin_b, k)
+            step_b, fdg = _follower_step(follower, f_b_meas, xb - bench.origin_b, k, diagnostics=keep_log)
             fnorm = _norm(f_b)
             slack_now = fnorm == 0.0
             if log is not None:
@@ -780,33 +846,35 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
                        "follower_done": follower.done.astype(float), "slack": slack_now.astype(float),
                        "leader_mode": leader.mode, **fdg}
                 for name, arr in log.items():
-                    arr[idx, k] = row[name]
+                    arr[acc.idx, k] = row[name]
             # compute_metrics, streamed
-            e = _norm(f_b - fd[idx])
-            a = {name: v[idx] for name, v in acc.items()}
-            a["peak"] = np.maximum(a["peak"], fnorm)
-            a["peak_meas"] = np.maximum(a["peak_meas"], _norm(f_b_meas))
-            a["last_out"] = np.where(e <= tol_in[idx], a["last_out"], k)
-            a["err_sq"] = a["err_sq"] + e * e
-            a["err"] = e
+            e = _norm(f_b - acc.fd)
+            acc.peak = np.maximum(acc.peak, fnorm)
+            acc.peak_meas = np.maximum(acc.peak_meas, _norm(f_b_meas))
+            acc.last_out = np.where(e <= acc.tol_in, acc.last_out, k)
+            acc.err_sq = acc.err_sq + e * e
+            acc.err = e
             if k > 0:
-                a["slack_events"] = a["slack_events"] + (slack_now & ~a["prev_slack"])
-            a["prev_slack"] = slack_now
-            a["over"] = a["over"] + (fnorm > fmax[idx])
-            a["final_x_a"] = xa + step_a
-            a["steps"] = a["steps"] + 1
+                acc.slack_events = acc.slack_events + (slack_now & ~acc.prev_slack)
+            acc.prev_slack = slack_now
+            acc.over = acc.over + (fnorm > acc.fmax)
+            acc.final_x_a = xa + step_a
+            acc.steps = acc.steps + 1
             bench.move(step_a, step_b)
             both = leader.done & follower.done
-            a["both_done_at"] = np.where(both, np.where(a["both_done_at"] < 0, k, a["both_done_at"]), -1)
-            for name, v in a.items():
-                acc[name][idx] = v
-            finished = (both & (k - a["both_done_at"] >= settle_steps)) | (k + 1 >= limit[idx])
-            out_done_at[idx] = a["both_done_at"]
+            acc.both_done_at = np.where(both, np.where(acc.both_done_at < 0, k, acc.both_done_at), -1)
+            finished = (both & (k - acc.both_done_at >= settle_steps)) | (k + 1 >= acc.limit)
             if finished.any():
+                gone = np.flatnonzero(finished)
+                for name in keys:
+                    out[name][acc.idx[gone]] = getattr(acc, name)[gone]
                 keep = np.flatnonzero(~finished)
                 for st in states:
                     st.take(keep)
-                idx = idx[keep]
+    acc = out
+    fmax = np.array([s.max_force_mN for s in scenarios], float)
+    goal = np.array([s.leader.goal_um for s in scenarios], float)
+    out_done_at = acc["both_done_at"]
 
     steps = acc["steps"]
     n = steps.astype(float)
