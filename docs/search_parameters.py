@@ -18,9 +18,12 @@ from comanip.episode import run_episode
 from comanip.planners.params import load_params, replace
 
 SPACE = {
-    "leader.k_F": (150.0, 1200.0, "log"), "leader.reference_force": (150.0, 320.0, "lin"),
-    "leader.k_dF": (500.0, 2000.0, "log"),
-    "follower.k_i2": (0.3, 0.9, "lin"), "follower.k_p2": (0.0, 0.5, "lin"),
+    # The leader's two force gains are kept above 2 K x_am = 693 mN: its pace loop then has a
+    # gain below 0.5 at full speed (docs/readings.md).
+    "leader.k_F": (700.0, 3000.0, "log"), "leader.reference_force": (150.0, 320.0, "lin"),
+    "leader.k_dF": (700.0, 3000.0, "log"),
+    # k_p2 + k_i2 <= 0.9 (checked in sample): the magnitude loop's roots stay inside 0.6.
+    "follower.k_i2": (0.3, 0.8, "lin"), "follower.k_p2": (0.0, 0.3, "lin"),
     "follower.k_i1": (0.03, 0.2, "log"), "follower.k_p1": (0.0, 0.5, "lin"),
     "follower.max_angle_step": (0.001, 0.005, "log"),
     "follower.initial_confidence": (0.05, 0.8, "lin"), "follower.eps_confidence": (3.0, 20.0, "log"),
@@ -31,8 +34,17 @@ SPACE = {
 
 def sample(rng, base=None):
     if base:
-        return {k: v if k == "follower.window" else float(v * np.exp(rng.normal(0, 0.25)))
-                for k, v in base.items()}
+        out = {k: v if k == "follower.window" else float(v * np.exp(rng.normal(0, 0.25)))
+               for k, v in base.items()}
+        out["follower.k_p2"] = min(out["follower.k_p2"], 0.9 - out["follower.k_i2"])
+        return out
+    out = {"follower.k_i2": 1.0, "follower.k_p2": 1.0}
+    while out["follower.k_i2"] + out["follower.k_p2"] > 0.9:
+        out = _draw(rng)
+    return out
+
+
+def _draw(rng):
     out = {}
     for k, (a, b, kind) in SPACE.items():
         if kind == "log":
@@ -55,7 +67,7 @@ def main():
             over = sample(rng, base) if i else {}
             params = replace(load_params(), **over) if over else load_params()
             rec = {"params": over, "proposed": [], "comparative": []}
-            for s in (0, 1):
+            for s in (0, 1, 2):
                 for method in ("proposed", "comparative"):
                     rec[method].append(run_episode("paper", method, params=params, seed=s).metrics)
             out.write(json.dumps(rec) + "\n")
