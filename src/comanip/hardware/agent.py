@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -160,6 +161,7 @@ class Agent:
         self.reason = ""
         self.timing: dict = {}
         self.steps = 0
+        self.skipped = 0
 
     def _stop_stage(self) -> None:
         try:
@@ -268,7 +270,12 @@ class Agent:
                 next_t += period
                 now = time.monotonic()
                 if next_t < now:
-                    next_t = now     # overran: start the next cycle now, don't burst to catch up
+                    # overran: resume on the next tick of the time base, so that the phase with
+                    # the other arm (read at the tick, move later) is kept; the missed ticks are
+                    # counted, not burst through
+                    missed = math.ceil((now - next_t) / period)
+                    self.skipped += missed
+                    next_t += missed * period
             else:
                 self.reason = "max_steps"
             if self.stop_requested is not None:
@@ -280,6 +287,7 @@ class Agent:
             if self.reason != "done" and self.reason != "max_steps":
                 self._stop_stage()
             self.timing = timing_report(starts, scheduled, works, late, period)
+            self.timing["skipped_ticks"] = self.skipped
             log({"event": "end", "t_wall": time.time(), "reason": self.reason or "error", "code": code,
                  "steps": self.steps, "done": bool(self.planner.done), "timing": self.timing})
             if fh is not None:
@@ -306,6 +314,8 @@ def add_arguments(p) -> None:
     p.add_argument("--sensor-timeout", type=float, default=0.1, help="seconds without a record before stopping")
     p.add_argument("--startup-timeout", type=float, default=5.0, help="seconds to wait for the first record")
     p.add_argument("--method", default="proposed", help="planner method (default: %(default)s)")
+    p.add_argument("--realtime", action="store_true",
+                   help="ask for SCHED_FIFO scheduling (best effort; needs the privilege)")
     p.add_argument("--no-guard", action="store_true", help="run without the safety guard (own checks only)")
     p.add_argument("--start-at", type=float, default=None,
                    help="wall-clock time (time.time(), s) of tick 0: arms on synchronised clocks then tick together")
@@ -334,9 +344,19 @@ def _endpoints(args) -> tuple[str, int, str]:
     return host, int(sensor_port), url
 
 
+def set_realtime(priority: int = 10) -> str:
+    """Best effort: run this process under SCHED_FIFO at ``priority``; returns what was done."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        return f"SCHED_FIFO {priority}"
+    except (AttributeError, PermissionError, OSError) as e:
+        return f"not realtime ({e.__class__.__name__})"
+
+
 def run(args) -> int:
     from comanip.commands._common import scenario_from_args
     scenario = scenario_from_args(args)
+    sched = set_realtime() if args.realtime else "normal"
     host, sensor_port, url = _endpoints(args)
     with NetFTClient(host, sensor_port, timeout_s=args.sensor_timeout) as sensor, \
             LineStageDriver(url, timeout_s=1.0) as stage:
@@ -381,7 +401,7 @@ def run(args) -> int:
             for sig, handler in old.items():
                 signal.signal(sig, handler)
     report = {"role": args.role, "reason": agent.reason, "code": code, "steps": agent.steps,
-              "guard": agent.guard is not None, **agent.timing}
+              "guard": agent.guard is not None, "scheduling": sched, **agent.timing}
     text = json.dumps(report)
     if args.timing_file:
         Path(args.timing_file).write_text(text + "\n")

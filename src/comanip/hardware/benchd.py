@@ -289,12 +289,17 @@ def add_arguments(p) -> None:
                    help="records per second of each simulated Net F/T box (default: %(default)s)")
     p.add_argument("--log", default=None, help="true-state log (JSON Lines, appended; default: none)")
     p.add_argument("--ports-file", default=None, help="also write the addresses as JSON to this file")
+    p.add_argument("--realtime", action="store_true",
+                   help="ask for SCHED_FIFO scheduling (best effort; needs the privilege)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until signalled)")
 
 
 def run(args) -> int:
     from comanip.commands._common import scenario_from_args
     scenario = scenario_from_args(args)
+    if args.realtime:
+        from comanip.hardware.agent import set_realtime
+        set_realtime()
     stop = threading.Event()
 
     def on_signal(signum, _frame):

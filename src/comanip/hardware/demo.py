@@ -1,0 +1,227 @@
+"""``comanip demo --processes``: the bench and both arms as three separate OS processes.
+
+Starts ``comanip bench`` (ports to a file, true state to a JSONL log), then
+``comanip agent leader`` and ``comanip agent follower`` against their own endpoints with
+``--wait-start``; once both report ready, tells both the same start time on their stdin
+(the operator's "go"; with one clock the arms then tick together and share nothing else), waits for both to finish (``--timeout``), stops the
+bench with SIGTERM and prints the outcome, from the bench's true-state log and the agents'
+timing reports: the leader's final error to its goal (um), the final force against the
+desired one (mN), the peak force (mN), each agent's achieved rate and late cycles, and the
+same scenario's in-process simulation (``run_episode``) for comparison. Every process it
+started is stopped before it returns, whatever happens.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from comanip.hardware.benchd import read_log
+
+__all__ = ["add_arguments", "run", "outcome"]
+
+
+def add_arguments(p) -> None:
+    from comanip.commands._common import add_scenario_arguments
+    add_scenario_arguments(p)
+    p.add_argument("--processes", action="store_true", default=True,
+                   help="run the bench and each arm as a separate OS process (the only mode; default)")
+    p.add_argument("--rate", type=float, default=100.0, help="agents' planning rate in Hz (default: %(default)s)")
+    p.add_argument("--bench-rate", type=float, default=200.0, help="bench physics/log rate in Hz")
+    p.add_argument("--sensor-rate", type=float, default=1000.0, help="simulated Net F/T records per second")
+    p.add_argument("--max-steps", type=int, default=None, help="agents' cycle limit (default: the scenario's max_steps)")
+    p.add_argument("--done-cycles", type=int, default=1, help="agents exit after this many done cycles in a row")
+    p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the agents (default: %(default)s)")
+    p.add_argument("--out", default=None, help="directory for the ports file and the logs (default: a temporary one)")
+    p.add_argument("--realtime", action="store_true",
+                   help="run the bench and the agents under SCHED_FIFO (best effort; needs the privilege)")
+    p.add_argument("--json", action="store_true", help="print the outcome as one JSON line only")
+    p.add_argument("--strict", action="store_true", help="exit 1 when the done-when criteria are not all met")
+
+
+def _cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "comanip.cli", *args]
+
+
+def _stop(proc: subprocess.Popen, timeout: float = 5.0) -> None:
+    if proc.poll() is None:
+        proc.terminate()
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=timeout)
+
+
+def _wait_file(path: Path, proc: subprocess.Popen, timeout: float) -> dict:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if path.exists():
+            return json.loads(path.read_text())
+        if proc.poll() is not None:
+            raise RuntimeError(f"the bench exited ({proc.returncode}) before writing {path}")
+        time.sleep(0.02)
+    raise RuntimeError(f"the bench wrote no {path} within {timeout:g} s")
+
+
+def _wait_ready(proc: subprocess.Popen, role: str, timeout: float) -> None:
+    import selectors
+    sel = selectors.DefaultSelector()
+    sel.register(proc.stdout, selectors.EVENT_READ)
+    deadline = time.monotonic() + timeout
+    try:
+        while time.monotonic() < deadline:
+            if not sel.select(timeout=max(deadline - time.monotonic(), 0.0)):
+                break
+            line = proc.stdout.readline()
+            if not line:
+                raise RuntimeError(f"the {role} agent exited ({proc.wait()}) before it was ready")
+            try:
+                if json.loads(line).get("event") == "ready":
+                    return
+            except json.JSONDecodeError:
+                continue
+    finally:
+        sel.close()
+    raise RuntimeError(f"the {role} agent was not ready within {timeout:g} s")
+
+
+def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: int | None = None) -> dict:
+    """The demo's outcome from the bench log, the agents' timing and exit codes."""
+    from comanip.episode import run_episode
+    states = [r for r in bench_rows if r.get("event") in ("state", "stop")]
+    last = states[-1]
+    goal = np.asarray(scenario.leader.goal_um, float)
+    fd = np.asarray(scenario.follower.desired_force_mN, float)
+    f = np.asarray(last["force_b"], float)
+    peak = max([r.get("peak_mN", r.get("force_norm", 0.0)) for r in states]
+               + [r["peak_force_mN"] for r in states if "peak_force_mN" in r])
+    sim = run_episode(scenario, seed=seed).metrics
+    out = {
+        "scenario": scenario.name,
+        "leader_position_error_um": float(np.linalg.norm(np.asarray(last["x_a"]) - goal)),
+        "final_force_mN": [round(float(x), 3) for x in f],
+        "desired_force_mN": fd.tolist(),
+        "final_force_error_mN": float(np.linalg.norm(f - fd)),
+        "peak_force_mN": float(peak),
+        "sim_peak_force_mN": sim["peak_force_mN"],
+        "sim_steps": sim["steps"],
+        "peak_vs_sim_pct": 100.0 * (float(peak) - sim["peak_force_mN"]) / sim["peak_force_mN"],
+        "agents": {role: {k: t.get(k) for k in ("code", "reason", "steps", "rate_hz", "late_cycles", "late_pct",
+                                                "skipped_ticks", "jitter_ms", "work_ms", "guard", "scheduling")}
+                   for role, t in timings.items()},
+        "exit_codes": codes,
+    }
+    rates = [t.get("rate_hz") or 0.0 for t in timings.values()]
+    lates = [t.get("late_pct", 100.0) for t in timings.values()]
+    out["criteria"] = {
+        "leader_within_1um": out["leader_position_error_um"] <= 1.0,
+        "force_within_10mN": out["final_force_error_mN"] <= 10.0,
+        "peak_within_10pct_of_sim": abs(out["peak_vs_sim_pct"]) <= 10.0,
+        "rate_at_least_100Hz": bool(rates) and min(rates) >= 99.0 and len(rates) == 2,
+        "late_under_1pct": bool(lates) and max(lates) < 1.0 and len(lates) == 2,
+    }
+    out["criteria"]["all"] = all(out["criteria"].values())
+    return out
+
+
+def _print_human(o: dict) -> None:
+    print(f"scenario {o['scenario']}: three processes over loopback")
+    print(f"  leader's final error to goal   {o['leader_position_error_um']:.3f} um")
+    print(f"  final force                    {o['final_force_mN']} mN (desired {o['desired_force_mN']}, "
+          f"error {o['final_force_error_mN']:.2f} mN)")
+    print(f"  peak force (bench truth)       {o['peak_force_mN']:.1f} mN; in-process simulation "
+          f"{o['sim_peak_force_mN']:.1f} mN ({o['peak_vs_sim_pct']:+.1f} %)")
+    for role, a in o["agents"].items():
+        print(f"  {role:<8} exit {a['code']} ({a['reason']}), {a['steps']} cycles at {a['rate_hz']} Hz, "
+              f"late {a['late_cycles']} ({a['late_pct']} %), start jitter {a.get('jitter_ms')} ms")
+    print("  criteria: " + ", ".join(f"{k}={'yes' if v else 'NO'}" for k, v in o["criteria"].items()))
+    print(json.dumps(o), flush=True)
+
+
+def run(args) -> int:
+    from comanip.commands._common import scenario_from_args
+    scenario = scenario_from_args(args)
+    out_dir = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="comanip-demo-"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ports_file, bench_log = out_dir / "ports.json", out_dir / "bench.jsonl"
+    for stale in (ports_file, bench_log):
+        stale.unlink(missing_ok=True)
+    common = ["--scenario", args.scenario]
+    for item in args.overrides:
+        common += ["--set", item]
+    if args.seed is not None:
+        common += ["--seed", str(args.seed)]
+    if args.params:
+        common += ["--params", args.params]
+    rt = ["--realtime"] if args.realtime else []
+    max_steps = args.max_steps if args.max_steps is not None else scenario.max_steps
+    procs: dict[str, subprocess.Popen] = {}
+    codes: dict[str, int | None] = {}
+    try:
+        procs["bench"] = subprocess.Popen(
+            _cmd("bench", *common, "--ports-file", str(ports_file), "--log", str(bench_log),
+                 "--rate", str(args.bench_rate), "--sensor-rate", str(args.sensor_rate), *rt),
+            stdout=subprocess.DEVNULL)
+        _wait_file(ports_file, procs["bench"], 20.0)
+        for role in ("leader", "follower"):
+            (out_dir / f"{role}.jsonl").unlink(missing_ok=True)
+            (out_dir / f"{role}-timing.json").unlink(missing_ok=True)
+            procs[role] = subprocess.Popen(
+                _cmd("agent", role, *common, "--ports-file", str(ports_file), "--rate", str(args.rate),
+                     "--max-steps", str(max_steps), "--done-cycles", str(args.done_cycles), "--wait-start", *rt,
+                     "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json")),
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+        for role in ("leader", "follower"):
+            _wait_ready(procs[role], role, 30.0)
+        start_at = time.time() + 0.1      # the operator's "go": one start time, told to each arm
+        for role in ("leader", "follower"):
+            procs[role].stdin.write(f"{start_at!r}\n")
+            procs[role].stdin.flush()
+        deadline = time.monotonic() + args.timeout
+        for role in ("leader", "follower"):
+            try:
+                codes[role] = procs[role].wait(timeout=max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                print(f"comanip demo: the {role} agent did not finish within {args.timeout:g} s; stopping it",
+                      file=sys.stderr)
+                _stop(procs[role])
+                codes[role] = procs[role].returncode
+        _stop(procs["bench"])
+        codes["bench"] = procs["bench"].returncode
+    except RuntimeError as e:
+        print(f"comanip demo: {e}", file=sys.stderr)
+        return 1
+    finally:
+        for p in procs.values():
+            _stop(p)
+            for pipe in (p.stdin, p.stdout):
+                if pipe is not None:
+                    pipe.close()
+    timings = {}
+    for role in ("leader", "follower"):
+        path = out_dir / f"{role}-timing.json"
+        timings[role] = json.loads(path.read_text()) if path.exists() else {"code": codes.get(role), "reason": "no report"}
+    o = outcome(scenario, read_log(bench_log), timings, codes, seed=args.seed)
+    o["out_dir"] = str(out_dir)
+    o["load_avg"] = os.getloadavg()
+    if args.json:
+        print(json.dumps(o), flush=True)
+    else:
+        _print_human(o)
+    if any(codes.get(r) not in (0,) for r in ("leader", "follower")) or codes.get("bench") != 0:
+        return 1
+    return 1 if args.strict and not o["criteria"]["all"] else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from comanip.cli import main
+    sys.exit(main(["demo", *sys.argv[1:]]))

@@ -1,0 +1,99 @@
+"""One arm's program against an in-thread bench over real sockets on 127.0.0.1."""
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+
+from comanip.hardware.agent import EXIT_SENSOR, Agent, timing_report
+from comanip.hardware.benchd import Bench
+from comanip.hardware.netft import NetFTClient
+from comanip.hardware.stage import LineStageDriver
+from comanip.scenarios import load_scenario
+
+
+def _agent(bench, role, **kw):
+    sensor = NetFTClient(*bench.addresses[role]["sensor"], timeout_s=0.1)
+    sensor.start()
+    sensor.read(2.0)
+    stage = LineStageDriver(bench.stage_url(role), timeout_s=1.0)
+    return sensor, stage, Agent(role, bench.scenario, sensor, stage, **kw)
+
+
+def _rows(path):
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_leader_runs_a_few_cycles_and_logs_each(tmp_path):
+    log = tmp_path / "leader.jsonl"
+    with Bench("paper") as bench:
+        sensor, stage, agent = _agent(bench, "leader", rate_hz=100, max_steps=5, log_path=log)
+        with sensor, stage:
+            assert agent.run() == 0
+        assert bench.stages["leader"].move_count == 5
+        assert bench.stages["follower"].move_count == 0
+    rows = _rows(log)
+    assert [r["event"] for r in rows] == ["start"] + ["step"] * 5 + ["end"]
+    steps = [r for r in rows if r["event"] == "step"]
+    assert [r["k"] for r in steps] == list(range(5))
+    assert all(r["role"] == "leader" and len(r["force"]) == 3 and len(r["step"]) == 3 for r in steps)
+    assert np.linalg.norm(steps[0]["step"]) > 0
+    assert rows[-1]["reason"] == "max_steps" and rows[-1]["timing"]["cycles"] == 5
+    assert 50 < agent.timing["rate_hz"] < 150
+
+
+def test_agent_stops_its_stage_on_sensor_timeout(tmp_path):
+    with Bench("paper") as bench:
+        sensor, stage, agent = _agent(bench, "follower", rate_hz=100, max_steps=100_000,
+                                      log_path=tmp_path / "f.jsonl")
+        result = []
+        with sensor, stage:
+            t = threading.Thread(target=lambda: result.append(agent.run()))
+            t.start()
+            time.sleep(0.2)
+            bench.netft["follower"].close()      # the sensor goes silent
+            t.join(timeout=5)
+            assert not t.is_alive()
+        assert result == [EXIT_SENSOR]
+        assert agent.reason.startswith("sensor_timeout")
+        assert bench.stages["follower"].stop_count >= 1
+        assert bench.stages["leader"].stop_count == 0
+    assert _rows(tmp_path / "f.jsonl")[-1]["event"] == "end"
+
+
+def test_agent_process_stops_its_stage_on_sigterm(tmp_path):
+    log = tmp_path / "follower.jsonl"
+    with Bench("paper") as bench:
+        addr = bench.addresses["follower"]
+        p = subprocess.Popen([sys.executable, "-m", "comanip.cli", "agent", "follower",
+                              "--sensor-port", str(addr["sensor"][1]), "--stage-port", str(addr["stage"][1]),
+                              "--max-steps", "100000", "--log", str(log)], stdout=subprocess.PIPE, text=True)
+        try:
+            deadline = time.monotonic() + 15
+            while time.monotonic() < deadline and not (log.exists() and '"step"' in log.read_text()):
+                time.sleep(0.05)
+            assert '"step"' in log.read_text()
+            p.send_signal(signal.SIGTERM)
+            out, _ = p.communicate(timeout=10)
+        finally:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        assert p.returncode == 143
+        assert bench.stages["follower"].stop_count >= 1
+    report = json.loads(out.strip().splitlines()[-1])
+    assert report["reason"] == "signal SIGTERM" and report["cycles"] >= 1
+    assert _rows(log)[-1]["reason"] == "signal SIGTERM"
+
+
+def test_timing_report_counts_late_cycles():
+    starts = [0.0, 0.01, 0.02, 0.035]
+    rep = timing_report(starts, [0.0, 0.01, 0.02, 0.03], [0.001, 0.001, 0.012, 0.001], late=1, period=0.01)
+    assert rep["cycles"] == 4 and rep["late_cycles"] == 1 and rep["late_pct"] == 25.0
+    assert rep["rate_hz"] == pytest.approx(3 / 0.035, rel=1e-3)
+    assert rep["jitter_ms"]["max"] == pytest.approx(5.0)
