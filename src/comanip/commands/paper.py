@@ -55,5 +55,6 @@ def run(args) -> int:
     print(metrics_table({"proposed": summary["proposed"], "comparative": summary["comparative"]}))
     r = summary["ratios_comparative_over_proposed"]
     print(f"comparative / proposed: peak force x{r['peak_force']:.2f}, RMS force error x{r['rms_force_error']:.2f}")
-    print(f"wrote {args.out}/ (fig7.png fig8.png fig9.png, proposed.csv comparative.csv, metrics.json)")
+    figs = "" if args.no_figures else "fig7.png fig8.png fig9.png, "
+    print(f"wrote {args.out}/ ({figs}proposed.csv comparative.csv, metrics.json)")
     return 0
