@@ -1,0 +1,323 @@
+"""``comanip tune``: search the planners' parameters with Optuna over a set of scenarios.
+
+The objective of one parameter set is measured on the scenario "paper" plus
+``n_random`` variants drawn from ``seed`` (:func:`comanip.batch.random_scenario`:
+goal 100-600 um away in a random direction, initial and desired forces of
+30-150 mN within 10 deg of the paper's, sensor noise 0-0.5 mN), all run at once
+by :func:`comanip.batch.run_batch`. It is minimised and lexicographic in effect::
+
+    J = 1000 * (1 - success rate) + mean(peak force / Fm) + 0.1 * mean(steps / max_steps)
+
+One more successful episode out of fewer than ~500 outweighs any change of the other
+two terms; then a lower peak force (each episode's peak over its force limit, in
+[0, ~1]) outweighs a shorter episode (steps over the step budget, in [0, 1]).
+"Success" is :func:`comanip.episode.compute_metrics`'s: both planners done, final
+force error <= 10 mN, leader within 1 um of its goal, force never over the limit.
+
+The study lives in an Optuna storage (SQLite by default), so a run that is killed
+resumes where it stopped: ``--trials N`` is the total number of finished trials
+wanted. Trials that were running when a process died are marked failed and their
+parameters queued again. Trial 0 is always the defaults (``parameters.toml``), so
+the best trial is never worse than them. Trials run ``--workers`` at a time on
+:func:`comanip.executors.get_executor` (local processes, or Dask with
+``--scheduler tcp://...``). The best parameters are written with
+:func:`~comanip.planners.params.params_to_toml`; ``load_params(FILE)``,
+``comanip paper --params FILE`` and ``comanip evaluate --params FILE`` read them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from comanip.batch import BATCH_METHODS, random_scenario, run_batch
+from comanip.config import ConfigError, record_to_dict
+from comanip.planners.params import PlannerParams, default_params, load_params, params_to_toml, replace
+from comanip.scenarios import Scenario, load_scenario, scenario_from_dict
+
+__all__ = ["tune", "TuneResult", "objective", "tuning_scenarios", "search_space", "suggest",
+           "evaluate_params", "add_arguments", "run"]
+
+#: name -> (low, high, log scale?, integer?) for each tuned field (units as in params.py).
+SEARCH_SPACE: dict[str, tuple[float, float, bool, bool]] = {
+    "leader.initial_step_fraction": (0.2, 1.0, False, False),
+    "leader.k_dF": (400.0, 5000.0, True, False),          # mN; below ~350 the pace oscillates
+    "leader.k_F": (100.0, 5000.0, True, False),           # mN
+    "leader.reference_force": (0.0, 300.0, False, False),  # mN
+    "leader.xi_min": (0.1, 0.9, False, False),
+    "leader.xi_max": (1.0, 2.0, False, False),
+    "leader.min_step": (0.05, 1.0, True, False),          # um
+    "leader.approach_gain_max": (0.2, 1.0, False, False),
+    "follower.k_p1": (0.0, 1.0, False, False),
+    "follower.k_i1": (0.01, 0.5, True, False),
+    "follower.max_angle_step": (5e-4, 0.02, True, False),  # rad
+    "follower.k_p2": (0.0, 1.0, False, False),
+    "follower.k_i2": (0.1, 1.0, False, False),
+    "follower.window": (1, 4, False, True),
+    "follower.gamma1": (0.3, 1.0, False, False),
+    "follower.initial_confidence": (0.05, 1.0, False, False),
+    "follower.min_confidence": (1e-3, 0.2, True, False),
+    "follower.eps_confidence": (1.0, 30.0, True, False),   # mN
+    "follower.k_xi1": (3e-3, 0.3, True, False),            # 1/mN
+    "follower.k_slow": (1e-4, 0.02, True, False),          # 1/mN
+    "follower.k_moderate": (1e-4, 0.05, True, False),      # 1/mN
+    "follower.k_quick": (1e-4, 0.1, True, False),          # 1/mN
+    "follower.done_tolerance": (1.0, 8.0, False, False),   # mN
+    "follower.leader_still": (0.05, 1.0, True, False),     # um
+    "follower.slack_repeat_step": (0.2, 3.0, False, False),  # um
+    "follower.slack_confidence": (0.05, 1.0, False, False),
+}
+
+#: Fields of the robust variant, searched only for method "robust" (and only if present).
+ROBUST_SPACE: dict[str, tuple[float, float, bool, bool]] = {
+    "leader.ramp_steps": (0, 10, False, True),
+    "follower.leader_accel": (0.02, 2.0, True, False),     # um
+    "follower.stage_noise": (0.01, 0.5, True, False),      # um
+    "follower.initial_velocity": (0.5, 10.0, True, False),  # um
+    "follower.slack_sigmas": (1.0, 6.0, False, False),
+}
+
+
+def search_space(method: str = "proposed", params: PlannerParams | None = None) -> dict:
+    """The fields searched for ``method``: those of :data:`SEARCH_SPACE` present in the params."""
+    p = load_params(params)
+    present = {f"leader.{k}" for k in record_to_dict(p.leader)} | {f"follower.{k}" for k in record_to_dict(p.follower)}
+    space = dict(SEARCH_SPACE)
+    if method == "robust":
+        space.update(ROBUST_SPACE)
+    if method == "comparative":       # no estimate, no confidence
+        space = {k: v for k, v in space.items() if k.startswith("leader.") or k.split(".")[1] in
+                 ("k_p1", "k_i1", "max_angle_step", "k_p2", "k_i2", "done_tolerance", "slack_repeat_step")}
+    return {k: v for k, v in space.items() if k in present}
+
+
+def suggest(trial, space: dict) -> dict:
+    """Ask an Optuna trial for one value of each field of ``space``."""
+    out = {}
+    for name, (lo, hi, log, integer) in space.items():
+        if integer:
+            out[name] = trial.suggest_int(name, int(lo), int(hi), log=log)
+        else:
+            out[name] = trial.suggest_float(name, float(lo), float(hi), log=log)
+    return out
+
+
+def tuning_scenarios(n_random: int = 20, seed: int = 0, base: str | Scenario = "paper",
+                     max_steps: int | None = None) -> list[Scenario]:
+    """``base`` plus ``n_random`` variants of it drawn from ``seed`` (see the module docstring)."""
+    base = base if isinstance(base, Scenario) else load_scenario(base)
+    first = base if max_steps is None else base.with_overrides(max_steps=int(max_steps))
+    rng = np.random.default_rng(seed)
+    return [first] + [random_scenario(rng, base, name=f"random{i}", max_steps=max_steps) for i in range(n_random)]
+
+
+def objective(metrics: dict[str, np.ndarray], scenarios: list[Scenario]) -> tuple[float, dict]:
+    """``J`` of the module docstring from per-episode metrics, and its parts."""
+    fm = np.array([s.max_force_mN for s in scenarios], float)
+    budget = np.array([s.max_steps for s in scenarios], float)
+    success = float(np.mean(metrics["success"]))
+    peak = float(np.mean(metrics["peak_force_mN"] / fm))
+    steps = float(np.mean(metrics["steps"] / budget))
+    j = 1000.0 * (1.0 - success) + peak + 0.1 * steps
+    return j, {"success_rate": success, "peak_over_limit": peak, "steps_over_budget": steps,
+               "objective": j}
+
+
+def evaluate_params(params: PlannerParams, scenarios: list[Scenario], method: str = "proposed",
+                    seeds_per_scenario: int = 1) -> tuple[float, dict]:
+    """Run every scenario (``seeds_per_scenario`` seeds each) as one batch; return ``objective``."""
+    scen = [s for s in scenarios for _ in range(seeds_per_scenario)]
+    seeds = [s.seed + j for s in scenarios for j in range(seeds_per_scenario)]
+    res = run_batch(scen, method, params, seeds)
+    return objective(res.metrics, scen)
+
+
+def _evaluate_job(job: dict) -> tuple[float, dict]:
+    """One trial on a worker: plain data in, (J, parts) out."""
+    scen = [scenario_from_dict(d) for d in job["scenarios"]]
+    try:
+        params = replace(default_params(), **job["overrides"])
+    except (ConfigError, ValueError) as exc:
+        return float("inf"), {"error": str(exc)}
+    return evaluate_params(params, scen, job["method"], job["seeds_per_scenario"])
+
+
+@dataclass
+class TuneResult:
+    """The outcome of :func:`tune`: best and default objective (lower is better) and their parts."""
+
+    study_name: str
+    storage: str
+    n_trials: int
+    best_params: PlannerParams
+    best_value: float
+    best_parts: dict
+    default_value: float
+    default_parts: dict
+    best_trial: int
+    out: Path | None
+
+    def report(self) -> str:
+        lines = [f"study {self.study_name!r} ({self.storage}): {self.n_trials} complete trials",
+                 f"default  J = {self.default_value:.4f}  {_parts(self.default_parts)}",
+                 f"best     J = {self.best_value:.4f}  {_parts(self.best_parts)}  (trial {self.best_trial})"]
+        if self.best_value < self.default_value:
+            lines.append(f"best beats the defaults by {self.default_value - self.best_value:.4f}")
+        else:
+            lines.append("no trial beat the defaults (trial 0): the defaults are kept. With few trials the "
+                         "sampler has not left its random start-up; the defaults were chosen by hand for "
+                         "these scenarios (docs/parameters.md), so a random draw of 26 fields rarely beats "
+                         "them on success rate, the first term.")
+        if self.out:
+            lines.append(f"wrote {self.out}")
+        return "\n".join(lines)
+
+
+def _parts(p: dict) -> str:
+    if "error" in p:
+        return p["error"]
+    return (f"success {p.get('success_rate', float('nan')):.3f}, peak/Fm {p.get('peak_over_limit', float('nan')):.4f}, "
+            f"steps/budget {p.get('steps_over_budget', float('nan')):.4f}")
+
+
+def _recover_stale(study) -> int:
+    """Mark trials left RUNNING by a dead process as failed and queue their parameters again."""
+    import optuna
+    from optuna.trial import TrialState
+    stale = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+    storage = study._storage
+    for t in stale:
+        storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
+        if t.params:
+            study.enqueue_trial(t.params, user_attrs={"requeued_from": t.number}, skip_if_exists=False)
+    _ = optuna
+    return len(stale)
+
+
+def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", study_name: str = "comanip",
+         n_random: int = 20, seed: int = 0, method: str = "proposed", max_steps: int | None = None,
+         seeds_per_scenario: int = 1, scheduler: str | None = None, workers: int | None = None,
+         out: str | Path | None = None, progress: bool = True, sampler_seed: int | None = None) -> TuneResult:
+    """Run (or resume) an Optuna study until it holds ``trials`` finished trials.
+
+    ``storage``: any Optuna storage URL (None: in memory). ``n_random``/``seed``: the
+    scenario set (:func:`tuning_scenarios`); ``max_steps`` caps every episode.
+    ``workers``/``scheduler``: as :func:`comanip.executors.get_executor`; that many
+    trials are evaluated at a time. ``out``: write the best parameters there.
+    """
+    import optuna
+    from optuna.trial import TrialState
+    from tqdm.auto import tqdm
+
+    from comanip.executors import get_executor
+
+    if method not in BATCH_METHODS:
+        raise ConfigError(f"tune: method {method!r} is not modelled by the batched simulator "
+                          f"(tunable: {', '.join(BATCH_METHODS)})")
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    scenarios = tuning_scenarios(n_random, seed, max_steps=max_steps)
+    space = search_space(method)
+    sampler = optuna.samplers.TPESampler(seed=sampler_seed if sampler_seed is not None else seed,
+                                         n_startup_trials=min(20, max(trials // 5, 5)))
+    study = optuna.create_study(study_name=study_name, storage=storage, direction="minimize",
+                                sampler=sampler, load_if_exists=True)
+    config = {"n_random": n_random, "seed": seed, "method": method, "max_steps": max_steps,
+              "seeds_per_scenario": seeds_per_scenario}
+    if "config" in study.user_attrs and study.user_attrs["config"] != config:
+        raise ConfigError(f"study {study_name!r} was run with {study.user_attrs['config']}, not {config}: "
+                          "use another --study")
+    study.set_user_attr("config", config)
+    _recover_stale(study)
+    if not study.get_trials(deepcopy=False):
+        defaults = default_params()
+        flat = {f"{sec}.{k}": v for sec, rec in (("leader", defaults.leader), ("follower", defaults.follower))
+                for k, v in record_to_dict(rec).items()}
+        study.enqueue_trial({k: flat[k] for k in space}, user_attrs={"defaults": True})
+
+    def finished() -> int:
+        return len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
+
+    scen_dicts = [s.to_dict() for s in scenarios]
+    executor = get_executor(scheduler, workers)
+    per_round = max(getattr(executor, "workers", 1) or 1, 1) if scheduler is None else max(workers or 4, 1)
+    t0 = time.perf_counter()
+    failed = 0
+    try:
+        with tqdm(total=trials, initial=min(finished(), trials), desc=f"tune {study_name}",
+                  disable=not progress) as bar:
+            while finished() < trials:
+                n = min(per_round, trials - finished())
+                asked = [study.ask() for _ in range(n)]
+                jobs = [{"overrides": suggest(t, space), "scenarios": scen_dicts, "method": method,
+                         "seeds_per_scenario": seeds_per_scenario} for t in asked]
+                for i, (value, parts) in executor.map(_evaluate_job, jobs, progress=False):
+                    for key, v in parts.items():
+                        asked[i].set_user_attr(key, v)
+                    if math.isfinite(value):
+                        study.tell(asked[i], value)
+                        bar.update(1)
+                    else:
+                        study.tell(asked[i], state=TrialState.FAIL)
+                        failed += 1
+                if failed > trials:
+                    raise RuntimeError(f"tune: {failed} trials failed (see the study's user attrs 'error')")
+    finally:
+        executor.close()
+    elapsed = time.perf_counter() - t0
+    study.set_user_attr("last_run_s", elapsed)
+
+    done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+    best = study.best_trial
+    default_trial = next((t for t in done if t.user_attrs.get("defaults")), None)
+    if default_trial is None:
+        dv, dp = evaluate_params(default_params(), scenarios, method, seeds_per_scenario)
+    else:
+        dv, dp = default_trial.value, dict(default_trial.user_attrs)
+    best_params = replace(default_params(), **{k: v for k, v in best.params.items()})
+    path = None
+    if out is not None:
+        path = Path(out)
+        header = (f"Written by `comanip tune`: study {study_name!r}, {len(done)} trials, best trial {best.number}\n"
+                  f"objective J = {best.value:.6g} (defaults: {dv:.6g}); scenarios: paper + {n_random} random "
+                  f"(seed {seed}), method {method}, max_steps {max_steps}")
+        text = params_to_toml(best_params, header)
+        text += (f"\n[meta]\nstudy = \"{study_name}\"\nbest_trial = {best.number}\nobjective = {best.value!r}\n"
+                 f"default_objective = {dv!r}\ntrials = {len(done)}\n")
+        path.write_text(text)
+        load_params(path)        # what we wrote must read back
+    return TuneResult(study_name=study_name, storage=str(storage), n_trials=len(done), best_params=best_params,
+                      best_value=best.value, best_parts=dict(best.user_attrs), default_value=dv,
+                      default_parts=dp, best_trial=best.number, out=path)
+
+
+# -- the CLI ---------------------------------------------------------------------------------
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--trials", type=int, default=100, help="total finished trials wanted (resume continues to it)")
+    parser.add_argument("--storage", default="sqlite:///comanip-tune.db",
+                        help="Optuna storage URL (default: sqlite:///comanip-tune.db; 'memory': none)")
+    parser.add_argument("--study", default="comanip", help="study name in the storage")
+    parser.add_argument("--scenarios", type=int, default=20, help="random scenarios besides 'paper'")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random scenarios and the sampler")
+    parser.add_argument("--seeds-per-scenario", type=int, default=1, help="noise seeds per scenario")
+    parser.add_argument("--method", default="proposed", choices=BATCH_METHODS)
+    parser.add_argument("--max-steps", type=int, default=None, help="cap of every episode (default: scenario's)")
+    parser.add_argument("--workers", type=int, default=None, help="trials at a time (local processes; 1: serial)")
+    parser.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
+    parser.add_argument("--out", default=None, help="parameter file to write (default: tuned-<study>.toml)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    storage = None if args.storage in ("memory", "") else args.storage
+    out = args.out or f"tuned-{args.study}.toml"
+    res = tune(trials=args.trials, storage=storage, study_name=args.study, n_random=args.scenarios,
+               seed=args.seed, method=args.method, max_steps=args.max_steps,
+               seeds_per_scenario=args.seeds_per_scenario, scheduler=args.scheduler, workers=args.workers,
+               out=out, progress=not args.no_progress)
+    print(res.report())
+    return 0
