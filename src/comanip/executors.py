@@ -65,6 +65,20 @@ class DaskExecutor(SerialExecutor):
             raise RuntimeError("a Dask scheduler needs `pip install comanip[dask]`") from None
         self._client = Client(address, timeout=timeout_s)
 
+    @property
+    def workers(self) -> int:
+        """Threads across the cluster's workers: how many jobs run at once."""
+        info = self._client.scheduler_info()["workers"]
+        return max(sum(int(w.get("nthreads", 1)) for w in info.values()), 1)
+
+    def wait_for_workers(self, n: int, timeout_s: float = 30.0) -> None:
+        """Block until ``n`` workers have joined (TimeoutError after ``timeout_s``)."""
+        self._client.wait_for_workers(n, timeout=timeout_s)
+
+    def worker_pids(self) -> list[int]:
+        """The process ids of the workers (they run where the cluster runs them)."""
+        return sorted(int(pid) for pid in self._client.run(os.getpid).values())
+
     def map(self, fn, items, desc="", progress=True):
         from dask.distributed import as_completed as dask_completed
         items = list(items)

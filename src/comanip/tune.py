@@ -244,7 +244,7 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
 
     scen_dicts = [s.to_dict() for s in scenarios]
     executor = get_executor(scheduler, workers)
-    per_round = max(getattr(executor, "workers", 1) or 1, 1) if scheduler is None else max(workers or 4, 1)
+    per_round = max(int(getattr(executor, "workers", 1) or 1), 1)      # trials evaluated at a time
     t0 = time.perf_counter()
     failed = 0
     try:
