@@ -18,6 +18,8 @@ def add_arguments(p) -> None:
     add_scenario_arguments(p)
     p.add_argument("--out", default="out/paper", help="output folder (default: %(default)s)")
     p.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
+    p.add_argument("--seeds", type=int, default=1, metavar="N",
+                   help="also run seeds 0..N-1 and print one line each, with the ratios (default: 1)")
 
 
 def run_paper(scenario, params=None, seed=None, out=None, figures=True) -> dict:
@@ -47,6 +49,23 @@ def run_paper(scenario, params=None, seed=None, out=None, figures=True) -> dict:
     return summary
 
 
+def seed_table(scenario, params, n: int) -> tuple[str, bool]:
+    """Both methods on seeds 0..n-1: one line a seed; and whether every proposed run succeeded."""
+    head = (f"{'seed':>4} {'ok':>3} {'peak':>7} {'done':>5} {'F err':>6} {'x err':>6} {'RMS':>6} {'slack':>5}"
+            f" | {'comp peak':>9} {'comp RMS':>8} | {'peak x':>6} {'RMS x':>6}")
+    lines, all_ok = [head], True
+    for seed in range(n):
+        p = run_episode(scenario, "proposed", params=params, seed=seed).metrics
+        c = run_episode(scenario, "comparative", params=params, seed=seed).metrics
+        all_ok &= bool(p["success"])
+        lines.append(f"{seed:>4} {'yes' if p['success'] else 'NO':>3} {p['peak_force_mN']:>7.1f} "
+                     f"{p['done_step']:>5.0f} {p['final_force_error_mN']:>6.2f} {p['final_position_error_um']:>6.2f} "
+                     f"{p['rms_force_error_mN']:>6.1f} {p['slack_events']:>5.0f} | {c['peak_force_mN']:>9.1f} "
+                     f"{c['rms_force_error_mN']:>8.1f} | {c['peak_force_mN'] / p['peak_force_mN']:>6.2f} "
+                     f"{c['rms_force_error_mN'] / p['rms_force_error_mN']:>6.2f}")
+    return "\n".join(lines), all_ok
+
+
 def run(args) -> int:
     scenario = scenario_from_args(args)
     summary = run_paper(scenario, params=args.params, seed=args.seed, out=args.out,
@@ -57,4 +76,9 @@ def run(args) -> int:
     print(f"comparative / proposed: peak force x{r['peak_force']:.2f}, RMS force error x{r['rms_force_error']:.2f}")
     figs = "" if args.no_figures else "fig7.png fig8.png fig9.png, "
     print(f"wrote {args.out}/ ({figs}proposed.csv comparative.csv, metrics.json)")
+    if args.seeds > 1:
+        table, all_ok = seed_table(scenario, args.params, args.seeds)
+        print(f"\nseeds 0-{args.seeds - 1} (peak, errors in mN and um; 'x': comparative / proposed)")
+        print(table)
+        return 0 if all_ok else 1
     return 0
