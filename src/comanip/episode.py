@@ -21,6 +21,8 @@ from typing import Callable
 import numpy as np
 
 from comanip.bench import ForceSensor, SimStage, Wire
+from comanip.bench.faults import FaultInjector
+from comanip.planners.guard import SafetyGuard
 from comanip.planners import CompensationFollower, FollowerPlanner, LeaderPlanner
 from comanip.planners.params import PlannerParams, load_params
 from comanip.scenarios import Scenario, load_scenario
@@ -40,7 +42,9 @@ _VECTORS = ("x_a", "x_b", "force_b", "force_b_meas", "force_a_meas", "step_a", "
             "estimate", "reconstructed")
 _SCALARS = ("force_norm", "xi_a", "confidence", "xi_c", "case", "theta", "angle_step",
             "prediction_error", "leader_done", "follower_done", "slack")
-_TEXT = ("leader_mode", "follower_mode")
+_TEXT = ("leader_mode", "follower_mode", "guard_reason")
+# Guard columns (run_episode(guard=True)): 1 where a guard zeroed a step on a fault / scaled one.
+_SCALARS = _SCALARS + ("guard_hold", "guard_scaled")
 
 
 @dataclass
@@ -113,8 +117,14 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def make_planners(scenario: Scenario, method: str = "proposed", params: PlannerParams | None = None):
-    """The leader and the follower of ``method`` for ``scenario``: each gets only what its arm knows."""
+def make_planners(scenario: Scenario, method: str = "proposed", params: PlannerParams | None = None,
+                  true_noise: bool = True):
+    """The leader and the follower of ``method`` for ``scenario``: each gets only what its arm knows.
+
+    With ``true_noise`` the robust follower's ``force_noise`` is the scenario's true reading
+    noise (mN per axis, after averaging and rounding: ``SensorSpec.reading_noise_mN``), the
+    level a real follower would measure of its own sensor at rest.
+    """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
     params = load_params(params)
@@ -122,6 +132,8 @@ def make_planners(scenario: Scenario, method: str = "proposed", params: PlannerP
     from dataclasses import replace
     lp = replace(params.leader, method=leader_method)
     fp = replace(params.follower, method=follower_method)
+    if follower_method == "robust" and true_noise:
+        fp = replace(fp, force_noise=max(scenario.sensor.reading_noise_mN, 0.01))
     s = scenario
     leader = LeaderPlanner(goal=s.leader.goal_um, stiffness=s.wire.stiffness, max_force=s.max_force_mN,
                            max_step=s.leader.max_step_um, params=lp)
@@ -135,44 +147,92 @@ def _bench(scenario: Scenario, seed: int):
     s = scenario
     wire = Wire(s.wire.stiffness, s.wire.natural_length)
     x_a0 = np.asarray(s.leader.start_um, float)
-    x_b0 = wire.follower_position_for(x_a0, s.follower.initial_force_mN)
-    rng_a, rng_b = (np.random.default_rng(ss) for ss in np.random.SeedSequence(seed).spawn(2))
+    if s.follower.initial_slack_um > 0:      # a slack start: |x_a - x_b| = l0 - slack
+        u = np.asarray(s.follower.initial_force_mN, float)
+        x_b0 = x_a0 - (s.wire.natural_length - s.follower.initial_slack_um) * u / np.linalg.norm(u)
+    else:
+        x_b0 = wire.follower_position_for(x_a0, s.follower.initial_force_mN)
+    # The first two streams are those of a bench without faults (SeedSequence children by index).
+    rng_a, rng_b, aux_a, aux_b, rng_f = (np.random.default_rng(ss)
+                                         for ss in np.random.SeedSequence(seed).spawn(5))
     sens = s.sensor
-    sensor_a = ForceSensor(sens.noise_mN, rng_a, sens.quantum_mN, sens.bias_mN, sens.averaging)
-    sensor_b = ForceSensor(sens.noise_mN, rng_b, sens.quantum_mN, sens.bias_mN, sens.averaging)
+    extra = dict(drift_mN=sens.drift_mN, spike_rate=sens.spike_rate, spike_mN=sens.spike_mN,
+                 dropout_rate=sens.dropout_rate, saturation_mN=sens.saturation_mN)
+    sensor_a = ForceSensor(sens.noise_mN, rng_a, sens.quantum_mN, sens.bias_mN, sens.samples,
+                           aux_rng=aux_a, **extra)
+    sensor_b = ForceSensor(sens.noise_mN, rng_b, sens.quantum_mN, sens.bias_mN, sens.samples,
+                           aux_rng=aux_b, **extra)
+    faults = FaultInjector(s.faults, rng_f)
     stage_a = SimStage(x_a0, s.stage.resolution_um, s.stage.travel_um)
     stage_b = SimStage(x_b0, s.stage.resolution_um, s.stage.travel_um, origin_um=s.follower.frame_offset_um)
-    return wire, sensor_a, sensor_b, stage_a, stage_b
+    return wire, sensor_a, sensor_b, stage_a, stage_b, faults
+
+
+def make_guards(scenario: Scenario, guard: bool | dict) -> tuple[SafetyGuard, SafetyGuard]:
+    """One :class:`SafetyGuard` per arm. ``guard`` may be a dict of SafetyGuard keywords.
+
+    Defaults: the reading noise of the scenario's sensor, a reserve of 5 % of ``max_force``,
+    half the room below the limit for each arm, the sensor's saturation level, each arm's
+    step limit.
+    """
+    s = scenario
+    noise = s.sensor.reading_noise_mN
+    if s.sensor.spike_rate > 0:        # one spike in a reading shifts it by spike_mN / samples
+        noise += s.sensor.spike_mN / s.sensor.samples / (3.0 * np.sqrt(3.0))
+    noise += np.linalg.norm(s.sensor.bias_mN) / (3.0 * np.sqrt(3.0))
+    kw = dict(noise_mN=noise, reserve_mN=0.05 * s.max_force_mN,
+              saturation_mN=s.sensor.saturation_mN)
+    if isinstance(guard, dict):
+        kw.update(guard)
+    mk = lambda step: SafetyGuard(s.wire.stiffness, s.wire.natural_length, s.max_force_mN,
+                                  max_step_um=step, **kw)
+    return mk(s.leader.max_step_um), mk(s.follower.max_step_um)
 
 
 def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
                 params: PlannerParams | str | None = None, seed: int | None = None,
                 max_steps: int | None = None, settle_steps: int = 0,
-                on_step: Callable[[int, dict], None] | None = None) -> EpisodeResult:
+                on_step: Callable[[int, dict], None] | None = None,
+                guard: bool | dict = False) -> EpisodeResult:
     """Run one episode and return its :class:`EpisodeResult`.
 
     ``seed`` defaults to the scenario's; ``max_steps`` to its ``max_steps``. The run
     ends when both planners report done (then ``settle_steps`` more steps are
     logged, to show that they stay put) or at ``max_steps``. ``on_step(k, row)``
     is called with each logged row as it is made (for live logs).
+
+    ``guard=True`` (or a dict of :class:`~comanip.planners.guard.SafetyGuard` keywords)
+    puts a safety guard between each planner and its stage: a faulty reading holds that
+    arm (its planner is not called), and a latched guard ends the episode
+    (``metrics["guard_stopped"]``, reason in ``extras["guard_reason"]``). The scenario's
+    ``[faults]`` are applied in either case; without a guard a missing reading reaches
+    the planner, which refuses it with a :class:`~comanip.planners.PlannerInputError`.
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     params = load_params(params)
     seed = scenario.seed if seed is None else int(seed)
     max_steps = scenario.max_steps if max_steps is None else int(max_steps)
-    wire, sensor_a, sensor_b, stage_a, stage_b = _bench(scenario, seed)
+    wire, sensor_a, sensor_b, stage_a, stage_b, faults = _bench(scenario, seed)
     leader, follower = make_planners(scenario, method, params)
+    guard_a, guard_b = make_guards(scenario, guard) if guard else (None, None)
 
     rows: dict[str, list] = {k: [] for k in (*_VECTORS, *_SCALARS, *_TEXT)}
     both_done_at = None
     for k in range(max_steps):
         xa, xb = stage_a.true_position, stage_b.true_position
         f_b = wire.force_on_follower(xa, xb)
-        f_b_meas = sensor_b.read(f_b)
+        faults.before_read(k, sensor_b)
+        f_b_meas = faults.reading(k, sensor_b.read(f_b))
         f_a_meas = sensor_a.read(-f_b)
-        step_a = leader.step(f_a_meas, stage_a.read_position())
-        step_b = follower.step(f_b_meas, stage_b.read_position())
+        hold_a = hold_b = False
+        if guard_a is not None:
+            step_a = _guarded(guard_a, leader, f_a_meas, stage_a.read_position(), sensor_a.sequence)
+            step_b = _guarded(guard_b, follower, f_b_meas, stage_b.read_position(), sensor_b.sequence)
+            hold_a, hold_b = bool(guard_a.reason), bool(guard_b.reason)
+        else:
+            step_a = leader.step(f_a_meas, stage_a.read_position())
+            step_b = follower.step(f_b_meas, stage_b.read_position())
         ld, fdg = leader.diagnostics, follower.diagnostics
         row = {
             "x_a": xa, "x_b": xb, "force_b": f_b, "force_b_meas": f_b_meas, "force_a_meas": f_a_meas,
@@ -185,13 +245,18 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
             "prediction_error": fdg.prediction_error, "leader_done": float(leader.done),
             "follower_done": float(follower.done), "slack": float(np.linalg.norm(f_b) == 0.0),
             "leader_mode": ld.mode, "follower_mode": fdg.mode,
+            "guard_hold": float(hold_a or hold_b),
+            "guard_scaled": float(guard_a is not None and (guard_a.last_scale < 1 or guard_b.last_scale < 1)),
+            "guard_reason": _reasons(guard_a, guard_b),
         }
         for name, value in row.items():
             rows[name].append(value)
         if on_step is not None:
             on_step(k, row)
-        stage_a.move_by(step_a)
-        stage_b.move_by(step_b)
+        stage_a.move_by(faults.command(k, "leader", step_a))
+        stage_b.move_by(faults.command(k, "follower", step_b))
+        if guard_a is not None and (guard_a.stopped or guard_b.stopped):
+            break                                          # a latched guard ends the episode
         if leader.done and follower.done:
             if both_done_at is None:
                 both_done_at = k
@@ -209,8 +274,33 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
         else:
             log[name] = np.asarray(values, float)
     metrics = compute_metrics(log, scenario, both_done_at)
+    extras = {"fault_events": faults.events}
+    if guard_a is not None:
+        metrics["guard_stops"] = float(np.count_nonzero(log["guard_hold"]))
+        metrics["guard_scaled_steps"] = float(np.count_nonzero(log["guard_scaled"]))
+        metrics["guard_stopped"] = float(guard_a.stopped or guard_b.stopped)
+        extras["guard_reason"] = _reasons(guard_a, guard_b) if metrics["guard_stopped"] else ""
     return EpisodeResult(scenario=scenario, method=method, params=params, log=log, metrics=metrics,
-                         seed=seed)
+                         seed=seed, extras=extras)
+
+
+def _guarded(guard: SafetyGuard, planner, force, position, sequence) -> np.ndarray:
+    """The planner's step through its guard; a faulty reading never reaches the planner."""
+    if guard.stopped:
+        return np.zeros(3)
+    fault, _ = guard._reading_fault(force, None)
+    if fault in ("missing_reading", "nan_reading", "inf_reading", "bad_reading"):
+        return guard.filter(np.zeros(3), force, sequence)
+    if guard._last_seq is not None and sequence <= guard._last_seq:    # stale: do not re-plan on it
+        return guard.filter(np.zeros(3), force, sequence)
+    return guard.filter(planner.step(force, position), force, sequence)
+
+
+def _reasons(guard_a: SafetyGuard | None, guard_b: SafetyGuard | None) -> str:
+    if guard_a is None:
+        return ""
+    parts = [f"{arm}:{g.reason}" for arm, g in (("leader", guard_a), ("follower", guard_b)) if g.reason]
+    return ",".join(parts)
 
 
 def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, both_done_at: int | None) -> dict:

@@ -33,6 +33,7 @@ from comanip.planners.confidence import (expected_force, confidence_factor, forc
                                          update_confidence)
 from comanip.planners.estimation import LeaderStepEstimator, following_motion, reconstruct_leader_step
 from comanip.planners.params import FollowerParams
+from comanip.planners.robust import WireKalmanFilter
 from comanip.planners.slack import recovery_step
 from comanip.wire import wire_vector
 
@@ -144,6 +145,13 @@ class FollowerPlanner:
         self._slack_steps = 0
         self._done = False
         self._diag = FollowerDiagnostics()
+        # method="robust" (planners/robust.py): a Kalman filter on the wire model replaces
+        # eqs. 13-14 and gives the filtered force used everywhere below.
+        self._kf = (WireKalmanFilter(self.stiffness, self.natural_length, base.force_noise,
+                                     base.leader_accel, base.stage_noise, base.initial_velocity,
+                                     base.leader_accel_along)
+                    if base.method == "robust" else None)
+        self._innovation = _Z
 
     # -- read-only views -------------------------------------------------------------------
     @property
@@ -167,13 +175,27 @@ class FollowerPlanner:
         f = vector3(force, "force", "mN")
         x = vector3(position, "position", "um")
         p = self.params
+        with np.errstate(over="ignore"):                  # no bench reads these: refuse, never overflow
+            if not (float(np.abs(f).max()) < 1e9 and float(np.abs(x).max()) < 1e12):
+                raise PlannerInputError(f"force {f.tolist()} mN or position {x.tolist()} um is beyond "
+                                        "any bench (limits 1e9 mN, 1e12 um per axis)")
         fn = float(np.linalg.norm(f))
         executed = _Z if self._position_prev is None else x - self._position_prev
         self._position_prev = x
+        slack_level = p.slack_force
+        if self._kf is not None:                          # robust: noise-aware slack test, filtered force
+            slack_level = max(slack_level, p.slack_sigmas * np.sqrt(3.0) * p.force_noise)
+            if fn > slack_level:
+                self._kf.predict(executed)
+                self._innovation = self._kf.update(f)
+                f = self._kf.force_mN
+                fn = float(np.linalg.norm(f))
+            else:
+                self._kf.reset(keep_velocity=self._k > 0)
         self._errors.append(float(np.linalg.norm(f - self.desired_force)))
         del self._errors[: -(p.done_window + 1)]
 
-        if fn <= p.slack_force:
+        if fn <= slack_level:
             out = self._slack_step(executed)
         else:
             out = self._taut_step(f, fn, executed)
@@ -195,7 +217,14 @@ class FollowerPlanner:
             mode = "track"
             f_prev = self._force_prev
             theta_prev = self._theta_prev
-            if self.following:
+            if self.following and self._kf is not None:                              # robust
+                reconstructed = self._innovation
+                if p.robust_confidence == "filter":
+                    self._confidence = self._kf.confidence
+                else:
+                    self._confidence = 1.0
+                follow = following_motion(self._confidence, self._kf.velocity_um, self._follow_prev)
+            elif self.following:
                 reconstructed = reconstruct_leader_step(executed, f, f_prev, K, l0)       # eq. 13
                 expected = expected_force(f_prev, self._comp_prev, K, l0, p.expected_force,
                                           self._estimator.estimate, self._follow_prev)   # eq. 15
@@ -221,7 +250,7 @@ class FollowerPlanner:
         window_full = len(self._errors) > p.done_window
         force_held = window_full and max(self._errors) < p.done_tolerance
         leader_still = (not self.following) or (
-            float(np.linalg.norm(self._estimator.estimate)) < p.leader_still
+            float(np.linalg.norm(self._estimate())) < p.leader_still
             and float(np.linalg.norm(follow)) < p.leader_still)
         if self._done and self._errors[-1] > 2 * p.done_tolerance:
             self._done = False                            # the force left: resume
@@ -245,10 +274,14 @@ class FollowerPlanner:
         self._diag = FollowerDiagnostics(
             step=self._k, mode=mode, compensation=comp_applied, direction_compensation=comp.direction,
             magnitude_compensation=comp.magnitude, following=follow, reconstructed=reconstructed,
-            estimate=self._estimator.estimate.copy(), confidence=self._confidence, xi_c=xi_c, case=case,
+            estimate=self._estimate(), confidence=self._confidence, xi_c=xi_c, case=case,
             theta=comp.theta, angle_step=comp.angle_step, expected_force=expected,
             prediction_error=pred_err, step_um=step)
         return step
+
+    def _estimate(self) -> np.ndarray:
+        """The current estimate of the leader's step (um): eq. 14's, or the robust filter's."""
+        return self._kf.velocity_um if self._kf is not None else self._estimator.estimate.copy()
 
     def _slack_step(self, executed: np.ndarray) -> np.ndarray:
         p = self.params

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field as _field
 
 import numpy as np
 
-from comanip.planners._inputs import positive, vector3
+from comanip.planners._inputs import PlannerInputError, positive, vector3
 from comanip.planners.params import LeaderParams
 from comanip.config import build, record_to_dict
 
@@ -129,6 +129,10 @@ class LeaderPlanner:
         f = vector3(force, "force", "mN")
         x = vector3(position, "position", "um")
         p = self.params
+        with np.errstate(over="ignore"):                  # no bench reads these: refuse, never overflow
+            if not (float(np.abs(f).max()) < 1e9 and float(np.abs(x).max()) < 1e12):
+                raise PlannerInputError(f"force {f.tolist()} mN or position {x.tolist()} um is beyond "
+                                        "any bench (limits 1e9 mN, 1e12 um per axis)")
         fn = float(np.linalg.norm(f))
         remaining = self.goal - x
         dist = float(np.linalg.norm(remaining))
@@ -141,8 +145,6 @@ class LeaderPlanner:
         elif self._k == 0:                                                 # eqs. 22-23
             step = initial_step(remaining, fn, self.stiffness, self.max_force, self.max_step,
                                 p.initial_step_fraction)
-            if p.method == "robust" and p.ramp_steps > 0:
-                step = step / (p.ramp_steps + 1)
             mode = "initial"
         else:
             xi = pace_factor(fn, self._force_prev, p.k_dF, p.k_F, p.reference_force)   # eq. 3
@@ -159,6 +161,13 @@ class LeaderPlanner:
             n = float(np.linalg.norm(step))
             if n > self.max_step:                                                     # eq. 4
                 step = step * (self.max_step / n)
+        if p.method == "robust" and self._k < p.ramp_steps and mode != "hold":
+            # Robust: the step length ramps up linearly to x_am over ramp_steps steps, so the
+            # follower's first, blind step (compensation only) meets a small force rise.
+            ramp = self.max_step * (self._k + 1) / (p.ramp_steps + 1)
+            n = float(np.linalg.norm(step))
+            if n > ramp:
+                step = step * (ramp / n)
         self._diag = LeaderDiagnostics(step=self._k, mode=mode, xi=xi, force_norm=fn,
                                        remaining_um=dist, step_um=step.copy())
         self._force_prev = fn

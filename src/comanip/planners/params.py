@@ -98,6 +98,21 @@ class FollowerParams:
                                      doc="cap of the repeated recovery steps after the first")
     slack_confidence: float = field(_d("follower", "slack_confidence"), check="unit",
                                     doc="factor on C when the wire goes slack")
+    # -- robust method only (planners/robust.py, docs/robust.md) --
+    force_noise: float = field(_d("follower", "force_noise"), check="positive", unit="mN",
+                               doc="robust: std of one force reading per axis")
+    leader_accel: float = field(_d("follower", "leader_accel"), check="positive", unit="um",
+                                doc="robust: q_across, change of the leader's step per step across the wire")
+    leader_accel_along: float = field(_d("follower", "leader_accel_along"), check="positive", unit="um",
+                                      doc="robust: q_along, the same along the wire")
+    stage_noise: float = field(_d("follower", "stage_noise"), check="positive", unit="um",
+                               doc="robust: process noise of the wire vector per step")
+    initial_velocity: float = field(_d("follower", "initial_velocity"), check="positive", unit="um",
+                                    doc="robust: prior std of the leader's step")
+    robust_confidence: str = field(_d("follower", "robust_confidence"), check="choice:filter|one",
+                                   doc="robust: C from the filter's covariance, or C = 1")
+    slack_sigmas: float = field(_d("follower", "slack_sigmas"), check="nonneg",
+                                doc="robust: a reading below this many noise norms is slack too")
 
     def __post_init__(self):
         if self.gamma1 > 1:

@@ -21,7 +21,7 @@ import numpy as np
 
 from comanip.config import ConfigError, build, field, load_toml, record_to_dict
 
-__all__ = ["Scenario", "load_scenario", "scenario_names", "scenario_from_dict", "ConfigError"]
+__all__ = ["FaultSpec", "SensorSpec", "Scenario", "load_scenario", "scenario_names", "scenario_from_dict", "ConfigError"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -44,6 +44,9 @@ class FollowerSpec:
     max_step_um: float = field(5.0, check="positive")
     frame_offset_um: tuple = field((0.0, 0.0, 0.0), check="vec3",
                                    doc="where the follower's stage zero lies in the bench frame")
+    initial_slack_um: float = field(0.0, check="nonneg", unit="um",
+                                    doc="> 0: start slack, |x_a - x_b| = l0 - this, along initial_force's "
+                                        "direction (then only that direction is used)")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -52,6 +55,48 @@ class SensorSpec:
     quantum_mN: float = field(0.0, check="nonneg", doc="count size; 7.8125 for a Nano-43")
     bias_mN: tuple = field((0.0, 0.0, 0.0), check="vec3")
     averaging: int = field(1, check="int_positive", doc="samples averaged per reading")
+    # Realistic-sensor keys (docs/robust.md); their defaults leave a sensor as above.
+    sample_rate_hz: float = field(0.0, check="nonneg", doc="> 0 with planning_rate_hz: averaging = ratio")
+    planning_rate_hz: float = field(0.0, check="nonneg", doc="planning steps per second")
+    drift_mN: float = field(0.0, check="nonneg", doc="random-walk step of the bias per reading, per axis")
+    spike_rate: float = field(0.0, check="unit", doc="probability per sample of a spike")
+    spike_mN: float = field(0.0, check="nonneg", doc="size of a spike on one axis")
+    dropout_rate: float = field(0.0, check="unit", doc="probability per sample that it is missing")
+    saturation_mN: float = field(0.0, check="nonneg", doc="per-axis range; 0: none")
+
+    def __post_init__(self):
+        if (self.sample_rate_hz > 0) != (self.planning_rate_hz > 0):
+            raise ConfigError("sensor: sample_rate_hz and planning_rate_hz go together")
+        if self.sample_rate_hz > 0 and self.sample_rate_hz < self.planning_rate_hz:
+            raise ConfigError("sensor: sample_rate_hz must be >= planning_rate_hz")
+
+    @property
+    def samples(self) -> int:
+        """Samples averaged per reading: the rate ratio if the rates are given, else ``averaging``."""
+        if self.sample_rate_hz > 0:
+            return max(int(round(self.sample_rate_hz / self.planning_rate_hz)), 1)
+        return self.averaging
+
+    @property
+    def reading_noise_mN(self) -> float:
+        """Standard deviation (mN per axis) of a reading's noise and rounding."""
+        from comanip.bench.sensor import reading_noise
+        return reading_noise(self.noise_mN, self.quantum_mN, self.samples)
+
+
+@dataclass(frozen=True, kw_only=True)
+class FaultSpec:
+    """Faults injected by :mod:`comanip.bench.faults` (steps are planning steps; 0 steps: off)."""
+
+    block_start: int = field(0, check="int_nonneg", doc="leader's stage ignores commands from this step")
+    block_steps: int = field(0, check="int_nonneg", doc="... for this many steps (an obstacle)")
+    reverse_start: int = field(0, check="int_nonneg", doc="leader's stage moves opposite to commands")
+    reverse_steps: int = field(0, check="int_nonneg")
+    missed_step_rate: float = field(0.0, check="unit", doc="probability a stage drops a command (each arm)")
+    freeze_start: int = field(0, check="int_nonneg", doc="follower's sensor repeats its last reading")
+    freeze_steps: int = field(0, check="int_nonneg")
+    dropout_start: int = field(0, check="int_nonneg", doc="follower's sensor gives no reading (NaN)")
+    dropout_steps: int = field(0, check="int_nonneg")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -74,6 +119,7 @@ class Scenario:
     max_force_mN: float = field(500.0, check="positive")
     sensor: SensorSpec = field(record=SensorSpec)
     stage: StageSpec = field(record=StageSpec)
+    faults: FaultSpec = field(record=FaultSpec)
 
     def __post_init__(self):
         fd = float(np.linalg.norm(self.follower.desired_force_mN))
@@ -86,6 +132,8 @@ class Scenario:
         if f0 == 0:
             raise ConfigError(f"{self.name}.follower.initial_force_mN: must not be zero "
                               "(a slack wire does not fix the follower's start)")
+        if self.follower.initial_slack_um >= self.wire.natural_length:
+            raise ConfigError(f"{self.name}.follower.initial_slack_um: must be below the natural length")
         if f0 >= self.max_force_mN:
             raise ConfigError(f"{self.name}.follower.initial_force_mN: magnitude {f0:.1f} mN is not "
                               f"below max_force_mN {self.max_force_mN}")

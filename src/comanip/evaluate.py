@@ -1,0 +1,254 @@
+"""``comanip evaluate``: Monte Carlo evaluation of every method over random episodes.
+
+Episode ``i`` is drawn from ``--seed`` alone (start force, goal, desired force, the
+bench's seed and, with ``--faults``, a fault), and every method runs the *same*
+episode at every noise level, so the methods are compared pairwise. The noise level
+is the standard deviation (mN per axis) of one reading *before rounding*: the
+sensor samples at 1000 Hz, the planners step at 20 Hz (50 samples a reading), so
+each sample has ``level * sqrt(50)`` of noise, and every sample is rounded to
+Nano-43 counts (``--quantum``, 7.8125 mN). The column ``reading_noise_mN`` gives
+the resulting error of a reading, rounding included.
+
+Results are appended to ``<out>/episodes.jsonl`` one line per episode as they
+finish; ``--resume`` skips the episodes already there. The summary table (one row
+per method and noise level) is printed and written to ``summary.csv`` and
+``summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["random_scenario", "run_one", "evaluate", "summarise", "add_arguments", "run"]
+
+SAMPLE_RATE_HZ = 1000.0
+PLANNING_RATE_HZ = 20.0
+NANO43_QUANTUM_MN = 1000.0 / 128.0
+METHOD_ALIASES = {"paper": "proposed", "proposed": "proposed", "robust": "robust",
+                  "comparative": "comparative"}
+
+
+def _unit(rng) -> np.ndarray:
+    v = rng.standard_normal(3)
+    return v / np.linalg.norm(v)
+
+
+def _tilt(u: np.ndarray, angle: float, rng) -> np.ndarray:
+    """A unit vector at ``angle`` (rad) from ``u``, in a random plane."""
+    w = np.cross(u, _unit(rng))
+    w /= np.linalg.norm(w)
+    return math.cos(angle) * u + math.sin(angle) * w
+
+
+def random_scenario(seed: int, index: int, noise_mN: float, quantum_mN: float = NANO43_QUANTUM_MN,
+                    faults: str = "none"):
+    """Episode ``index`` of an evaluation seeded by ``seed``, at reading noise ``noise_mN`` (mN).
+
+    Geometry (identical at every noise level): the paper's wire and limits; a start
+    force of 30-150 mN in a random direction; a goal 20-800 um from the leader's start
+    in a random direction; a desired force of 40-150 mN within 25 deg of the start
+    force's direction. ``faults="mild"`` adds one random fault to each episode
+    (missed stage steps, spikes, a blocked or reversing leader, a short dropout).
+    """
+    from comanip.scenarios import load_scenario
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
+    u0 = _unit(rng)
+    f0 = rng.uniform(30.0, 150.0) * u0
+    goal = rng.uniform(20.0, 800.0) * _unit(rng)
+    fd = rng.uniform(40.0, 150.0) * _tilt(u0, rng.uniform(0.0, math.radians(25.0)), rng)
+    bench_seed = int(rng.integers(0, 2**31 - 1))
+    n = int(round(SAMPLE_RATE_HZ / PLANNING_RATE_HZ))
+    over = {
+        "leader.goal_um": goal.tolist(), "follower.desired_force_mN": fd.tolist(),
+        "follower.initial_force_mN": f0.tolist(), "follower.frame_offset_um": [0.0, 0.0, 0.0],
+        "sensor.noise_mN": float(noise_mN) * math.sqrt(n), "sensor.quantum_mN": float(quantum_mN),
+        "sensor.sample_rate_hz": SAMPLE_RATE_HZ, "sensor.planning_rate_hz": PLANNING_RATE_HZ,
+        "seed": bench_seed, "max_steps": 1500,
+    }
+    kind = "none"
+    if faults == "mild":
+        kind = ["missed", "spikes", "blocked", "reverse", "dropout"][int(rng.integers(0, 5))]
+        start = int(rng.integers(5, 60))
+        over.update({
+            "missed": {"faults.missed_step_rate": 0.05},
+            "spikes": {"sensor.spike_rate": 0.002, "sensor.spike_mN": 300.0},
+            "blocked": {"faults.block_start": start, "faults.block_steps": 20},
+            "reverse": {"faults.reverse_start": start, "faults.reverse_steps": 5},
+            "dropout": {"faults.dropout_start": start, "faults.dropout_steps": 3},
+        }[kind])
+    elif faults != "none":
+        raise ValueError(f"faults must be none or mild, got {faults!r}")
+    s = load_scenario("paper").with_overrides(**over)
+    return s, kind
+
+
+def run_one(job: dict) -> dict:
+    """One episode (a job of the executor): a flat record of its metrics. Never raises."""
+    from comanip.episode import run_episode
+    scenario, kind = random_scenario(job["seed"], job["index"], job["noise"], job["quantum"], job["faults"])
+    rec = {"index": job["index"], "method": job["method"], "noise_mN": job["noise"], "fault": kind,
+           "reading_noise_mN": scenario.sensor.reading_noise_mN, "guard": bool(job["guard"])}
+    try:
+        res = run_episode(scenario, METHOD_ALIASES[job["method"]], params=job.get("params"),
+                          guard=job["guard"])
+        m = dict(res.metrics)
+        m["guard_reason"] = res.extras.get("guard_reason", "")
+        m["error"] = ""
+    except Exception as exc:   # recorded, not raised: one bad episode must not end the run
+        m = {"success": 0.0, "error": f"{type(exc).__name__}: {exc}"}
+    rec.update({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in m.items()})
+    return rec
+
+
+def _key(rec) -> tuple:
+    return (int(rec["index"]), rec["method"], float(rec["noise_mN"]))
+
+
+def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "robust", "comparative"),
+             seed: int = 0, guard: bool = False, params=None, out: str | Path = "evaluation",
+             faults: str = "none", quantum: float = NANO43_QUANTUM_MN, workers: int | None = None,
+             scheduler: str | None = None, resume: bool = False, progress: bool = True) -> list[dict]:
+    """Run (or resume) an evaluation; return the summary rows (also written to ``out``)."""
+    from comanip.executors import get_executor
+    from comanip.planners.params import load_params
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "episodes.jsonl"
+    for m in methods:
+        if m not in METHOD_ALIASES:
+            raise ValueError(f"unknown method {m!r} (known: paper, robust, comparative)")
+    p = load_params(params) if params is not None else None
+    done: dict[tuple, dict] = {}
+    if resume and log.exists():
+        for line in log.read_text().splitlines():
+            try:
+                rec = json.loads(line)
+            except json.JSONDecodeError:
+                continue        # a line cut by a kill
+            done[_key(rec)] = rec
+        # keep only whole records, so that appending after a cut line stays valid JSONL
+        log.write_text("".join(json.dumps(r) + "\n" for r in done.values()))
+    elif log.exists():
+        log.unlink()
+    jobs = [{"index": i, "method": m, "noise": float(n), "seed": int(seed), "guard": bool(guard),
+             "params": p, "faults": faults, "quantum": float(quantum)}
+            for i in range(episodes) for n in noise for m in methods]
+    todo = [j for j in jobs if (j["index"], j["method"], j["noise"]) not in done]
+    if todo:
+        ex = get_executor(scheduler, workers)
+        try:
+            with log.open("a") as fh:
+                for _, rec in ex.map(run_one, todo, desc="episodes", progress=progress):
+                    fh.write(json.dumps(rec) + "\n")
+                    fh.flush()
+                    done[_key(rec)] = rec
+        finally:
+            ex.close()
+    wanted = {(j["index"], j["method"], j["noise"]) for j in jobs}
+    rows = summarise([r for k, r in done.items() if k in wanted], methods, noise)
+    _write_summary(rows, out)
+    return rows
+
+
+def _pct(values, q):
+    return float(np.percentile(values, q)) if len(values) else float("nan")
+
+
+def summarise(records: list[dict], methods, noise) -> list[dict]:
+    """One row per method and noise level: success rate, peak force p50/p95/max (mN), and counts."""
+    rows = []
+    for n in noise:
+        for m in methods:
+            rs = [r for r in records if r["method"] == m and float(r["noise_mN"]) == float(n)]
+            if not rs:
+                continue
+            peak = [r["peak_force_mN"] for r in rs if r.get("peak_force_mN") is not None]
+            steps = [r["done_step"] for r in rs if r.get("done_step") is not None]
+            g = lambda key: sum(float(r.get(key) or 0.0) for r in rs)
+            rows.append({
+                "method": m, "noise_mN": float(n),
+                "reading_noise_mN": round(float(np.mean([r["reading_noise_mN"] for r in rs])), 3),
+                "episodes": len(rs), "success_rate": g("success") / len(rs),
+                "peak_p50_mN": _pct(peak, 50), "peak_p95_mN": _pct(peak, 95),
+                "peak_max_mN": max(peak) if peak else float("nan"),
+                "steps_to_done_p50": _pct(steps, 50), "not_done": len(rs) - len(steps),
+                "slack_events": g("slack_events"),
+                "limit_violations": sum(1 for r in rs if (r.get("over_limit_steps") or 0) > 0),
+                "guard_stops": g("guard_stops"), "guard_stopped_episodes": g("guard_stopped"),
+                "errors": sum(1 for r in rs if r.get("error")),
+            })
+    return rows
+
+
+def _write_summary(rows: list[dict], out: Path) -> None:
+    if not rows:
+        return
+    with (out / "summary.csv").open("w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    (out / "summary.json").write_text(json.dumps(rows, indent=2))
+
+
+def format_table(rows: list[dict]) -> str:
+    cols = ["method", "noise_mN", "reading_noise_mN", "episodes", "success_rate", "peak_p50_mN",
+            "peak_p95_mN", "peak_max_mN", "steps_to_done_p50", "slack_events", "limit_violations",
+            "guard_stops", "errors"]
+    def fmt(v):
+        return f"{v:.3g}" if isinstance(v, float) else str(v)
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    lines += ["| " + " | ".join(fmt(r[c]) for c in cols) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        vals = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {text!r}") from None
+    if not vals or any(not (math.isfinite(v) and v >= 0) for v in vals):
+        raise argparse.ArgumentTypeError(f"noise levels must be finite and >= 0 mN, got {text!r}")
+    return vals
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--episodes", type=int, default=100, help="random episodes per method and level")
+    parser.add_argument("--noise", type=_floats, default=[0.05, 0.5, 2.0],
+                        help="reading noise levels, mN per axis before rounding (default 0.05,0.5,2)")
+    parser.add_argument("--methods", default="paper,robust,comparative", help="comma-separated")
+    parser.add_argument("--seed", type=int, default=0, help="seeds every episode")
+    parser.add_argument("--guard", action="store_true", help="run every episode with the safety guard")
+    parser.add_argument("--faults", choices=("none", "mild"), default="none",
+                        help="mild: one random fault per episode")
+    parser.add_argument("--quantum", type=float, default=NANO43_QUANTUM_MN,
+                        help="sensor count in mN (default: Nano-43, 7.8125; 0: none)")
+    parser.add_argument("--params", default=None, help="a parameter file (load_params)")
+    parser.add_argument("--out", default="evaluation", help="output directory")
+    parser.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    parser.add_argument("--scheduler", default=None, help="a Dask scheduler address")
+    parser.add_argument("--resume", action="store_true", help="skip the episodes already in --out")
+
+
+def run(args) -> int:
+    from comanip.config import ConfigError
+    if args.episodes < 1:
+        raise ConfigError("--episodes must be >= 1")
+    if not (math.isfinite(args.quantum) and args.quantum >= 0):
+        raise ConfigError("--quantum must be finite and >= 0 mN")
+    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    for m in methods:
+        if m not in METHOD_ALIASES:
+            raise ConfigError(f"--methods: unknown method {m!r} (known: paper, robust, comparative)")
+    rows = evaluate(episodes=args.episodes, noise=tuple(args.noise), methods=methods, seed=args.seed,
+                    guard=args.guard, params=args.params, out=args.out, faults=args.faults,
+                    quantum=args.quantum, workers=args.workers, scheduler=args.scheduler,
+                    resume=args.resume)
+    print(format_table(rows))
+    print(f"\nwritten: {Path(args.out) / 'episodes.jsonl'}, summary.csv, summary.json")
+    return 0

@@ -1,0 +1,191 @@
+"""A safety guard usable around any planner (leader or follower): force limit and sensor faults.
+
+The guard sits between a planner and its stage. Each step it is given the arm's
+own force reading (mN, the wire's pull on that arm's gripper) and the increment
+the planner commands (um), and returns the increment that is safe to execute:
+
+* a sensor fault stops motion (a zero increment) and names the fault in
+  :attr:`SafetyGuard.reason`: a NaN, an inf, a missing reading (``None``), a stale
+  reading (a sequence number that did not advance), a saturated channel, a
+  reading above the force limit. A reading above the limit or a saturated channel
+  latches the guard (:attr:`stopped`); other faults latch after ``max_fault_steps``
+  consecutive faulty steps, and clear if a good reading comes first.
+* a step that the wire model says would carry the force past the limit is scaled
+  down (or zeroed): the force after the step is predicted with :mod:`comanip.wire`
+  from the current reading, assuming the other arm stays where it is; the limit is
+  ``L = max_force - reserve_mN``; the prediction is made for the worst true force
+  consistent with the reading (within ``e = margin_sigmas * sqrt(3) * noise_mN``, which
+  also tilts the wire's direction by up to ``e/|F|``), and an arm may use only ``share`` of the room left below it:
+  the predicted force may rise to ``|F| + share (L - |F|)``, never above ``max(L, |F|)``.
+  With both arms guarded and ``share = 0.5`` their two rises add up to at most ``L``
+  (to first order in the sideways motion), so the pair never passes the limit even
+  though neither knows what the other does.
+* a bad increment (wrong shape, NaN, inf) becomes a zero increment (reason
+  ``"bad_step"``); one longer than ``max_step_um`` is scaled to it (no jumps).
+
+Forces in mN, lengths in um, stiffness in mN/um.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from comanip.planners._inputs import PlannerInputError, positive
+from comanip.wire import tension, wire_vector
+
+__all__ = ["SafetyGuard", "FAULT_REASONS"]
+
+#: Every reason the guard can give for holding or stopping an arm.
+FAULT_REASONS = ("missing_reading", "nan_reading", "inf_reading", "bad_reading", "stale_reading",
+                 "saturated", "over_limit", "bad_step")
+_LATCHING = ("saturated", "over_limit")
+
+
+def _nonneg(value, name: str, unit: str) -> float:
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise PlannerInputError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(x) or x < 0:
+        raise PlannerInputError(f"{name} must be finite and >= 0 {unit}, got {value!r}")
+    return x
+
+
+class SafetyGuard:
+    """Keeps one arm's increments within the force limit and stops it on a sensor fault."""
+
+    def __init__(self, stiffness: float, natural_length: float, max_force: float, *,
+                 reserve_mN: float = 0.0, noise_mN: float = 0.0, margin_sigmas: float = 3.0,
+                 saturation_mN: float = 0.0, max_step_um: float | None = None,
+                 max_fault_steps: int = 5, share: float = 0.5):
+        self.stiffness = positive(stiffness, "stiffness", "mN/um")
+        self.natural_length = positive(natural_length, "natural_length", "um")
+        self.max_force = positive(max_force, "max_force", "mN")
+        self.reserve_mN = _nonneg(reserve_mN, "reserve_mN", "mN")
+        self.noise_mN = _nonneg(noise_mN, "noise_mN", "mN")
+        self.margin_sigmas = _nonneg(margin_sigmas, "margin_sigmas", "")
+        self.saturation_mN = _nonneg(saturation_mN, "saturation_mN", "mN")
+        self.max_step_um = None if max_step_um is None else positive(max_step_um, "max_step_um", "um")
+        if isinstance(max_fault_steps, bool) or not isinstance(max_fault_steps, (int, np.integer)) \
+                or max_fault_steps < 1:
+            raise PlannerInputError(f"max_fault_steps must be a whole number >= 1, got {max_fault_steps!r}")
+        self.max_fault_steps = int(max_fault_steps)
+        self.share = _nonneg(share, "share", "")
+        if not 0 < self.share <= 1:
+            raise PlannerInputError(f"share must be in (0, 1], got {share!r}")
+        self.error_mN = self.margin_sigmas * math.sqrt(3) * self.noise_mN
+        self.limit_mN = self.max_force - self.reserve_mN
+        if self.limit_mN <= 0:
+            raise PlannerInputError(f"max_force {self.max_force} mN leaves no room after reserve and "
+                                    f"noise margin (limit {self.limit_mN:.1f} mN)")
+        self._reason = ""
+        self._stopped = False
+        self._faults_in_row = 0
+        self._last_seq = None
+        self.holds = 0        # steps zeroed by a fault
+        self.scaled = 0       # steps scaled down by the force prediction
+        self.last_scale = 1.0
+
+    # -- read-only views ------------------------------------------------------------------
+    @property
+    def reason(self) -> str:
+        """Why the last step was held or the guard stopped ("" when the step passed or was only scaled)."""
+        return self._reason
+
+    @property
+    def stopped(self) -> bool:
+        """True once the guard has latched: every later increment is zero."""
+        return self._stopped
+
+    # -- the check ------------------------------------------------------------------------
+    def _reading_fault(self, force, sequence) -> tuple[str, np.ndarray | None]:
+        if force is None:
+            return "missing_reading", None
+        try:
+            f = np.asarray(force, dtype=float)
+        except (TypeError, ValueError):
+            return "bad_reading", None
+        if f.shape != (3,):
+            return "bad_reading", None
+        if np.isnan(f).all():
+            return "missing_reading", None
+        if np.isnan(f).any():
+            return "nan_reading", None
+        if np.isinf(f).any():
+            return "inf_reading", None
+        if sequence is not None:
+            if self._last_seq is not None and sequence <= self._last_seq:
+                return "stale_reading", f
+            self._last_seq = sequence
+        if self.saturation_mN > 0 and np.any(np.abs(f) >= self.saturation_mN - 1e-9):
+            return "saturated", f
+        if float(np.linalg.norm(f)) > self.max_force:
+            return "over_limit", f
+        return "", f
+
+    def predicted_force_norm(self, force_mN: np.ndarray, step_um: np.ndarray) -> float:
+        """The largest ``|F|`` (mN) after this arm moves by ``step_um``, the other arm still.
+
+        By the wire law from the reading, plus the reading's error ``e`` and what a direction
+        error of ``e/|F|`` does to the step's stretch (``K |step| e/|F|``). A reading within
+        ``e`` (or 1 mN) has no reliable direction: then ``|F| + e + K |step|`` (the wire can be
+        no longer than ``l0 + (|F| + e)/K``; the step lengthens it by at most ``|step|``).
+        """
+        f = np.asarray(force_mN, float)
+        s = np.asarray(step_um, float)
+        fn = float(np.linalg.norm(f))
+        e = self.error_mN
+        sn = float(np.linalg.norm(s))
+        if fn <= max(1.0, 2.0 * e):
+            return fn + e + self.stiffness * sn
+        d = wire_vector(f, self.stiffness, self.natural_length)
+        pred = float(np.linalg.norm(tension(d - s, self.stiffness, self.natural_length)))
+        return pred + e + self.stiffness * sn * min(1.0, 2.0 * e / fn)
+
+    def filter(self, step_um, force_mN, sequence: int | None = None) -> np.ndarray:
+        """The safe increment (um, shape (3,), always finite) for a commanded ``step_um``."""
+        self.last_scale = 1.0
+        if self._stopped:
+            return np.zeros(3)
+        fault, f = self._reading_fault(force_mN, sequence)
+        if fault:
+            self._reason = fault
+            self.holds += 1
+            self._faults_in_row += 1
+            if fault in _LATCHING or self._faults_in_row >= self.max_fault_steps:
+                self._stopped = True
+            return np.zeros(3)
+        self._faults_in_row = 0
+        try:
+            s = np.asarray(step_um, dtype=float)
+        except (TypeError, ValueError):
+            s = None
+        if s is None or s.shape != (3,) or not np.isfinite(s).all():
+            self._reason = "bad_step"
+            self.holds += 1
+            return np.zeros(3)
+        self._reason = ""
+        n = float(np.linalg.norm(s))
+        if self.max_step_um is not None and n > self.max_step_um:
+            s = s * (self.max_step_um / n)
+        fn = float(np.linalg.norm(f)) + self.error_mN        # the worst true force now
+        target = fn + self.share * (self.limit_mN - fn) if fn < self.limit_mN else fn  # above: no rise
+        if self.predicted_force_norm(f, s) <= target:
+            return s
+        # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
+        lo, hi = 0.0, 1.0
+        if self.predicted_force_norm(f, np.zeros(3)) > target:
+            lo = hi = 0.0
+        for _ in range(40):
+            if hi - lo < 1e-6:
+                break
+            mid = 0.5 * (lo + hi)
+            if self.predicted_force_norm(f, mid * s) <= target:
+                lo = mid
+            else:
+                hi = mid
+        self.scaled += 1
+        self.last_scale = lo
+        return s * lo

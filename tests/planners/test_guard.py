@@ -1,0 +1,79 @@
+"""The safety guard: force-limit prediction, sensor faults, bad steps."""
+
+import numpy as np
+import pytest
+
+from comanip.planners import PlannerInputError
+from comanip.planners.guard import SafetyGuard
+from comanip.wire import tension, wire_vector
+
+K, L0, FM = 69.3, 3200.0, 500.0
+F = np.array([55.1, 42.8, 37.4])
+
+
+def guard(**kw):
+    return SafetyGuard(K, L0, FM, **kw)
+
+
+def test_small_step_passes_unchanged():
+    g = guard()
+    s = np.array([0.1, 0.0, 0.0])
+    assert np.array_equal(g.filter(s, F), s) and g.reason == "" and not g.stopped
+
+
+def test_step_that_would_pass_the_limit_is_scaled():
+    g = guard(share=1.0)
+    u = F / np.linalg.norm(F)
+    step = -10.0 * u                                    # away from the other arm: +693 mN
+    safe = g.filter(step, F)
+    after = np.linalg.norm(tension(wire_vector(F, K, L0) - safe, K, L0))
+    assert 0 < np.linalg.norm(safe) < 10 and after <= FM + 1e-6 and g.last_scale < 1
+
+
+def test_above_limit_latches_and_zeroes():
+    g = guard()
+    out = g.filter(np.ones(3), F * 10)
+    assert not out.any() and g.reason == "over_limit" and g.stopped
+    assert not g.filter(np.ones(3), F).any()            # latched
+
+
+@pytest.mark.parametrize("reading, reason", [(None, "missing_reading"), ([np.nan] * 3, "missing_reading"),
+                                             ([1.0, np.nan, 2.0], "nan_reading"),
+                                             ([np.inf, 0, 0], "inf_reading"), ([1.0, 2.0], "bad_reading")])
+def test_faulty_readings_hold(reading, reason):
+    g = guard(max_fault_steps=3)
+    assert not g.filter(np.ones(3), reading).any() and g.reason == reason
+    if reason in ("missing_reading", "nan_reading", "inf_reading", "bad_reading"):
+        assert not g.stopped
+        g.filter(np.ones(3), reading)
+        g.filter(np.ones(3), reading)
+        assert g.stopped                                 # three in a row latch
+
+
+def test_stale_and_saturated():
+    g = guard()
+    g.filter(np.zeros(3), F, sequence=1)
+    g.filter(np.zeros(3), F, sequence=1)
+    assert g.reason == "stale_reading"
+    s = guard(saturation_mN=50.0)
+    s.filter(np.zeros(3), F)
+    assert s.reason == "saturated" and s.stopped
+
+
+def test_bad_step_is_zeroed_and_long_step_capped():
+    g = guard(max_step_um=5.0)
+    assert not g.filter([np.nan, 0, 0], F).any() and g.reason == "bad_step"
+    assert not g.filter([1.0, 2.0], F).any()
+    out = g.filter([0.0, 0.0, -1e9], F)
+    assert np.isfinite(out).all() and np.linalg.norm(out) <= 5.0
+
+
+@pytest.mark.parametrize("kw", [dict(stiffness=0), dict(natural_length=-1), dict(max_force=np.nan),
+                                dict(reserve_mN=-1), dict(max_fault_steps=0), dict(share=0),
+                                dict(reserve_mN=600.0)])
+def test_bad_guard_parameters(kw):
+    args = dict(stiffness=K, natural_length=L0, max_force=FM)
+    args.update({k: v for k, v in kw.items() if k in args})
+    rest = {k: v for k, v in kw.items() if k not in args}
+    with pytest.raises(PlannerInputError):
+        SafetyGuard(args["stiffness"], args["natural_length"], args["max_force"], **rest)
