@@ -40,6 +40,8 @@ def _scenarios():
     out.append(paper.with_overrides(name="coarse", max_steps=500, **{
         "stage.resolution_um": 0.5, "sensor.quantum_mN": 7.8125, "sensor.averaging": 20,
         "sensor.noise_mN": 3.0, "sensor.bias_mN": (0.5, -0.3, 0.2)}))
+    # The leader's stage blocked for a while, and moving opposite to its commands: slack.
+    out += [load_scenario("fault-blocked"), load_scenario("fault-reverse")]
     return out
 
 
@@ -127,11 +129,15 @@ def test_settle_steps_and_early_stop():
     assert b.n_steps[0] == r.n_steps and r.metrics["done_step"] == b.metrics["done_step"][0]
 
 
+def test_every_method_is_batched():
+    assert set(BATCH_METHODS) == set(METHODS), f"not batched: {set(METHODS) - set(BATCH_METHODS)}"
+
+
 def test_unsupported_features_are_refused():
-    for m in set(METHODS) - set(BATCH_METHODS):
+    paper = load_scenario("paper")
+    for key, value in (("sensor.drift_mN", 0.1), ("sensor.dropout_rate", 0.1), ("faults.missed_step_rate", 0.1),
+                       ("faults.freeze_steps", 3)):
         with pytest.raises(NotImplementedError):
-            run_batch("paper", m)
-    with pytest.raises(NotImplementedError):
-        run_batch(load_scenario("paper").with_overrides(**{"sensor.drift_mN": 0.1}), "proposed")
+            run_batch(paper.with_overrides(**{key: value}), "proposed")
     with pytest.raises(ValueError):
         run_batch("paper", "no-such-method")

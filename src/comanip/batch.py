@@ -355,6 +355,20 @@ class _Follower(_State):
         self.rate_by_case = np.array([0.0] + [{"slow": p.k_slow, "moderate": p.k_moderate,
                                                "quick": p.k_quick}[CASE_RATE[c]] for c in range(1, 10)])
         self.diag: dict[str, np.ndarray] = {}
+        # method="robust": the filter, and the per-episode noise level make_planners gives it.
+        self.robust = p.method == "robust"
+        if self.robust:
+            self.force_noise = np.array([max(s.sensor.reading_noise_mN, 0.01) for s in S], float)
+            self.kf = _Kalman(self.K, self.l0, self.force_noise, p)
+            self.innovation = np.zeros((n, 3))
+            self.slack_level = np.maximum(p.slack_force, p.slack_sigmas * np.sqrt(3.0) * self.force_noise)
+        else:
+            self.slack_level = np.full(n, float(p.slack_force))
+
+    def take(self, idx):
+        super().take(idx)
+        if self.robust:
+            self.kf.take(idx)
 
 
 def _angle_to_desired(f, fd):
@@ -465,7 +479,13 @@ def _taut_step(F: _Follower, f, fn, executed, k: int, taut: np.ndarray):
     f_prev = np.where(_c(first), f, F.force_prev)
     theta_prev = np.where(first, theta_first, F.theta_prev)
     track = taut & ~first
-    if F.following and track.any():
+    if F.following and F.robust:                                                     # robust
+        conf = F.kf.confidence() if p.robust_confidence == "filter" else np.ones(n)
+        F.confidence = np.where(track, conf, F.confidence)
+        fm = following_motion(_c(F.confidence), F.kf.x[:, 3:], F.follow_prev)
+        follow = np.where(_c(track), fm, follow)
+        reconstructed = np.where(_c(track), F.innovation, reconstructed)
+    elif F.following and track.any():
         K, l0 = _c(F.K), _c(F.l0)
         rec = executed + wire_vector(f, K, l0) - wire_vector(F.force_prev, K, l0)     # eq. 13
         expected = _expected_force(F.force_prev, F.comp_prev, K, l0, p.expected_force,
@@ -491,7 +511,8 @@ def _taut_step(F: _Follower, f, fn, executed, k: int, taut: np.ndarray):
     last = F.errors[:, k % (p.done_window + 1)]
     force_held = window_full & (F.errors.max(axis=1) < p.done_tolerance)
     if F.following:
-        leader_still = (_norm(F.estimate) < p.leader_still) & (_norm(follow) < p.leader_still)
+        est = F.kf.x[:, 3:] if F.robust else F.estimate
+        leader_still = (_norm(est) < p.leader_still) & (_norm(follow) < p.leader_still)
     else:
         leader_still = np.ones(n, bool)
     undone = F.done & (last > 2 * p.done_tolerance)
@@ -588,14 +609,139 @@ def _slack_step(F: _Follower, slack: np.ndarray):
     return step, rule
 
 
+# ---------------------------------------------------------------------------------------------
+# The robust follower's filter: planners.robust.WireKalmanFilter, batched.
+# ---------------------------------------------------------------------------------------------
+_I3 = np.eye(3)
+
+
+def _outer(u):
+    return u[:, :, None] * u[:, None, :]
+
+
+class _Kalman(_State):
+    """WireKalmanFilter for every episode: ``x`` nbatch x 6 (wire vector, leader step, um), ``P`` nbatch x 6 x 6."""
+
+    def __init__(self, K, l0, force_noise, p):
+        n = len(K)
+        self.K, self.l0 = K, l0
+        self.force_noise = np.maximum(force_noise, 1e-3)
+        self.q_across = float(p.leader_accel)
+        la = getattr(p, "leader_accel_along", None)
+        self.q_along = float(p.leader_accel if la is None else la)
+        self.q_d = float(p.stage_noise)
+        self.v0 = float(p.initial_velocity)
+        self.x = np.zeros((n, 6))
+        self.P = np.zeros((n, 6, 6))
+        self.P[:, 3:, 3:] = self.v0 ** 2 * _I3
+        self.initialised = np.zeros(n, bool)
+
+    def reset(self, mask, keep_velocity: bool):
+        """WireKalmanFilter.reset for the episodes in ``mask``."""
+        v, Pv = self.x[:, 3:].copy(), self.P[:, 3:, 3:].copy()
+        x = np.zeros_like(self.x)
+        P = np.zeros_like(self.P)
+        P[:, 3:, 3:] = self.v0 ** 2 * _I3
+        if keep_velocity:
+            x[:, 3:] = v
+            P[:, 3:, 3:] = Pv + self.q_along ** 2 * _I3
+        self.x = np.where(_c(mask), x, self.x)
+        self.P = np.where(mask[:, None, None], P, self.P)
+        self.initialised = self.initialised & ~mask
+
+    def predict(self, executed, mask):
+        """WireKalmanFilter.predict for the initialised episodes in ``mask``."""
+        m = mask & self.initialised
+        x, P = self.x, self.P
+        u = unit(x[:, :3])
+        uu = _outer(u)
+        qv = self.q_across ** 2 * (_I3 - uu) + self.q_along ** 2 * uu
+        Q = np.zeros_like(P)
+        Q[:, :3, :3] = self.q_d ** 2 * _I3 + qv / 4.0
+        Q[:, 3:, 3:] = qv
+        x3 = x[:, :3] + x[:, 3:] - executed
+        F = np.eye(6)
+        F[:3, 3:] = _I3
+        Pn = F @ P @ F.T + Q
+        self.x = np.where(_c(m), np.concatenate([x3, x[:, 3:]], axis=1), x)
+        self.P = np.where(m[:, None, None], Pn, P)
+
+    def update(self, f, mask):
+        """WireKalmanFilter.update for the episodes in ``mask``; returns the innovation (nbatch x 3 um)."""
+        K, l0, sig = _c(self.K), _c(self.l0), self.force_noise
+        z = wire_vector(f, K, l0)
+        fn = _norm(f)
+        along = (sig / self.K) ** 2
+        across = (sig * (1.0 / self.K + self.l0 / np.maximum(fn, 1e-9))) ** 2
+        innov_out = np.zeros_like(f)
+        init = mask & ~self.initialised
+        if init.any():                                     # measurement_covariance
+            uf = unit(f)
+            uuf = _outer(uf)
+            R = along[:, None, None] * uuf + across[:, None, None] * (_I3 - uuf)
+            P0 = self.P.copy()
+            P0[:, :3, :3] = R
+            P0[:, :3, 3:] = 0.0
+            P0[:, 3:, :3] = 0.0
+            x0 = self.x.copy()
+            x0[:, :3] = z
+            self.x = np.where(_c(init), x0, self.x)
+            self.P = np.where(init[:, None, None], P0, self.P)
+        upd = mask & self.initialised
+        if upd.any():
+            i = np.flatnonzero(upd)
+            x, P = self.x[i], self.P[i]
+            u = unit(x[:, :3])
+            axis = np.argmin(np.abs(u), axis=1)
+            e1 = _cross(u, _I3[axis])
+            e1 = e1 / _c(_norm(e1))
+            e2 = _cross(u, e1)
+            B = np.stack([u, e1, e2], axis=1)                  # rows: along, across, across
+            H = np.zeros((len(i), 3, 6))
+            H[:, :, :3] = B
+            Rm = np.zeros((len(i), 3, 3))
+            Rm[:, 0, 0], Rm[:, 1, 1], Rm[:, 2, 2] = along[i], across[i], across[i]
+            zi = z[i]
+            innovation = np.stack([_norm(zi) - _norm(x[:, :3]), _dot(e1, zi), _dot(e2, zi)], axis=1)
+            HT = np.swapaxes(H, 1, 2)
+            S = H @ P @ HT + Rm
+            Kg = np.swapaxes(np.linalg.solve(S, H @ P), 1, 2)
+            xn = x + (Kg @ innovation[:, :, None])[:, :, 0]
+            IKH = np.eye(6) - Kg @ H
+            Pn = IKH @ P @ np.swapaxes(IKH, 1, 2) + Kg @ Rm @ np.swapaxes(Kg, 1, 2)
+            Pn = 0.5 * (Pn + np.swapaxes(Pn, 1, 2))
+            self.x[i], self.P[i] = xn, Pn
+            innov_out[i] = (np.swapaxes(B, 1, 2) @ innovation[:, :, None])[:, :, 0]
+        self.initialised = self.initialised | mask
+        return innov_out
+
+    def force(self):
+        return tension(self.x[:, :3], _c(self.K), _c(self.l0))
+
+    def confidence(self):
+        v = self.x[:, 3:]
+        v2 = _dot(v, v)
+        tr = self.P[:, 3, 3] + self.P[:, 4, 4] + self.P[:, 5, 5]
+        return v2 / (v2 + tr + 1e-12)
+
+
 def _follower_step(F: _Follower, f, x, k: int, diagnostics: bool = True):
     """FollowerPlanner.step for every episode at once: (step ``nbatch x 3`` um, diagnostics)."""
     p = F.p
     fn = _norm(f)
     executed = np.zeros_like(x) if k == 0 else x - F.position_prev
     F.position_prev = x
+    if F.robust:                          # noise-aware slack test, filtered force
+        live = fn > F.slack_level
+        F.kf.predict(executed, live)
+        inn = F.kf.update(f, live)
+        F.innovation = np.where(_c(live), inn, F.innovation)
+        if (~live).any():
+            F.kf.reset(~live, keep_velocity=k > 0)
+        f = np.where(_c(live), F.kf.force(), f)
+        fn = np.where(live, _norm(f), fn)
     F.errors[:, k % (p.done_window + 1)] = _norm(f - F.desired)
-    slack = fn <= p.slack_force
+    slack = fn <= F.slack_level
     taut = ~slack
     n = len(fn)
     if taut.any():
@@ -621,7 +767,7 @@ def _follower_step(F: _Follower, f, x, k: int, diagnostics: bool = True):
     out["follower_mode"] = np.where(slack, _F["slack"], d["mode"])
     out["slack_rule"] = np.where(slack, rule, _R[""])
     out["confidence"] = F.confidence.copy()
-    out["estimate"] = F.estimate.copy()
+    out["estimate"] = (np.where(_c(slack), F.estimate, F.kf.x[:, 3:]) if F.robust else F.estimate.copy())
     return step, out
 
 
@@ -689,11 +835,21 @@ _UNSUPPORTED = {"sensor.drift_mN": 0.0, "sensor.spike_rate": 0.0, "sensor.dropou
                 "sensor.saturation_mN": 0.0}
 
 
+#: Faults that run_batch applies (bench.faults.FaultInjector.command for the leader).
+_FAULTS_MODELLED = ("block_start", "block_steps", "reverse_start", "reverse_steps")
+
+
+def _active(k: int, start: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """bench.faults._active on arrays."""
+    return (steps > 0) & (start <= k) & (k < start + steps)
+
+
 def check_supported(scenario: Scenario) -> None:
     """Raise ``NotImplementedError`` naming a feature of ``scenario`` that :func:`run_batch` lacks.
 
-    The batched bench is the clean one: noise, rounding, bias and averaging, no drift,
-    spikes, dropouts, saturation or injected faults (use :func:`run_episode` for those).
+    The batched bench is the clean one: noise, rounding, bias and averaging, and of the
+    faults only a blocked or reversed leader; no drift, spikes, dropouts, saturation,
+    stale or missing readings or missed steps (use :func:`run_episode` for those).
     """
     d = scenario.to_dict()
     for key, off in _UNSUPPORTED.items():
@@ -701,12 +857,12 @@ def check_supported(scenario: Scenario) -> None:
         if d.get(sec, {}).get(name, off) != off:
             raise NotImplementedError(f"{scenario.name}: {key} is not modelled by run_batch")
     for name, value in d.get("faults", {}).items():
-        if value:
+        if value and name not in _FAULTS_MODELLED:
             raise NotImplementedError(f"{scenario.name}: faults.{name} is not modelled by run_batch")
 
 
 #: Methods whose follower run_batch models.
-BATCH_METHODS = ("proposed", "comparative")
+BATCH_METHODS = tuple(m for m in ("proposed", "comparative", "robust") if m in METHODS)
 
 
 def fp_method_unsupported(method: str) -> bool:
@@ -816,6 +972,10 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
     acc.slack_events, acc.over, acc.steps = (np.zeros(N, int) for _ in range(3))
     acc.prev_slack = np.zeros(N, bool)
     acc.final_x_a = np.zeros((N, 3))
+    fs = [getattr(s, "faults", None) for s in scenarios]
+    acc.block = np.array([[f.block_start, f.block_steps] if f else [0, 0] for f in fs], int)
+    acc.reverse = np.array([[f.reverse_start, f.reverse_steps] if f else [0, 0] for f in fs], int)
+    faulty = bool(acc.block[:, 1].any() or acc.reverse[:, 1].any())
     keys = ("peak", "peak_meas", "err_sq", "err", "last_out", "both_done_at", "slack_events", "over",
             "steps", "final_x_a")
     out = {name: np.empty_like(getattr(acc, name)) for name in keys}
@@ -860,7 +1020,12 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
             acc.over = acc.over + (fnorm > acc.fmax)
             acc.final_x_a = xa + step_a
             acc.steps = acc.steps + 1
-            bench.move(step_a, step_b)
+            cmd_a = step_a
+            if faulty:                                      # FaultInjector.command("leader")
+                blocked = _active(k, acc.block[:, 0], acc.block[:, 1])
+                reversed_ = ~blocked & _active(k, acc.reverse[:, 0], acc.reverse[:, 1])
+                cmd_a = np.where(_c(blocked), 0.0, np.where(_c(reversed_), -step_a, step_a))
+            bench.move(cmd_a, step_b)
             both = leader.done & follower.done
             acc.both_done_at = np.where(both, np.where(acc.both_done_at < 0, k, acc.both_done_at), -1)
             finished = (both & (k - acc.both_done_at >= settle_steps)) | (k + 1 >= acc.limit)

@@ -77,6 +77,7 @@ SEARCH_SPACE: dict[str, tuple[float, float, bool, bool]] = {
 ROBUST_SPACE: dict[str, tuple[float, float, bool, bool]] = {
     "leader.ramp_steps": (0, 10, False, True),
     "follower.leader_accel": (0.02, 2.0, True, False),     # um
+    "follower.leader_accel_along": (0.02, 2.0, True, False),  # um
     "follower.stage_noise": (0.01, 0.5, True, False),      # um
     "follower.initial_velocity": (0.5, 10.0, True, False),  # um
     "follower.slack_sigmas": (1.0, 6.0, False, False),
