@@ -247,12 +247,15 @@ class FollowerPlanner:
                           p.max_angle_step, p.k_p2, p.k_i2)                              # eqs. 6-11
 
         # eq. 25, with the trap guarded: the follower must also believe the leader stopped.
+        done_tol, still_tol = p.done_tolerance, p.leader_still
+        if self._kf is not None:      # robust: what the sensor's noise and the filter's uncertainty allow
+            done_tol, still_tol = self._kf.done_tolerances(p.done_tolerance, p.leader_still)
         window_full = len(self._errors) > p.done_window
-        force_held = window_full and max(self._errors) < p.done_tolerance
+        force_held = window_full and max(self._errors) < done_tol
         leader_still = (not self.following) or (
-            float(np.linalg.norm(self._estimate())) < p.leader_still
-            and float(np.linalg.norm(follow)) < p.leader_still)
-        if self._done and self._errors[-1] > 2 * p.done_tolerance:
+            float(np.linalg.norm(self._estimate())) < still_tol
+            and float(np.linalg.norm(follow)) < still_tol)
+        if self._done and self._errors[-1] > 2 * done_tol:
             self._done = False                            # the force left: resume
         elif force_held and leader_still and mode == "track":
             self._done = True

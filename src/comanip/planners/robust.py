@@ -117,6 +117,19 @@ class WireKalmanFilter:
         v2 = float(self.x[3:] @ self.x[3:])
         return v2 / (v2 + self.velocity_var_um2 + 1e-12)
 
+    def done_tolerances(self, done_tolerance_mN: float, leader_still_um: float) -> tuple[float, float]:
+        """Eq. 25's tolerances widened to what this filter can tell apart (mN, um).
+
+        The force: at least ``1.5 sqrt(3) sigma_F`` (a reading's error norm; rounding to
+        counts leaves a bias that no filter removes). The leader's step: ``leader_still``
+        plus the filter's standard deviation of it, ``sqrt(tr P_v)``, but only while the
+        step's component along the wire (which the filter knows to hundredths of a um)
+        is itself below ``leader_still``; otherwise ``leader_still`` alone.
+        """
+        along = abs(float(self.x[3:] @ unit(self.x[:3])))
+        still = leader_still_um + (np.sqrt(self.velocity_var_um2) if along < leader_still_um else 0.0)
+        return max(done_tolerance_mN, 1.5 * np.sqrt(3.0) * self.force_noise), still
+
     def predict(self, executed_um: np.ndarray) -> None:
         """Propagate one step with the follower's executed step (um) as the known input."""
         if not self.initialised:
