@@ -87,9 +87,9 @@ def unit(v: np.ndarray, tiny: float = 1e-12) -> np.ndarray:
     return np.where(n > tiny, v / np.where(n > tiny, n, 1.0), 0.0)
 
 
-def wire_vector(f: np.ndarray, K: np.ndarray, l0: np.ndarray) -> np.ndarray:
-    """comanip.wire.wire_vector: ``F (1/K + l0/|F|)`` (um); ``F/K`` for a zero force."""
-    n = _c(_norm(f))
+def wire_vector(f: np.ndarray, K: np.ndarray, l0: np.ndarray, norm: np.ndarray | None = None) -> np.ndarray:
+    """comanip.wire.wire_vector: ``F (1/K + l0/|F|)`` (um); ``F/K`` for a zero force. ``norm``: ``|F|`` if known."""
+    n = _c(_norm(f) if norm is None else norm)
     return np.where(n > 1e-12, f * (1.0 / K + l0 / np.where(n > 1e-12, n, 1.0)), f / K)
 
 
@@ -99,11 +99,14 @@ def tension(d: np.ndarray, K: np.ndarray, l0: np.ndarray) -> np.ndarray:
     return np.where(n1 > l0, d * (K * (n1 - l0) / np.where(n1 > 0, n1, 1.0)), 0.0)
 
 
-def _expected_force(force_prev, comp_prev, K, l0, model, estimate_prev, following_prev):
-    """planners.confidence.expected_force (eq. 15) with the batched wire law."""
+def _expected_force(force_prev, comp_prev, K, l0, model, estimate_prev, following_prev, wire_prev=None):
+    """planners.confidence.expected_force (eq. 15) with the batched wire law.
+
+    ``wire_prev``: ``wire_vector(force_prev)`` if known.
+    """
     if model == "literal":
         return force_prev - K * comp_prev
-    d = wire_vector(force_prev, K, l0) - comp_prev
+    d = (wire_vector(force_prev, K, l0) if wire_prev is None else wire_prev) - comp_prev
     if model == "estimate":
         d = d + estimate_prev - following_prev
     return tension(d, K, l0)
@@ -339,6 +342,7 @@ class _Follower(_State):
         # FollowerPlanner
         self.has_prev = np.zeros(n, bool)            # _force_prev is not None
         self.force_prev = np.zeros((n, 3))
+        self.wire_prev = np.zeros((n, 3))
         self.position_prev = np.zeros((n, 3))
         self.theta_prev = np.zeros(n)
         self.comp_prev = np.zeros((n, 3))
@@ -371,9 +375,9 @@ class _Follower(_State):
             self.kf.take(idx)
 
 
-def _angle_to_desired(f, fd):
-    """planners.compensation.angle_to_desired (eq. 6) on arrays."""
-    denom = _norm(f) * _norm(fd)
+def _angle_to_desired(f, fd, f_norm=None, fd_norm=None):
+    """planners.compensation.angle_to_desired (eq. 6) on arrays (norms passed if known)."""
+    denom = (_norm(f) if f_norm is None else f_norm) * (_norm(fd) if fd_norm is None else fd_norm)
     with np.errstate(divide="ignore", invalid="ignore"):
         c = np.clip(_dot(f, fd) / np.where(denom == 0.0, 1.0, denom), -1.0, 1.0)
     return np.where(denom == 0.0, 0.0, np.arccos(c))
@@ -407,17 +411,18 @@ def _rotate_towards(f, fd, angle, vectors):
     return [(R @ x[:, :, None])[:, :, 0] for x in vectors]
 
 
-def _compensate(F: _Follower, f, f_prev, theta_prev):
-    """planners.compensation.compensate (eqs. 6-11) on arrays: (direction, magnitude, theta, dθ)."""
+def _compensate(F: _Follower, f, f_prev, theta_prev, theta, norm, d):
+    """planners.compensation.compensate (eqs. 6-11) on arrays: (direction, magnitude, theta, dθ).
+
+    ``theta`` (eq. 6), ``norm`` (``|F|``) and ``d`` (``wire_vector(F)``) are passed in:
+    the caller has them already.
+    """
     p = F.p
     fd = F.desired
-    theta = _angle_to_desired(f, fd)
     dtheta = _angle_step(theta, theta_prev, p.k_p1, p.k_i1, p.max_angle_step)
-    norm = _norm(f)
-    d = wire_vector(f, _c(F.K), _c(F.l0))
     rd, ru = _rotate_towards(f, fd, dtheta, (d, f / _c(np.where(norm > 0, norm, 1.0))))   # R d, R F/|F|
     c1 = d - rd                                                                  # eq. 9
-    c2 = magnitude_compensation(_c(norm), _c(_norm(f_prev)), _c(_norm(fd)), ru, _c(F.K),
+    c2 = magnitude_compensation(_c(norm), _c(_norm(f_prev)), _c(F.desired_norm), ru, _c(F.K),
                                 p.k_p2, p.k_i2)                                  # eq. 10
     return c1, c2, theta, dtheta
 
@@ -475,9 +480,11 @@ def _taut_step(F: _Follower, f, fn, executed, k: int, taut: np.ndarray):
     first = ~F.has_prev
     mode = np.where(first, _F["initial"] if k == 0 else _F["resume"], _F["track"])
     follow = np.zeros((n, 3))
-    theta_first = _angle_to_desired(f, F.desired)
+    theta_now = _angle_to_desired(f, F.desired, fn, F.desired_norm)                  # eq. 6
     f_prev = np.where(_c(first), f, F.force_prev)
-    theta_prev = np.where(first, theta_first, F.theta_prev)
+    theta_prev = np.where(first, theta_now, F.theta_prev)
+    K, l0 = _c(F.K), _c(F.l0)
+    d_now = wire_vector(f, K, l0, fn)
     track = taut & ~first
     if F.following and F.robust:                                                     # robust
         conf = F.kf.confidence() if p.robust_confidence == "filter" else np.ones(n)
@@ -486,10 +493,9 @@ def _taut_step(F: _Follower, f, fn, executed, k: int, taut: np.ndarray):
         follow = np.where(_c(track), fm, follow)
         reconstructed = np.where(_c(track), F.innovation, reconstructed)
     elif F.following and track.any():
-        K, l0 = _c(F.K), _c(F.l0)
-        rec = executed + wire_vector(f, K, l0) - wire_vector(F.force_prev, K, l0)     # eq. 13
+        rec = executed + d_now - F.wire_prev                                          # eq. 13
         expected = _expected_force(F.force_prev, F.comp_prev, K, l0, p.expected_force,
-                                  F.estimate, F.follow_prev)                         # eq. 15
+                                   F.estimate, F.follow_prev, F.wire_prev)           # eq. 15
         error = expected - f                                                          # eq. 16
         pe = _norm(error)
         xi, cs = _confidence_factor(pe, _norm(expected) - F.desired_norm, fn - F.desired_norm,
@@ -504,18 +510,21 @@ def _taut_step(F: _Follower, f, fn, executed, k: int, taut: np.ndarray):
         follow = np.where(_c(track), fm, follow)
         reconstructed = np.where(_c(track), rec, reconstructed)
         xi_c, case, pred_err = np.where(track, xi, xi_c), np.where(track, cs, case), np.where(track, pe, pred_err)
-    c1, c2, theta, dtheta = _compensate(F, f, f_prev, theta_prev)                    # eqs. 6-11
+    c1, c2, theta, dtheta = _compensate(F, f, f_prev, theta_prev, theta_now, fn, d_now)   # eqs. 6-11
 
     # eq. 25, with the trap guarded.
+    done_tol, still_tol = p.done_tolerance, p.leader_still
+    if F.robust:                          # what the sensor's noise and the filter's uncertainty allow
+        done_tol, still_tol = F.kf.done_tolerances(p.done_tolerance, p.leader_still)
     window_full = (k + 1) > p.done_window
     last = F.errors[:, k % (p.done_window + 1)]
-    force_held = window_full & (F.errors.max(axis=1) < p.done_tolerance)
+    force_held = window_full & (F.errors.max(axis=1) < done_tol)
     if F.following:
         est = F.kf.x[:, 3:] if F.robust else F.estimate
-        leader_still = (_norm(est) < p.leader_still) & (_norm(follow) < p.leader_still)
+        leader_still = (_norm(est) < still_tol) & (_norm(follow) < still_tol)
     else:
         leader_still = np.ones(n, bool)
-    undone = F.done & (last > 2 * p.done_tolerance)
+    undone = F.done & (last > 2 * done_tol)
     newly = ~undone & force_held & leader_still & (mode == _F["track"])
     done = np.where(undone, False, np.where(newly, True, F.done))
 
@@ -538,6 +547,7 @@ def _taut_step(F: _Follower, f, fn, executed, k: int, taut: np.ndarray):
     F.slack_steps = np.where(taut, 0, F.slack_steps)
     F.has_prev = F.has_prev | taut
     F.force_prev = np.where(t, f, F.force_prev)
+    F.wire_prev = np.where(t, d_now, F.wire_prev)      # wire_vector(force_prev), kept for eq. 13
     F.theta_prev = np.where(taut, theta, F.theta_prev)
     F.comp_prev = np.where(t, comp_applied, F.comp_prev)
     F.follow_prev = np.where(t, follow, F.follow_prev)
@@ -714,6 +724,14 @@ class _Kalman(_State):
             innov_out[i] = (np.swapaxes(B, 1, 2) @ innovation[:, :, None])[:, :, 0]
         self.initialised = self.initialised | mask
         return innov_out
+
+    def done_tolerances(self, done_tolerance, leader_still):
+        """WireKalmanFilter.done_tolerances: eq. 25's tolerances widened (mN, um), per episode."""
+        v = self.x[:, 3:]
+        along = np.abs(_dot(v, unit(self.x[:, :3])))
+        var = self.P[:, 3, 3] + self.P[:, 4, 4] + self.P[:, 5, 5]
+        still = leader_still + np.where(along < leader_still, np.sqrt(var), 0.0)
+        return np.maximum(done_tolerance, 1.5 * np.sqrt(3.0) * self.force_noise), still
 
     def force(self):
         return tension(self.x[:, :3], _c(self.K), _c(self.l0))

@@ -172,7 +172,7 @@ class TuneResult:
         else:
             lines.append("no trial beat the defaults (trial 0): the defaults are kept. With few trials the "
                          "sampler has not left its random start-up; the defaults were chosen by hand for "
-                         "these scenarios (docs/parameters.md), so a random draw of 26 fields rarely beats "
+                         "these scenarios (docs/parameters.md), so a random draw of every searched field rarely beats "
                          "them on success rate, the first term.")
         if self.out:
             lines.append(f"wrote {self.out}")
