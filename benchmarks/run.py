@@ -80,18 +80,20 @@ def batched(sizes=(1, 100, 10_000), max_steps: int = 200) -> list[tuple]:
     rows = []
     run_batch("paper", "proposed", seeds=[0], max_steps=10)
     for n in sizes:
-        for method in ("proposed", "comparative"):
+        for method in ("proposed", "comparative", "robust"):
             for noise in ("episode", "batch"):
-                if method == "comparative" and n != sizes[-1]:
+                if method != "proposed" and n != sizes[-1]:
                     continue
-                reps = 3 if n < 10_000 else 1
-                best = None
+                reps = 3 if n < 10_000 else 2
+                best = cpu = None
                 for _ in range(reps):
-                    t = time.perf_counter()
+                    t, c = time.perf_counter(), time.process_time()
                     r = run_batch("paper", method, seeds=list(range(n)), max_steps=max_steps, noise=noise)
-                    dt = time.perf_counter() - t
-                    best = dt if best is None else min(best, dt)
-                rows.append((n, method, noise, r.episode_steps, best, r.episode_steps / best))
+                    dt, dc = time.perf_counter() - t, time.process_time() - c
+                    if best is None or dt < best:
+                        best, cpu = dt, dc
+                rows.append((n, method, noise, r.episode_steps, best, r.episode_steps / best,
+                             r.episode_steps / cpu))
     return rows
 
 
@@ -137,9 +139,10 @@ def main(argv=None) -> int:
               "## One paper episode (`run_episode(\"paper\")`: bench, leader, follower, logging)", "",
               f"{ms:.1f} ms for {n} steps ({ms * 1e3 / n:.0f} us per step).", "",
               "## Batched episodes (`run_batch`, paper scenario, up to 200 steps, wall time with set-up)", "",
-              "| batch | method | noise | episode-steps | s | episode-steps/s |", "|---:|---|---|---:|---:|---:|"]
-    for n, method, noise, steps, dt, rate in batched():
-        lines.append(f"| {n} | {method} | {noise} | {steps} | {dt:.3f} | {rate:,.0f} |")
+              "| batch | method | noise | episode-steps | wall s | episode-steps/s (wall) | per CPU-second |",
+              "|---:|---|---|---:|---:|---:|---:|"]
+    for n, method, noise, steps, dt, rate, crate in batched():
+        lines.append(f"| {n} | {method} | {noise} | {steps} | {dt:.3f} | {rate:,.0f} | {crate:,.0f} |")
     lines += ["", "`noise=episode` draws each episode's noise from its own generators (identical to "
               "`run_episode`); `noise=batch` from one generator for the batch. Target (issue 4): "
               ">= 1,000,000 episode-steps/s at batch 10,000.", ""]

@@ -139,6 +139,8 @@ class _State:
 # The bench: comanip.bench.{Wire, ForceSensor, SimStage}, batched.
 # ---------------------------------------------------------------------------------------------
 class _Bench(_State):
+    _shared = ("_za", "_zb")
+
     def __init__(self, scenarios: Sequence[Scenario], seeds: Sequence[int], noise: str = "episode"):
         S = scenarios
         self.K = np.array([s.wire.stiffness for s in S], float)
@@ -171,28 +173,34 @@ class _Bench(_State):
         self._block_start = None
 
     def noise_for(self, k: int) -> tuple[np.ndarray, np.ndarray]:
-        """The standard-normal samples of step k for sensor a and b: ``nbatch x amax x 3`` each."""
-        if self._block_start is None or k - self._block_start >= _NOISE_BLOCK or len(self._za) != len(self.rngs):
+        """The standard-normal samples of step k for sensor a and b: ``nbatch x amax x 3`` each.
+
+        Drawn ``_NOISE_BLOCK`` steps at a time into ``block x nbatch x amax x 3`` arrays (step
+        first, so that one step's samples are contiguous).
+        """
+        if self._block_start is None or k - self._block_start >= _NOISE_BLOCK:
             n = len(self.rngs)
             if self.shared:
-                self._za = self.rng.standard_normal((n, _NOISE_BLOCK, self.amax, 3))
-                self._zb = self.rng.standard_normal((n, _NOISE_BLOCK, self.amax, 3))
-                self._block_start = k
-                return self._za[:, 0], self._zb[:, 0]
-            za = np.zeros((n, _NOISE_BLOCK, self.amax, 3))
-            zb = np.zeros((n, _NOISE_BLOCK, self.amax, 3))
-            for i, (ra, rb) in enumerate(self.rngs):
-                a = self.averaging[i]
-                # Each ForceSensor.read draws (averaging, 3); b reads before a in every step.
-                za[i, :, :a] = ra.standard_normal((_NOISE_BLOCK, a, 3))
-                zb[i, :, :a] = rb.standard_normal((_NOISE_BLOCK, a, 3))
-            self._za, self._zb, self._block_start = za, zb, k
+                self._za = self.rng.standard_normal((_NOISE_BLOCK, n, self.amax, 3))
+                self._zb = self.rng.standard_normal((_NOISE_BLOCK, n, self.amax, 3))
+            else:
+                za = np.zeros((_NOISE_BLOCK, n, self.amax, 3))
+                zb = np.zeros((_NOISE_BLOCK, n, self.amax, 3))
+                for i, (ra, rb) in enumerate(self.rngs):
+                    a = self.averaging[i]
+                    # Each ForceSensor.read draws (averaging, 3) from its own generator.
+                    za[:, i, :a] = ra.standard_normal((_NOISE_BLOCK, a, 3))
+                    zb[:, i, :a] = rb.standard_normal((_NOISE_BLOCK, a, 3))
+                self._za, self._zb = za, zb
+            self._block_start = k
         j = k - self._block_start
-        return self._za[:, j], self._zb[:, j]
+        return self._za[j], self._zb[j]
 
     def take(self, idx):
         super().take(idx)
-        self.rngs = [self.rngs[i] for i in idx]      # _za/_zb, arrays, are taken above
+        self.rngs = [self.rngs[i] for i in idx]
+        if self._block_start is not None:               # the noise blocks: episodes on axis 1
+            self._za, self._zb = self._za[:, idx], self._zb[:, idx]
 
     def force_on_follower(self) -> np.ndarray:
         """Wire.force_on_follower."""
