@@ -119,6 +119,16 @@ def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.stack((a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0), axis=-1)
 
 
+def _sel(mask: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.where(mask, a, b)`` for arrays ``a``, ``b`` of the result's shape; skips the work
+    when the mask is uniform (the common case: every live episode in the same branch)."""
+    if mask.all():
+        return a
+    if not mask.any():
+        return b
+    return np.where(mask, a, b)
+
+
 def _c(x: np.ndarray) -> np.ndarray:
     """A batch of scalars as a column, to scale a batch of vectors."""
     return x[:, None]
@@ -307,8 +317,8 @@ def _leader_step(L: _Leader, f, x, k: int) -> np.ndarray:
         n = _norm(s)
         over = n > L.max_step                                                    # eq. 4
         s = np.where(_c(over), s * _c(L.max_step / np.where(over, n, 1.0)), s)
-        step = np.where(_c(moving), s, step)
-        xi = np.where(moving, x3, xi)
+        step = _sel(_c(moving), s, step)
+        xi = _sel(moving, x3, xi)
         mode = np.where(moving, np.where(approach, _L["approach"], _L["transport"]), mode).astype(np.int8)
     if p.method == "robust" and k < p.ramp_steps:
         # LeaderPlanner's robust ramp: the step length ramps up to x_am over ramp_steps steps.
@@ -452,14 +462,14 @@ def _confidence_factor(err, fe, fm, p, rate_by_case):
 def _estimator_update(F: _Follower, reconstructed, mask):
     """LeaderStepEstimator.update (eq. 14) for the episodes in ``mask``."""
     err = reconstructed - F.estimate
-    errors = np.where(mask[:, None, None], np.concatenate([err[:, None], F.est_errors[:, :-1]], axis=1),
-                      F.est_errors)
+    errors = _sel(mask[:, None, None], np.concatenate([err[:, None], F.est_errors[:, :-1]], axis=1),
+                  F.est_errors)
     count = np.where(mask, np.minimum(F.est_count + 1, F.p.window), F.est_count)
     w = F.weights[np.maximum(count, 1) - 1]                                      # nbatch x window
     correction = np.zeros_like(err)
     for i in range(F.p.window):
         correction = correction + w[:, i:i + 1] * errors[:, i]
-    F.estimate = np.where(_c(mask), F.estimate + correction, F.estimate)
+    F.estimate = _sel(_c(mask), F.estimate + correction, F.estimate)
     F.est_errors, F.est_count = errors, count
 
 
@@ -489,8 +499,8 @@ def _taut_step(F: _Follower, f, fn, executed, k: int, taut: np.ndarray):
     mode = np.where(first, _F["initial"] if k == 0 else _F["resume"], _F["track"])
     follow = np.zeros((n, 3))
     theta_now = _angle_to_desired(f, F.desired, fn, F.desired_norm)                  # eq. 6
-    f_prev = np.where(_c(first), f, F.force_prev)
-    theta_prev = np.where(first, theta_now, F.theta_prev)
+    f_prev = _sel(_c(first), f, F.force_prev)
+    theta_prev = _sel(first, theta_now, F.theta_prev)
     K, l0 = _c(F.K), _c(F.l0)
     d_now = wire_vector(f, K, l0, fn)
     track = taut & ~first
@@ -510,14 +520,14 @@ def _taut_step(F: _Follower, f, fn, executed, k: int, taut: np.ndarray):
                                     p, F.rate_by_case)                                # eqs. 17, 19, 20
         upd = track & F.estimated                                                     # eqs. 18, 21
         conf = np.minimum(np.maximum(xi * F.confidence, p.min_confidence), 1.0)
-        F.confidence = np.where(upd, conf, F.confidence)
-        F.xi_c_state = np.where(track, xi, F.xi_c_state)
+        F.confidence = _sel(upd, conf, F.confidence)
+        F.xi_c_state = _sel(track, xi, F.xi_c_state)
         F.estimated = F.estimated | track
         _estimator_update(F, rec, track)                                              # eq. 14
         fm = following_motion(_c(F.confidence), F.estimate, F.follow_prev)            # eq. 12
-        follow = np.where(_c(track), fm, follow)
-        reconstructed = np.where(_c(track), rec, reconstructed)
-        xi_c, case, pred_err = np.where(track, xi, xi_c), np.where(track, cs, case), np.where(track, pe, pred_err)
+        follow = _sel(_c(track), fm, follow)
+        reconstructed = _sel(_c(track), rec, reconstructed)
+        xi_c, case, pred_err = _sel(track, xi, xi_c), _sel(track, cs, case), _sel(track, pe, pred_err)
     c1, c2, theta, dtheta = _compensate(F, f, f_prev, theta_prev, theta_now, fn, d_now)   # eqs. 6-11
 
     # eq. 25, with the trap guarded.
@@ -543,22 +553,23 @@ def _taut_step(F: _Follower, f, fn, executed, k: int, taut: np.ndarray):
         scale = np.where(n_first > 0, np.minimum(1.0, F.max_step / np.where(n_first > 0, n_first, 1.0)), 1.0)
     comp_applied = c2 * _c(scale) + c1 * _c(s)
     follow = follow * _c(scale)
-    dd = _c(done)
-    step = np.where(dd, 0.0, step)
-    comp_applied = np.where(dd, 0.0, comp_applied)
-    follow = np.where(dd, 0.0, follow)
-    mode = np.where(done, _F["done"], mode)
+    if done.any():
+        dd = _c(done)
+        step = np.where(dd, 0.0, step)
+        comp_applied = np.where(dd, 0.0, comp_applied)
+        follow = np.where(dd, 0.0, follow)
+        mode = np.where(done, _F["done"], mode)
 
     t = _c(taut)
-    F.done = np.where(taut, done, F.done)
+    F.done = _sel(taut, done, F.done)
     F.slack_active = np.where(taut, False, F.slack_active)
     F.slack_steps = np.where(taut, 0, F.slack_steps)
     F.has_prev = F.has_prev | taut
-    F.force_prev = np.where(t, f, F.force_prev)
-    F.wire_prev = np.where(t, d_now, F.wire_prev)      # wire_vector(force_prev), kept for eq. 13
-    F.theta_prev = np.where(taut, theta, F.theta_prev)
-    F.comp_prev = np.where(t, comp_applied, F.comp_prev)
-    F.follow_prev = np.where(t, follow, F.follow_prev)
+    F.force_prev = _sel(t, f, F.force_prev)
+    F.wire_prev = _sel(t, d_now, F.wire_prev)      # wire_vector(force_prev), kept for eq. 13
+    F.theta_prev = _sel(taut, theta, F.theta_prev)
+    F.comp_prev = _sel(t, comp_applied, F.comp_prev)
+    F.follow_prev = _sel(t, follow, F.follow_prev)
     return step, dict(mode=mode, compensation=comp_applied, direction_compensation=c1,
                       magnitude_compensation=c2, following=follow, reconstructed=reconstructed,
                       xi_c=xi_c, case=case, theta=theta, angle_step=dtheta, prediction_error=pred_err)
