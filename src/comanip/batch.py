@@ -172,6 +172,7 @@ class _Bench(_State):
         self.bias = np.array([s.sensor.bias_mN for s in S], float)
         self.averaging = np.array([getattr(s.sensor, "samples", s.sensor.averaging) for s in S], int)
         self.amax = int(self.averaging.max())
+        self.any_quantum = bool(np.any(self.quantum > 0))
         # comanip.episode._bench: (leader's sensor, follower's sensor) generators per episode.
         self.shared = noise == "batch"
         if self.shared:
@@ -218,9 +219,11 @@ class _Bench(_State):
 
     def read(self, true_force: np.ndarray, z: np.ndarray) -> np.ndarray:
         """ForceSensor.read, with ``z`` the step's standard-normal draws (``nbatch x amax x 3``)."""
+        if self.amax == 1 and not self.any_quantum:         # the common case, in two dimensions
+            return (true_force + self.bias) + _c(self.noise) * z[:, 0]
         samples = (true_force + self.bias)[:, None, :] + self.noise[:, None, None] * z
         q = self.quantum[:, None, None]
-        if np.any(self.quantum > 0):
+        if self.any_quantum:
             with np.errstate(invalid="ignore", divide="ignore"):
                 samples = np.where(q > 0, np.round(samples / np.where(q > 0, q, 1.0)) * q, samples)
         if self.amax == 1:
@@ -233,7 +236,10 @@ class _Bench(_State):
         """SimStage.move_by (never blocked here)."""
         own = true - origin + increment
         r = res[:, None]
-        own = np.where(r > 0, np.round(own / np.where(r > 0, r, 1.0)) * r, own)
+        if (res > 0).all():
+            own = np.round(own / r) * r
+        else:
+            own = np.where(r > 0, np.round(own / np.where(r > 0, r, 1.0)) * r, own)
         own = np.clip(own, -travel[:, None], travel[:, None])
         return own + origin
 
