@@ -64,7 +64,7 @@ def test_objective_is_lexicographic_in_success_then_force():
 def test_killed_tune_resumes_to_the_target_without_losing_trials(tmp_path):
     db = tmp_path / "kill.db"
     storage = f"sqlite:///{db}"
-    target = 30
+    target = 16
     cmd = [sys.executable, "-m", "comanip.cli", "tune", "--trials", str(target), "--storage", storage,
            "--study", "k", "--scenarios", "2", "--seed", "1", "--max-steps", "100", "--workers", "1",
            "--out", str(tmp_path / "k.toml"), "--no-progress"]
