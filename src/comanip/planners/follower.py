@@ -35,7 +35,7 @@ from comanip.planners.estimation import LeaderStepEstimator, following_motion, r
 from comanip.planners.params import FollowerParams
 from comanip.planners.robust import WireKalmanFilter
 from comanip.planners.slack import recovery_step
-from comanip.wire import wire_vector
+from comanip.wire import norm3, wire_vector
 
 
 def _vec():
@@ -55,11 +55,11 @@ def cap_step(first_um: np.ndarray, second_um: np.ndarray, max_step: float) -> tu
     too long) before the direction compensation (``second``), which barely changes
     the force and can wait. Returns the step (um) and ``s``.
     """
-    n1 = float(np.linalg.norm(first_um))
+    n1 = norm3(first_um)
     if n1 >= max_step:
         return first_um * (max_step / n1), 0.0
     total = first_um + second_um
-    if float(np.linalg.norm(total)) <= max_step:
+    if norm3(total) <= max_step:
         return total, 1.0
     # Solve |a + s b| = m for the positive root.
     a, b = first_um, second_um
@@ -129,7 +129,7 @@ class FollowerPlanner:
         if overrides:
             base = build(FollowerParams, {**record_to_dict(base), **overrides}, type(self).__name__)
         self.params = base
-        self._desired_norm = float(np.linalg.norm(self.desired_force))
+        self._desired_norm = norm3(self.desired_force)
         self._estimator = LeaderStepEstimator(base.window, base.gamma1)
         self._k = 0
         self._force_prev: np.ndarray | None = None   # last taut reading (None: none yet / after slack)
@@ -179,7 +179,7 @@ class FollowerPlanner:
             if not (float(np.abs(f).max()) < 1e9 and float(np.abs(x).max()) < 1e12):
                 raise PlannerInputError(f"force {f.tolist()} mN or position {x.tolist()} um is beyond "
                                         "any bench (limits 1e9 mN, 1e12 um per axis)")
-        fn = float(np.linalg.norm(f))
+        fn = norm3(f)
         executed = _Z if self._position_prev is None else x - self._position_prev
         self._position_prev = x
         slack_level = p.slack_force
@@ -189,10 +189,10 @@ class FollowerPlanner:
                 self._kf.predict(executed)
                 self._innovation = self._kf.update(f)
                 f = self._kf.force_mN
-                fn = float(np.linalg.norm(f))
+                fn = norm3(f)
             else:
                 self._kf.reset(keep_velocity=self._k > 0)
-        self._errors.append(float(np.linalg.norm(f - self.desired_force)))
+        self._errors.append(norm3(f - self.desired_force))
         del self._errors[: -(p.done_window + 1)]
 
         if fn <= slack_level:
@@ -229,7 +229,7 @@ class FollowerPlanner:
                 expected = expected_force(f_prev, self._comp_prev, K, l0, p.expected_force,
                                           self._estimator.estimate, self._follow_prev)   # eq. 15
                 error = expected - f                                                     # eq. 16
-                pred_err = float(np.linalg.norm(error))
+                pred_err = norm3(error)
                 xi_c, case = confidence_factor(pred_err, force_offset(expected, self._desired_norm),
                                                force_offset(f, self._desired_norm), p.eps_confidence,
                                                p.k_xi1, p.k_slow, p.k_moderate, p.k_quick)  # eqs. 17, 19, 20
@@ -253,8 +253,8 @@ class FollowerPlanner:
         window_full = len(self._errors) > p.done_window
         force_held = window_full and max(self._errors) < done_tol
         leader_still = (not self.following) or (
-            float(np.linalg.norm(self._estimate())) < still_tol
-            and float(np.linalg.norm(follow)) < still_tol)
+            norm3(self._estimate()) < still_tol
+            and norm3(follow) < still_tol)
         if self._done and self._errors[-1] > 2 * done_tol:
             self._done = False                            # the force left: resume
         elif force_held and leader_still and mode == "track":
@@ -266,7 +266,7 @@ class FollowerPlanner:
         else:
             step, s = cap_step(follow + comp.magnitude, comp.direction, self.max_step)   # eq. 5
             total_first = follow + comp.magnitude
-            n_first = float(np.linalg.norm(total_first))
+            n_first = norm3(total_first)
             scale = min(1.0, self.max_step / n_first) if n_first > 0 else 1.0
             comp_applied = comp.magnitude * scale + comp.direction * s
             follow = follow * scale
@@ -304,7 +304,7 @@ class FollowerPlanner:
                 if rec.rule == "retreat":
                     rec = recovery_step(d, self._follow_prev, self.natural_length, p.slack_repeat_step)
                 step = rec.step
-                n = float(np.linalg.norm(step))
+                n = norm3(step)
                 direction = step / n if n > 0 else -d / np.linalg.norm(d)
                 self._slack = (direction, min(max(n, 1e-3), p.slack_repeat_step))
                 rule = rec.rule
