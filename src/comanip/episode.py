@@ -122,8 +122,8 @@ def make_planners(scenario: Scenario, method: str = "proposed", params: PlannerP
     """The leader and the follower of ``method`` for ``scenario``: each gets only what its arm knows.
 
     With ``true_noise`` the robust follower's ``force_noise`` is the scenario's true reading
-    noise (mN per axis, after averaging and rounding: ``SensorSpec.reading_noise_mN``), the
-    level a real follower would measure of its own sensor at rest.
+    error (mN per axis, after averaging and rounding, spikes included: :func:`reading_error_mN`),
+    the level a real follower would measure of its own sensor at rest.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
@@ -133,7 +133,7 @@ def make_planners(scenario: Scenario, method: str = "proposed", params: PlannerP
     lp = replace(params.leader, method=leader_method)
     fp = replace(params.follower, method=follower_method)
     if follower_method == "robust" and true_noise:
-        fp = replace(fp, force_noise=max(scenario.sensor.reading_noise_mN, 0.01))
+        fp = replace(fp, force_noise=max(reading_error_mN(scenario), 0.01))
     s = scenario
     leader = LeaderPlanner(goal=s.leader.goal_um, stiffness=s.wire.stiffness, max_force=s.max_force_mN,
                            max_step=s.leader.max_step_um, params=lp)
@@ -168,6 +168,16 @@ def _bench(scenario: Scenario, seed: int):
     return wire, sensor_a, sensor_b, stage_a, stage_b, faults
 
 
+def reading_error_mN(scenario: Scenario) -> float:
+    """The error scale (mN per axis) of one reading of the scenario's sensor: noise and rounding
+    after averaging, plus, for a spiky sensor, a third of the shift one spike gives a reading."""
+    sens = scenario.sensor
+    noise = sens.reading_noise_mN
+    if sens.spike_rate > 0:            # one spike in a reading shifts it by spike_mN / samples
+        noise += sens.spike_mN / sens.samples / (3.0 * np.sqrt(3.0))
+    return float(noise)
+
+
 def make_guards(scenario: Scenario, guard: bool | dict) -> tuple[SafetyGuard, SafetyGuard]:
     """One :class:`SafetyGuard` per arm. ``guard`` may be a dict of SafetyGuard keywords.
 
@@ -176,10 +186,7 @@ def make_guards(scenario: Scenario, guard: bool | dict) -> tuple[SafetyGuard, Sa
     step limit.
     """
     s = scenario
-    noise = s.sensor.reading_noise_mN
-    if s.sensor.spike_rate > 0:        # one spike in a reading shifts it by spike_mN / samples
-        noise += s.sensor.spike_mN / s.sensor.samples / (3.0 * np.sqrt(3.0))
-    noise += np.linalg.norm(s.sensor.bias_mN) / (3.0 * np.sqrt(3.0))
+    noise = reading_error_mN(s) + np.linalg.norm(s.sensor.bias_mN) / (3.0 * np.sqrt(3.0))
     kw = dict(noise_mN=noise, reserve_mN=0.05 * s.max_force_mN,
               saturation_mN=s.sensor.saturation_mN)
     if isinstance(guard, dict):
