@@ -263,6 +263,7 @@ class _Leader(_State):
         self.force_prev = np.zeros(n)
         self.step_prev = np.zeros((n, 3))
         self.done = np.zeros(n, bool)
+        self.approaching = np.zeros(n, bool)
         self.xi = np.full(n, np.nan)
         self.mode = np.zeros(n, np.int8)
 
@@ -311,12 +312,12 @@ def _leader_step(L: _Leader, f, x, k: int) -> np.ndarray:
         x3 = np.minimum(np.maximum(x3, p.xi_min), p.xi_max)
         prev_len = _norm(L.step_prev)
         length = np.minimum(np.maximum(x3 * prev_len, p.min_step), L.max_step)   # eqs. 2, 4
-        approach = moving & (length > dist)                                      # eqs. 26-27
+        approach = moving & (L.approaching | (length > dist))                    # eqs. 26-27
         with np.errstate(divide="ignore", invalid="ignore"):
             s_tr = remaining * _c(length / np.where(dist > 0, dist, 1.0))
         s = s_tr
         if approach.any():
-            s_ap, gain = _approach_step(L.step_prev, remaining, fn, L.K, L.max_force, p.xi_min,
+            s_ap, gain = _approach_step(L.step_prev, remaining, fn, L.K, L.max_force, p.approach_gain_min,
                                         p.approach_gain_max)
             s = np.where(_c(approach), s_ap, s_tr)
             x3 = np.where(approach, gain, x3)
@@ -333,6 +334,8 @@ def _leader_step(L: _Leader, f, x, k: int) -> np.ndarray:
         over = (mode != _L["hold"]) & (n > ramp)
         step = np.where(_c(over), step * _c(ramp / np.where(over, n, 1.0)), step)
     L.done = done
+    if k > 0:
+        L.approaching = L.approaching | approach
     L.force_prev = fn
     L.step_prev = np.where(_c(mode != _L["done"]), step, L.step_prev)
     L.xi, L.mode = xi, mode
@@ -400,11 +403,11 @@ class _Follower(_State):
 
 
 def _angle_to_desired(f, fd, f_norm=None, fd_norm=None):
-    """planners.compensation.angle_to_desired (eq. 6) on arrays (norms passed if known)."""
-    denom = (_norm(f) if f_norm is None else f_norm) * (_norm(fd) if fd_norm is None else fd_norm)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        c = np.clip(_dot(f, fd) / np.where(denom == 0.0, 1.0, denom), -1.0, 1.0)
-    return np.where(denom == 0.0, 0.0, np.arccos(c))
+    """planners.compensation.angle_to_desired (eq. 6) on arrays: ``atan2(|F × F_d|, F · F_d)``."""
+    f1, f2, f3 = f[:, 0], f[:, 1], f[:, 2]
+    g1, g2, g3 = fd[:, 0], fd[:, 1], fd[:, 2]
+    a1, a2, a3 = f2 * g3 - f3 * g2, f3 * g1 - f1 * g3, f1 * g2 - f2 * g1
+    return np.arctan2(np.sqrt(a1 * a1 + a2 * a2 + a3 * a3), f1 * g1 + f2 * g2 + f3 * g3)
 
 
 def _angle_step(theta, theta_prev, k_p1, k_i1, max_angle_step):
@@ -623,6 +626,8 @@ def _slack_step(F: _Follower, slack: np.ndarray):
         with np.errstate(divide="ignore", invalid="ignore"):
             direction = np.where(_c(nn > 0), rs / _c(np.where(nn > 0, nn, 1.0)), -d / _c(_norm(d)))
         length = np.minimum(np.maximum(nn, 1e-3), p.slack_repeat_step)
+        # After eq. 31's step the follower backs away along the wire (FollowerPlanner._slack_step).
+        direction = np.where(_c(rr == _R["eq31"]), -d / _c(_norm(d)), direction)
         direction = np.where(_c(none), d_ret, direction)
         length = np.where(none, p.slack_repeat_step, length)
         st = np.where(_c(none), d_ret * p.slack_repeat_step, rs)

@@ -32,14 +32,14 @@ __all__ = [
 def angle_to_desired(force_mN: np.ndarray, desired_force_mN: np.ndarray) -> float:
     """Eq. 6: the angle (rad) between the measured and the desired force.
 
-    The cosine is clipped to [-1, 1] so that rounding never yields NaN.
+    Computed as ``atan2(|F × F_d|, F · F_d)``, the same angle as eq. 6's arccos but
+    well conditioned near zero, where the wire ends up: arccos turns a rounding error
+    of 1e-16 in its argument into 1e-8 rad at an angle of 1e-8.
     """
-    f = np.asarray(force_mN, float)
-    fd = np.asarray(desired_force_mN, float)
-    denom = norm3(f) * norm3(fd)
-    if denom == 0.0:
-        return 0.0
-    return math.acos(min(max(float(f @ fd) / denom, -1.0), 1.0))
+    f1, f2, f3 = float(force_mN[0]), float(force_mN[1]), float(force_mN[2])
+    g1, g2, g3 = float(desired_force_mN[0]), float(desired_force_mN[1]), float(desired_force_mN[2])
+    a1, a2, a3 = f2 * g3 - f3 * g2, f3 * g1 - f1 * g3, f1 * g2 - f2 * g1
+    return math.atan2(math.sqrt(a1 * a1 + a2 * a2 + a3 * a3), f1 * g1 + f2 * g2 + f3 * g3)
 
 
 def angle_step(theta: float, theta_prev: float, k_p1: float, k_i1: float,

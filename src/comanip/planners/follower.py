@@ -305,7 +305,13 @@ class FollowerPlanner:
                     rec = recovery_step(d, self._follow_prev, self.natural_length, p.slack_repeat_step)
                 step = rec.step
                 n = norm3(step)
-                direction = step / n if n > 0 else -d / np.linalg.norm(d)
+                away = -d / norm3(d)
+                direction = step / n if n > 0 else away
+                # Eq. 30's step is repeated, as the paper says; it always has a part away from
+                # the leader. Eq. 31's may run almost across the wire, so that repeating it can
+                # leave the wire slack for ever: after it, the follower backs away along the wire.
+                if rec.rule == "eq31":
+                    direction = away
                 self._slack = (direction, min(max(n, 1e-3), p.slack_repeat_step))
                 rule = rec.rule
             self._confidence = max(self._confidence * p.slack_confidence, p.min_confidence)

@@ -60,7 +60,10 @@ def approach_step(previous_um: np.ndarray, remaining_um: np.ndarray, force_norm:
     ``Δx_a(k) = Δx_a(k-1) - ξ_a (Δx_a(k-1) - r(k))`` with ``r(k)`` the current remaining
     vector (um), and ``ξ_a <= min(Fm - |F|, |F|) / (K |Δx_a(k-1) - r(k)|)`` (eq. 27),
     clipped into ``[gain_min, gain_max]``. With ``ξ_a < 1`` the leader passes the goal a
-    little and comes back: the change of its velocity is what eq. 27 bounds.
+    little and comes back: the change of its velocity, ``ξ_a |Δx_a(k-1) - r(k)|``, is what
+    eq. 27 bounds, so that it cannot change the force by more than ``min(Fm - |F|, |F|)``;
+    ``gain_min`` keeps a leader near a slack wire (small ``|F|``, small bound) from coasting
+    far past its goal.
     """
     diff = previous_um - remaining_um
     n = float(np.linalg.norm(diff))
@@ -112,6 +115,7 @@ class LeaderPlanner:
         self._force_prev = 0.0
         self._step_prev = np.zeros(3)
         self._done = False
+        self._approaching = False     # eqs. 26-27 once begun, until the goal is reached
         self._diag = LeaderDiagnostics()
 
     @property
@@ -151,10 +155,14 @@ class LeaderPlanner:
             xi = min(max(xi, p.xi_min), p.xi_max)
             prev_len = float(np.linalg.norm(self._step_prev))
             length = min(max(xi * prev_len, p.min_step), self.max_step)               # eqs. 2, 4
-            if length > dist:                                                         # eqs. 26-27
+            # eqs. 26-27: from the first step that would pass the goal on, every step is planned
+            # by eq. 26, so that passing the goal and coming back is one smooth change of
+            # velocity (a re-aimed eq. 2 step would reverse it at once).
+            if self._approaching or length > dist:
                 step, xi = approach_step(self._step_prev, remaining, fn, self.stiffness,
-                                         self.max_force, p.xi_min, p.approach_gain_max)
+                                         self.max_force, p.approach_gain_min, p.approach_gain_max)
                 mode = "approach"
+                self._approaching = True
             else:
                 step = remaining * (length / dist)
                 mode = "transport"

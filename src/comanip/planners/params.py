@@ -54,6 +54,8 @@ class LeaderParams:
                                   doc="ε_a of eq. 24")
     approach_gain_max: float = field(_d("leader", "approach_gain_max"), check="unit",
                                      doc="upper bound of ξ_a in eq. 27")
+    approach_gain_min: float = field(_d("leader", "approach_gain_min"), check="unit",
+                                     doc="lower bound of ξ_a in eq. 27")
     ramp_steps: int = field(_d("leader", "ramp_steps"), check="int_nonneg",
                             doc="robust method: steps over which the first step ramps up")
 

@@ -1,0 +1,45 @@
+"""The follower's recovery from a slack wire (eqs. 28-31), driven through its public step."""
+
+import numpy as np
+
+from comanip import FollowerPlanner
+from comanip.wire import tension
+
+
+def follower():
+    return FollowerPlanner(desired_force=[80, 0, 0], stiffness=69.3, natural_length=3200, max_force=500,
+                           max_step=10, initial_confidence=1.0)
+
+
+def test_sideways_leader_then_slack_uses_eq31_then_backs_away_along_the_wire():
+    f = follower()
+    x_b = np.zeros(3)
+    d = np.array([3200 + 80 / 69.3, 0, 0])
+    f.step(tension(d, 69.3, 3200), x_b)                    # start: compensation only
+    x_b = x_b + f.diagnostics.step_um
+    for _ in range(3):                                     # the leader moves 4 um sideways a step
+        d = d + [0, 4.0, 0] - f.diagnostics.step_um
+        last = tension(d, 69.3, 3200)
+        step = f.step(last, x_b)
+        x_b = x_b + step
+    assert f.diagnostics.following[1] > 1.0                # it follows sideways
+    f.step(np.zeros(3), x_b)                               # the wire goes slack
+    assert f.diagnostics.mode == "slack" and f.diagnostics.slack_rule == "eq31"
+    repeat = f.step(np.zeros(3), x_b)                      # still slack: back away along the wire
+    assert f.diagnostics.slack_rule == "repeat"
+    assert np.allclose(repeat, -last / np.linalg.norm(last) * 1.0)      # slack_repeat_step = 1 um
+
+
+def test_slack_along_the_wire_repeats_eq30_step():
+    f = follower()
+    x_b = np.zeros(3)
+    d = np.array([3200 + 80 / 69.3, 0, 0])
+    f.step(tension(d, 69.3, 3200), x_b)
+    x_b = x_b + f.diagnostics.step_um
+    for _ in range(3):                                     # the leader moves 3 um along the wire
+        d = d + [3.0, 0, 0] - f.diagnostics.step_um
+        x_b = x_b + f.step(tension(d, 69.3, 3200), x_b)
+    first = f.step(np.zeros(3), x_b)
+    assert f.diagnostics.slack_rule == "eq30" and first[0] < 0          # steps back along the line
+    again = f.step(np.zeros(3), x_b)
+    assert np.allclose(again / np.linalg.norm(again), first / np.linalg.norm(first))
