@@ -89,13 +89,14 @@ def rodrigues(force_mN: np.ndarray, desired_force_mN: np.ndarray, angle: float) 
 
 
 def direction_compensation(force_mN: np.ndarray, rotation: np.ndarray, stiffness: float,
-                           natural_length: float) -> np.ndarray:
+                           natural_length: float, wire_um: np.ndarray | None = None) -> np.ndarray:
     """Eq. 9: ``Δc_b1 = (I - R)(F/K + l0 F/|F|)``, in um.
 
     The follower moves so that the wire vector ``d`` becomes ``R d``: the wire turns
     by the angle of ``R`` and keeps its length, so the force keeps its magnitude.
+    ``wire_um``, if given, is ``wire_vector(force_mN)`` already computed.
     """
-    d = wire_vector(force_mN, stiffness, natural_length)
+    d = wire_vector(force_mN, stiffness, natural_length) if wire_um is None else wire_um
     return d - rotation @ d
 
 
@@ -126,7 +127,7 @@ class Compensation:
 def compensate(force_mN: np.ndarray, force_prev_mN: np.ndarray, theta_prev: float,
                desired_force_mN: np.ndarray, stiffness: float, natural_length: float,
                k_p1: float, k_i1: float, max_angle_step: float, k_p2: float,
-               k_i2: float) -> Compensation:
+               k_i2: float, wire_um: np.ndarray | None = None) -> Compensation:
     """Eqs. 6-11: the compensation ``Δc_b = Δc_b1 + Δc_b2`` for a taut wire.
 
     ``force_prev_mN`` and ``theta_prev`` are the previous step's force and angle;
@@ -137,7 +138,7 @@ def compensate(force_mN: np.ndarray, force_prev_mN: np.ndarray, theta_prev: floa
     theta = angle_to_desired(f, fd)
     dtheta = angle_step(theta, theta_prev, k_p1, k_i1, max_angle_step)
     rot = rodrigues(f, fd, dtheta)
-    c1 = direction_compensation(f, rot, stiffness, natural_length)
+    c1 = direction_compensation(f, rot, stiffness, natural_length, wire_um)
     norm = norm3(f)
     c2 = magnitude_compensation(norm, norm3(np.asarray(force_prev_mN, float)), norm3(fd),
                                 rot @ (f / norm), stiffness, k_p2, k_i2)

@@ -31,7 +31,8 @@ __all__ = [
 def expected_force(force_prev_mN: np.ndarray, compensation_prev_um: np.ndarray, stiffness: float,
                    natural_length: float, model: str = "estimate",
                    estimate_prev_um: np.ndarray | None = None,
-                   following_prev_um: np.ndarray | None = None) -> np.ndarray:
+                   following_prev_um: np.ndarray | None = None,
+                   wire_prev_um: np.ndarray | None = None) -> np.ndarray:
     """Eq. 15: the force expected now if the leader moved as the follower expected, in mN.
 
     Three forms (docs/readings.md):
@@ -48,10 +49,13 @@ def expected_force(force_prev_mN: np.ndarray, compensation_prev_um: np.ndarray, 
       the share of it the follower dared to take, so a low confidence can rise
       again. With ``"wire"`` a follower that trusts little follows little, its
       prediction is off by the leader's whole step, and its confidence stays low.
+
+    ``wire_prev_um``, if given, is ``wire_vector(force_prev_mN)`` already computed.
     """
     if model == "literal":
         return np.asarray(force_prev_mN, float) - stiffness * np.asarray(compensation_prev_um, float)
-    d = wire_vector(force_prev_mN, stiffness, natural_length) - compensation_prev_um
+    d_prev = wire_vector(force_prev_mN, stiffness, natural_length) if wire_prev_um is None else wire_prev_um
+    d = d_prev - compensation_prev_um
     if model == "estimate":
         d = d + np.asarray(estimate_prev_um, float) - np.asarray(following_prev_um, float)
     return tension(d, stiffness, natural_length)

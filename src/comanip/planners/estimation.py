@@ -21,16 +21,18 @@ __all__ = ["reconstruct_leader_step", "LeaderStepEstimator", "following_motion",
 
 def reconstruct_leader_step(follower_step_um: np.ndarray, force_mN: np.ndarray,
                             force_prev_mN: np.ndarray, stiffness: float,
-                            natural_length: float) -> np.ndarray:
+                            natural_length: float, wire_um: np.ndarray | None = None,
+                            wire_prev_um: np.ndarray | None = None) -> np.ndarray:
     """Eq. 13: the leader's move ``Δx_ba(k-1)`` between the last two readings, in um.
 
     ``Δx_b(k-1) + (F(k) - F(k-1))/K + l0 (F(k)/|F(k)| - F(k-1)/|F(k-1)|)``: the
     follower's executed move plus the change of the wire vector. Exact for a taut
     wire without noise; the ``l0`` term multiplies direction noise by about 3200 um.
+    ``wire_um``/``wire_prev_um``, if given, are the two wire vectors already computed.
     """
-    return (np.asarray(follower_step_um, float)
-            + wire_vector(force_mN, stiffness, natural_length)
-            - wire_vector(force_prev_mN, stiffness, natural_length))
+    d = wire_vector(force_mN, stiffness, natural_length) if wire_um is None else wire_um
+    d_prev = wire_vector(force_prev_mN, stiffness, natural_length) if wire_prev_um is None else wire_prev_um
+    return np.asarray(follower_step_um, float) + d - d_prev
 
 
 def estimator_weights(window: int, gamma1: float) -> np.ndarray:

@@ -27,7 +27,7 @@ from dataclasses import dataclass, field as _field
 import numpy as np
 
 from comanip.config import build, record_to_dict
-from comanip.planners._inputs import PlannerInputError, positive, vector3
+from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, PlannerInputError, positive, vector3
 from comanip.planners.compensation import angle_to_desired, compensate
 from comanip.planners.confidence import (expected_force, confidence_factor, force_offset,
                                          update_confidence)
@@ -133,6 +133,7 @@ class FollowerPlanner:
         self._estimator = LeaderStepEstimator(base.window, base.gamma1)
         self._k = 0
         self._force_prev: np.ndarray | None = None   # last taut reading (None: none yet / after slack)
+        self._wire_prev = _Z                           # its wire vector (eq. 13's d(k-1))
         self._position_prev: np.ndarray | None = None
         self._theta_prev = 0.0
         self._comp_prev = _Z
@@ -172,13 +173,9 @@ class FollowerPlanner:
     # -- the step ----------------------------------------------------------------------------
     def step(self, force, position) -> np.ndarray:
         """Plan one increment (um) from the follower's own force (mN) and position (um)."""
-        f = vector3(force, "force", "mN")
-        x = vector3(position, "position", "um")
+        f = vector3(force, "force", "mN", FORCE_LIMIT_MN)
+        x = vector3(position, "position", "um", POSITION_LIMIT_UM)
         p = self.params
-        with np.errstate(over="ignore"):                  # no bench reads these: refuse, never overflow
-            if not (float(np.abs(f).max()) < 1e9 and float(np.abs(x).max()) < 1e12):
-                raise PlannerInputError(f"force {f.tolist()} mN or position {x.tolist()} um is beyond "
-                                        "any bench (limits 1e9 mN, 1e12 um per axis)")
         fn = norm3(f)
         executed = _Z if self._position_prev is None else x - self._position_prev
         self._position_prev = x
@@ -209,6 +206,7 @@ class FollowerPlanner:
         self._slack_steps = 0
         reconstructed, xi_c, case, expected, pred_err = _Z, float("nan"), -1, _Z, float("nan")
         first = self._force_prev is None
+        d = wire_vector(f, K, l0)                           # the wire vector, for eqs. 9, 13 and 15
         if first:                                         # start, or first reading after slack
             mode = "initial" if self._k == 0 else "resume"
             follow = _Z
@@ -225,9 +223,11 @@ class FollowerPlanner:
                     self._confidence = 1.0
                 follow = following_motion(self._confidence, self._kf.velocity_um, self._follow_prev)
             elif self.following:
-                reconstructed = reconstruct_leader_step(executed, f, f_prev, K, l0)       # eq. 13
+                reconstructed = reconstruct_leader_step(executed, f, f_prev, K, l0,
+                                                        d, self._wire_prev)               # eq. 13
                 expected = expected_force(f_prev, self._comp_prev, K, l0, p.expected_force,
-                                          self._estimator.estimate, self._follow_prev)   # eq. 15
+                                          self._estimator.estimate, self._follow_prev,
+                                          self._wire_prev)                               # eq. 15
                 error = expected - f                                                     # eq. 16
                 pred_err = norm3(error)
                 xi_c, case = confidence_factor(pred_err, force_offset(expected, self._desired_norm),
@@ -244,7 +244,7 @@ class FollowerPlanner:
             else:
                 follow = _Z
         comp = compensate(f, f_prev, theta_prev, self.desired_force, K, l0, p.k_p1, p.k_i1,
-                          p.max_angle_step, p.k_p2, p.k_i2)                              # eqs. 6-11
+                          p.max_angle_step, p.k_p2, p.k_i2, d)                           # eqs. 6-11
 
         # eq. 25, with the trap guarded: the follower must also believe the leader stopped.
         done_tol, still_tol = p.done_tolerance, p.leader_still
@@ -271,6 +271,7 @@ class FollowerPlanner:
             comp_applied = comp.magnitude * scale + comp.direction * s
             follow = follow * scale
         self._force_prev = f
+        self._wire_prev = d
         self._theta_prev = comp.theta
         self._comp_prev = comp_applied
         self._follow_prev = follow

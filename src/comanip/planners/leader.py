@@ -16,7 +16,7 @@ from dataclasses import dataclass, field as _field
 
 import numpy as np
 
-from comanip.planners._inputs import PlannerInputError, positive, vector3
+from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, positive, vector3
 from comanip.planners.params import LeaderParams
 from comanip.config import build, record_to_dict
 
@@ -130,13 +130,9 @@ class LeaderPlanner:
 
     def step(self, force, position) -> np.ndarray:
         """Plan one increment (um) from the leader's own force (mN) and position (um)."""
-        f = vector3(force, "force", "mN")
-        x = vector3(position, "position", "um")
+        f = vector3(force, "force", "mN", FORCE_LIMIT_MN)
+        x = vector3(position, "position", "um", POSITION_LIMIT_UM)
         p = self.params
-        with np.errstate(over="ignore"):                  # no bench reads these: refuse, never overflow
-            if not (float(np.abs(f).max()) < 1e9 and float(np.abs(x).max()) < 1e12):
-                raise PlannerInputError(f"force {f.tolist()} mN or position {x.tolist()} um is beyond "
-                                        "any bench (limits 1e9 mN, 1e12 um per axis)")
         fn = float(np.linalg.norm(f))
         remaining = self.goal - x
         dist = float(np.linalg.norm(remaining))
