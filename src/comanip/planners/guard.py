@@ -121,6 +121,8 @@ class SafetyGuard:
             self._last_seq = sequence
         if self.saturation_mN > 0 and np.any(np.abs(f) >= self.saturation_mN - 1e-9):
             return "saturated", f
+        if not float(np.abs(f).max()) <= self.max_force:      # cheap first: no overflow in the norm
+            return "over_limit", f
         if float(np.linalg.norm(f)) > self.max_force:
             return "over_limit", f
         return "", f
@@ -167,9 +169,10 @@ class SafetyGuard:
             self.holds += 1
             return np.zeros(3)
         self._reason = ""
-        n = float(np.linalg.norm(s))
+        with np.errstate(over="ignore"):                     # a huge step's norm is inf: scaled to zero
+            n = float(np.linalg.norm(s))
         if self.max_step_um is not None and n > self.max_step_um:
-            s = s * (self.max_step_um / n)
+            s = s * (self.max_step_um / n) if math.isfinite(n) else np.zeros(3)
         fn = float(np.linalg.norm(f)) + self.error_mN        # the worst true force now
         target = fn + self.share * (self.limit_mN - fn) if fn < self.limit_mN else fn  # above: no rise
         if self.predicted_force_norm(f, s) <= target:
