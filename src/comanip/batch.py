@@ -72,7 +72,7 @@ _NOISE_BLOCK = 64   # steps of sensor noise drawn per generator call
 
 def _norm(v: np.ndarray) -> np.ndarray:
     """``|v|`` over the last axis."""
-    return np.sqrt(np.vecdot(v, v))
+    return np.sqrt(v[..., 0] * v[..., 0] + v[..., 1] * v[..., 1] + v[..., 2] * v[..., 2])   # as wire.norm3
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -431,11 +431,17 @@ def _rotate_towards(f, fd, angle, vectors):
     k1, k2, k3 = a1 / n, a2 / n, a3 / n
     s, c = np.sin(angle), np.cos(angle)
     v = 1.0 - c
-    R = np.stack([np.stack([c + k1 * k1 * v, k1 * k2 * v - k3 * s, k1 * k3 * v + k2 * s], -1),
-                  np.stack([k2 * k1 * v + k3 * s, c + k2 * k2 * v, k2 * k3 * v - k1 * s], -1),
-                  np.stack([k3 * k1 * v - k2 * s, k3 * k2 * v + k1 * s, c + k3 * k3 * v], -1)], -2)
-    R = np.where(ident[:, None, None], np.eye(3), R)
-    return [(R @ x[:, :, None])[:, :, 0] for x in vectors]
+    one, zero = np.where(ident, 1.0, 0.0), np.zeros(len(ident))
+    rows = ((c + k1 * k1 * v, k1 * k2 * v - k3 * s, k1 * k3 * v + k2 * s),
+            (k2 * k1 * v + k3 * s, c + k2 * k2 * v, k2 * k3 * v - k1 * s),
+            (k3 * k1 * v - k2 * s, k3 * k2 * v + k1 * s, c + k3 * k3 * v))
+    eye = ((one, zero, zero), (zero, one, zero), (zero, zero, one))
+    R = [[np.where(ident, eye[r][q], rows[r][q]) for q in range(3)] for r in range(3)]
+    out = []
+    for x in vectors:             # planners.compensation.rotate: (R_i0 x_0 + R_i1 x_1) + R_i2 x_2
+        x0, x1, x2 = x[:, 0], x[:, 1], x[:, 2]
+        out.append(np.stack([R[r][0] * x0 + R[r][1] * x1 + R[r][2] * x2 for r in range(3)], -1))
+    return out
 
 
 def _compensate(F: _Follower, f, f_prev, theta_prev, theta, norm, d):
@@ -1019,6 +1025,7 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
     acc.last_out, acc.both_done_at = np.full(N, -1), np.full(N, -1)
     acc.slack_events, acc.over, acc.steps = (np.zeros(N, int) for _ in range(3))
     acc.prev_slack = np.zeros(N, bool)
+    acc.retired = np.zeros(N, bool)
     acc.final_x_a = np.zeros((N, 3))
     fs = [getattr(s, "faults", None) for s in scenarios]
     acc.block = np.array([[f.block_start, f.block_steps] if f else [0, 0] for f in fs], int)
@@ -1053,8 +1060,9 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
                        "force_norm": fnorm, "xi_a": leader.xi, "leader_done": leader.done.astype(float),
                        "follower_done": follower.done.astype(float), "slack": slack_now.astype(float),
                        "leader_mode": leader.mode, **fdg}
+                w = ~acc.retired                            # an ended episode's log stops with it
                 for name, arr in log.items():
-                    arr[acc.idx, k] = row[name]
+                    arr[acc.idx[w], k] = row[name][w]
             # compute_metrics, streamed
             e = _norm(f_b - acc.fd)
             acc.peak = np.maximum(acc.peak, fnorm)
@@ -1076,14 +1084,19 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
             bench.move(cmd_a, step_b)
             both = leader.done & follower.done
             acc.both_done_at = np.where(both, np.where(acc.both_done_at < 0, k, acc.both_done_at), -1)
-            finished = (both & (k - acc.both_done_at >= settle_steps)) | (k + 1 >= acc.limit)
+            finished = ((both & (k - acc.both_done_at >= settle_steps)) | (k + 1 >= acc.limit)) & ~acc.retired
             if finished.any():
                 gone = np.flatnonzero(finished)
                 for name in keys:
                     out[name][acc.idx[gone]] = getattr(acc, name)[gone]
-                keep = np.flatnonzero(~finished)
-                for st in states:
-                    st.take(keep)
+                # An ended episode is written out at once but stays in the arrays (its values
+                # no longer count) until a tenth of them have ended: compacting costs a copy
+                # of every array.
+                acc.retired = acc.retired | finished
+                if acc.retired.mean() > 0.1 or acc.retired.all():
+                    keep = np.flatnonzero(~acc.retired)
+                    for st in states:
+                        st.take(keep)
     acc = out
     fmax = np.array([s.max_force_mN for s in scenarios], float)
     goal = np.array([s.leader.goal_um for s in scenarios], float)

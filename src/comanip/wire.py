@@ -24,8 +24,13 @@ __all__ = ["wire_vector", "tension", "unit", "norm3"]
 
 
 def norm3(v: np.ndarray) -> float:
-    """``|v|`` of one 3-vector (a float), without the overhead of ``np.linalg.norm``."""
-    return math.sqrt(float(v @ v))
+    """``|v|`` of one 3-vector (a float), without the overhead of ``np.linalg.norm``.
+
+    Summed as ``(x² + y²) + z²``, the order the batched code (:mod:`comanip.batch`) uses on
+    whole arrays, so that the two agree to the last bit.
+    """
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    return math.sqrt(x * x + y * y + z * z)
 
 
 def unit(v: np.ndarray, tiny: float = 1e-12) -> np.ndarray:

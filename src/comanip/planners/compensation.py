@@ -22,6 +22,7 @@ __all__ = [
     "angle_step",
     "rotation_towards",
     "rodrigues",
+    "rotate",
     "direction_compensation",
     "magnitude_compensation",
     "Compensation",
@@ -97,7 +98,18 @@ def direction_compensation(force_mN: np.ndarray, rotation: np.ndarray, stiffness
     ``wire_um``, if given, is ``wire_vector(force_mN)`` already computed.
     """
     d = wire_vector(force_mN, stiffness, natural_length) if wire_um is None else wire_um
-    return d - rotation @ d
+    return d - rotate(rotation, d)
+
+
+def rotate(rotation: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """``R v`` for a 3x3 ``R``, summed row by row as ``(R_i0 v_0 + R_i1 v_1) + R_i2 v_2``.
+
+    The batched code sums in the same order on whole arrays, so the two agree to the last
+    bit (``R @ v`` may use another order).
+    """
+    (a, b, c), (d, e, f), (g, h, i) = rotation.tolist()
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    return np.array([a * x + b * y + c * z, d * x + e * y + f * z, g * x + h * y + i * z])
 
 
 def magnitude_compensation(force_norm: float, force_norm_prev: float, desired_norm: float,
@@ -141,5 +153,5 @@ def compensate(force_mN: np.ndarray, force_prev_mN: np.ndarray, theta_prev: floa
     c1 = direction_compensation(f, rot, stiffness, natural_length, wire_um)
     norm = norm3(f)
     c2 = magnitude_compensation(norm, norm3(np.asarray(force_prev_mN, float)), norm3(fd),
-                                rot @ (f / norm), stiffness, k_p2, k_i2)
+                                rotate(rot, f / norm), stiffness, k_p2, k_i2)
     return Compensation(total=c1 + c2, direction=c1, magnitude=c2, theta=theta, angle_step=dtheta)

@@ -16,6 +16,8 @@ from dataclasses import dataclass, field as _field
 
 import numpy as np
 
+from comanip.wire import norm3
+
 from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, positive, vector3
 from comanip.planners.params import LeaderParams
 from comanip.config import build, record_to_dict
@@ -46,7 +48,7 @@ def initial_step(remaining_um: np.ndarray, force_norm: float, stiffness: float, 
     gives a zero step.
     """
     bound = max(min((max_force - force_norm) / stiffness, max_step), 0.0)
-    n = float(np.linalg.norm(remaining_um))
+    n = norm3(remaining_um)
     if n == 0.0:
         return np.zeros(3)
     return remaining_um * (min(fraction * bound, n) / n)
@@ -66,7 +68,7 @@ def approach_step(previous_um: np.ndarray, remaining_um: np.ndarray, force_norm:
     far past its goal.
     """
     diff = previous_um - remaining_um
-    n = float(np.linalg.norm(diff))
+    n = norm3(diff)
     bound = min(max_force - force_norm, force_norm) / (stiffness * n) if n > 0 else gain_max
     gain = min(max(bound, gain_min), gain_max)
     return previous_um - gain * diff, gain
@@ -133,9 +135,9 @@ class LeaderPlanner:
         f = vector3(force, "force", "mN", FORCE_LIMIT_MN)
         x = vector3(position, "position", "um", POSITION_LIMIT_UM)
         p = self.params
-        fn = float(np.linalg.norm(f))
+        fn = norm3(f)
         remaining = self.goal - x
-        dist = float(np.linalg.norm(remaining))
+        dist = norm3(remaining)
         xi = float("nan")
         if self._done or dist < p.goal_tolerance:                         # eq. 24
             self._done = True
@@ -149,7 +151,7 @@ class LeaderPlanner:
         else:
             xi = pace_factor(fn, self._force_prev, p.k_dF, p.k_F, p.reference_force)   # eq. 3
             xi = min(max(xi, p.xi_min), p.xi_max)
-            prev_len = float(np.linalg.norm(self._step_prev))
+            prev_len = norm3(self._step_prev)
             length = min(max(xi * prev_len, p.min_step), self.max_step)               # eqs. 2, 4
             # eqs. 26-27: from the first step that would pass the goal on, every step is planned
             # by eq. 26, so that passing the goal and coming back is one smooth change of
@@ -162,14 +164,14 @@ class LeaderPlanner:
             else:
                 step = remaining * (length / dist)
                 mode = "transport"
-            n = float(np.linalg.norm(step))
+            n = norm3(step)
             if n > self.max_step:                                                     # eq. 4
                 step = step * (self.max_step / n)
         if p.method == "robust" and self._k < p.ramp_steps and mode != "hold":
             # Robust: the step length ramps up linearly to x_am over ramp_steps steps, so the
             # follower's first, blind step (compensation only) meets a small force rise.
             ramp = self.max_step * (self._k + 1) / (p.ramp_steps + 1)
-            n = float(np.linalg.norm(step))
+            n = norm3(step)
             if n > ramp:
                 step = step * (ramp / n)
         self._diag = LeaderDiagnostics(step=self._k, mode=mode, xi=xi, force_norm=fn,

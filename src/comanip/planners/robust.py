@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from comanip.wire import tension, unit, wire_vector
+from comanip.wire import norm3, tension, unit, wire_vector
 
 __all__ = ["WireKalmanFilter", "measurement_covariance"]
 
@@ -46,7 +46,7 @@ def measurement_covariance(force_mN: np.ndarray, force_noise_mN: float, stiffnes
     ``sigma (1/K + l0/|F|)`` across it.
     """
     f = np.asarray(force_mN, float)
-    fn = float(np.linalg.norm(f))
+    fn = norm3(f)
     u = unit(f)
     uu = np.outer(u, u)
     along = (force_noise_mN / stiffness) ** 2
@@ -163,16 +163,16 @@ class WireKalmanFilter:
         # 2 mN), a bias the length measurement must not carry.
         u = unit(self.x[:3])
         e1 = np.cross(u, _I3[int(np.argmin(np.abs(u)))])
-        e1 /= np.linalg.norm(e1)
+        e1 /= norm3(e1)
         e2 = np.cross(u, e1)
         B = np.vstack([u, e1, e2])                            # rows: along, across, across
         H = np.zeros((3, 6))
         H[:, :3] = B
-        fn = float(np.linalg.norm(force_mN))
+        fn = norm3(force_mN)
         along = (self.force_noise / self.stiffness) ** 2
         across = (self.force_noise * (1.0 / self.stiffness + self.natural_length / max(fn, 1e-9))) ** 2
         Rm = np.diag([along, across, across])
-        innovation = np.array([np.linalg.norm(z) - np.linalg.norm(self.x[:3]), e1 @ z, e2 @ z])
+        innovation = np.array([norm3(z) - norm3(self.x[:3]), e1 @ z, e2 @ z])
         P = self.P
         S = H @ P @ H.T + Rm
         Kg = np.linalg.solve(S, H @ P).T                       # (6, 3): P H^T S^-1

@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from comanip.wire import unit
+from comanip.wire import norm3, unit
 
 __all__ = ["SlackRecovery", "recovery_step"]
 
@@ -49,7 +49,7 @@ def recovery_step(wire_um: np.ndarray, following_um: np.ndarray, natural_length:
     """
     d = np.asarray(wire_um, float)
     m = np.asarray(following_um, float)
-    m_norm = float(np.linalg.norm(m))
+    m_norm = norm3(m)
     if m_norm < 1e-9:
         step = -unit(d) * max_step_um
         return SlackRecovery(step=step, rule="retreat", shortfall_um=float("nan"))
@@ -69,8 +69,8 @@ def recovery_step(wire_um: np.ndarray, following_um: np.ndarray, natural_length:
         error = d - l0 * unit(w)                    # Δm̃: the leader's error against the estimate
         step = -error                               # the follower repeats it
         rule = "eq31"
-        shortfall = float(np.linalg.norm(error))
-    n = float(np.linalg.norm(step))
+        shortfall = norm3(error)
+    n = norm3(step)
     if n > max_step_um:
         step = step * (max_step_um / n)
     return SlackRecovery(step=step, rule=rule, shortfall_um=shortfall)
