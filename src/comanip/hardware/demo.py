@@ -94,8 +94,23 @@ def _wait_ready(proc: subprocess.Popen, role: str, timeout: float) -> None:
     raise RuntimeError(f"the {role} agent was not ready within {timeout:g} s")
 
 
-def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: int | None = None) -> dict:
-    """The demo's outcome from the bench log, the agents' timing and exit codes."""
+def _read_peak(rows: list[dict]) -> float:
+    """The largest force magnitude (mN) an agent read at its planning instants (its step log)."""
+    norms = [float(np.linalg.norm(r["force"])) for r in rows
+             if r.get("event") == "step" and r.get("force") is not None and np.all(np.isfinite(r["force"]))]
+    return max(norms, default=float("nan"))
+
+
+def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: int | None = None,
+            agent_rows: dict[str, list[dict]] | None = None) -> dict:
+    """The demo's outcome from the bench log, the agents' logs and timing, and exit codes.
+
+    Two peaks are reported. ``peak_force_mN`` is the bench's truth between any two moves,
+    including the instant after one arm has moved and before the other has: a state the
+    in-process simulation, which moves both arms at once, never has. ``read_peak_force_mN``
+    is the largest force either arm read at its planning instants, the quantity the
+    simulation's ``peak_force_measured_mN`` is; the criterion compares these two.
+    """
     from comanip.episode import run_episode
     states = [r for r in bench_rows if r.get("event") in ("state", "stop")]
     last = states[-1]
@@ -105,6 +120,7 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
     peak = max([r.get("peak_mN", r.get("force_norm", 0.0)) for r in states]
                + [r["peak_force_mN"] for r in states if "peak_force_mN" in r])
     sim = run_episode(scenario, seed=seed).metrics
+    read_peak = max((_read_peak(r) for r in (agent_rows or {}).values()), default=float("nan"))
     out = {
         "scenario": scenario.name,
         "leader_position_error_um": float(np.linalg.norm(np.asarray(last["x_a"]) - goal)),
@@ -115,6 +131,9 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
         "sim_peak_force_mN": sim["peak_force_mN"],
         "sim_steps": sim["steps"],
         "peak_vs_sim_pct": 100.0 * (float(peak) - sim["peak_force_mN"]) / sim["peak_force_mN"],
+        "read_peak_force_mN": read_peak,
+        "sim_read_peak_force_mN": sim["peak_force_measured_mN"],
+        "read_peak_vs_sim_pct": 100.0 * (read_peak - sim["peak_force_measured_mN"]) / sim["peak_force_measured_mN"],
         "agents": {role: {k: t.get(k) for k in ("code", "reason", "steps", "rate_hz", "late_cycles", "late_pct",
                                                 "skipped_ticks", "jitter_ms", "work_ms", "guard", "scheduling")}
                    for role, t in timings.items()},
@@ -125,7 +144,7 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
     out["criteria"] = {
         "leader_within_1um": out["leader_position_error_um"] <= 1.0,
         "force_within_10mN": out["final_force_error_mN"] <= 10.0,
-        "peak_within_10pct_of_sim": abs(out["peak_vs_sim_pct"]) <= 10.0,
+        "peak_within_10pct_of_sim": abs(out["read_peak_vs_sim_pct"]) <= 10.0,
         "rate_at_least_100Hz": bool(rates) and min(rates) >= 99.0 and len(rates) == 2,
         "late_under_1pct": bool(lates) and max(lates) < 1.0 and len(lates) == 2,
     }
@@ -138,8 +157,10 @@ def _print_human(o: dict) -> None:
     print(f"  leader's final error to goal   {o['leader_position_error_um']:.3f} um")
     print(f"  final force                    {o['final_force_mN']} mN (desired {o['desired_force_mN']}, "
           f"error {o['final_force_error_mN']:.2f} mN)")
-    print(f"  peak force (bench truth)       {o['peak_force_mN']:.1f} mN; in-process simulation "
-          f"{o['sim_peak_force_mN']:.1f} mN ({o['peak_vs_sim_pct']:+.1f} %)")
+    print(f"  peak force read by the arms    {o['read_peak_force_mN']:.1f} mN; in-process simulation "
+          f"{o['sim_read_peak_force_mN']:.1f} mN ({o['read_peak_vs_sim_pct']:+.1f} %)")
+    print(f"  peak force, bench, any instant {o['peak_force_mN']:.1f} mN (includes the instants between "
+          f"one arm's move and the other's)")
     for role, a in o["agents"].items():
         print(f"  {role:<8} exit {a['code']} ({a['reason']}), {a['steps']} cycles at {a['rate_hz']} Hz, "
               f"late {a['late_cycles']} ({a['late_pct']} %), start jitter {a.get('jitter_ms')} ms")
@@ -210,7 +231,9 @@ def run(args) -> int:
     for role in ("leader", "follower"):
         path = out_dir / f"{role}-timing.json"
         timings[role] = json.loads(path.read_text()) if path.exists() else {"code": codes.get(role), "reason": "no report"}
-    o = outcome(scenario, read_log(bench_log), timings, codes, seed=args.seed)
+    agent_rows = {role: read_log(out_dir / f"{role}.jsonl") for role in ("leader", "follower")
+                  if (out_dir / f"{role}.jsonl").exists()}
+    o = outcome(scenario, read_log(bench_log), timings, codes, seed=args.seed, agent_rows=agent_rows)
     o["out_dir"] = str(out_dir)
     o["load_avg"] = os.getloadavg()
     if args.json:
