@@ -153,7 +153,13 @@ def main(argv=None) -> int:
     text = "\n".join(lines)
     print(text)
     if args.write:
-        (HERE / "RESULTS.md").write_text(text)
+        path = HERE / "RESULTS.md"
+        # Notes written by hand below this heading survive a rewrite of the measured tables.
+        marker = "\n## Notes (by hand)"
+        old = path.read_text() if path.exists() else ""
+        if marker in old:
+            text = text.rstrip("\n") + "\n" + old[old.index(marker):]
+        path.write_text(text)
     return 0
 
 
