@@ -36,7 +36,7 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from comanip.episode import METHODS, compute_metrics
+from comanip.episode import LOG_SCALARS, LOG_VECTORS, METHODS, compute_metrics
 from comanip.planners.compensation import magnitude_compensation
 from comanip.planners.confidence import CASE_RATE
 from comanip.planners.estimation import estimator_weights, following_motion
@@ -59,12 +59,8 @@ _L = {m: i for i, m in enumerate(LEADER_MODES)}
 _F = {m: i for i, m in enumerate(FOLLOWER_MODES)}
 _R = {m: i for i, m in enumerate(SLACK_RULES)}
 
-# Log columns, as in comanip.episode (modes as codes; "slack_rule" is extra).
-_VECTORS = ("x_a", "x_b", "force_b", "force_b_meas", "force_a_meas", "step_a", "step_b",
-            "compensation", "direction_compensation", "magnitude_compensation", "following",
-            "estimate", "reconstructed")
-_SCALARS = ("force_norm", "xi_a", "confidence", "xi_c", "case", "theta", "angle_step",
-            "prediction_error", "leader_done", "follower_done", "slack")
+# Log columns, those of comanip.episode (modes as codes; "slack_rule" is extra).
+_VECTORS, _SCALARS = LOG_VECTORS, LOG_SCALARS
 _CODES = ("leader_mode", "follower_mode", "slack_rule")
 
 _NOISE_BLOCK = 64   # steps of sensor noise drawn per generator call

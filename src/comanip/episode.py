@@ -36,15 +36,16 @@ METHODS = {
     "robust": ("robust", FollowerPlanner, "robust"),
 }
 
-# Log columns: name -> width (1 for scalars, 3 for vectors).
-_VECTORS = ("x_a", "x_b", "force_b", "force_b_meas", "force_a_meas", "step_a", "step_b",
-            "compensation", "direction_compensation", "magnitude_compensation", "following",
-            "estimate", "reconstructed")
-_SCALARS = ("force_norm", "xi_a", "confidence", "xi_c", "case", "theta", "angle_step",
-            "prediction_error", "leader_done", "follower_done", "slack")
+# Log columns: vectors (n_steps x 3) and scalars (n_steps). comanip.batch logs the same ones.
+LOG_VECTORS = ("x_a", "x_b", "force_b", "force_b_meas", "force_a_meas", "step_a", "step_b",
+               "compensation", "direction_compensation", "magnitude_compensation", "following",
+               "estimate", "reconstructed")
+LOG_SCALARS = ("force_norm", "xi_a", "confidence", "xi_c", "case", "theta", "angle_step",
+               "prediction_error", "leader_done", "follower_done", "slack")
+_VECTORS = LOG_VECTORS
 _TEXT = ("leader_mode", "follower_mode", "guard_reason")
 # Guard columns (run_episode(guard=True)): 1 where a guard zeroed a step on a fault / scaled one.
-_SCALARS = _SCALARS + ("guard_hold", "guard_scaled")
+_SCALARS = LOG_SCALARS + ("guard_hold", "guard_scaled")
 
 
 @dataclass
