@@ -27,7 +27,11 @@ COMMANDS = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="comanip", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="comanip",
+        description="Coordinated motion planning of independent manipulators: the paper's planners, "
+                    "a simulated bench, evaluation, tuning and the hardware path.",
+        epilog="Run `comanip COMMAND --help` for a command's options; the README answers the rest.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         try:
