@@ -35,3 +35,12 @@ def test_cli(tmp_path, capsys):
                  "--workers", "1", "--out", str(tmp_path)]) == 0
     assert "robust" in capsys.readouterr().out
     assert main(["evaluate", "--methods", "nope", "--out", str(tmp_path)]) == 2
+
+
+def test_resume_refuses_other_options(tmp_path):
+    import pytest
+    from comanip.evaluate import evaluate
+    evaluate(episodes=1, noise=(0.05,), methods=("comparative",), seed=0, out=tmp_path, workers=1, progress=False)
+    with pytest.raises(ValueError, match="seed"):
+        evaluate(episodes=1, noise=(0.05,), methods=("comparative",), seed=1, out=tmp_path, workers=1,
+                 progress=False, resume=True)

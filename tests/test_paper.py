@@ -53,9 +53,10 @@ def test_follower_recovers_from_slack(runs):
     r = runs[0]
     slack = r.log["slack"].astype(bool)
     assert r.metrics["slack_events"] >= 1
-    last = int(np.flatnonzero(slack)[-1])
+    first = int(np.flatnonzero(slack)[0])
     assert set(r.log["follower_mode"][slack]) == {"slack"}   # it knew, and stepped back
-    assert not slack[last + 1:].any() and r.metrics["final_force_error_mN"] < 10.0
+    assert not slack[first + 30:].any()                      # taut again within 30 steps, for good
+    assert r.metrics["final_force_error_mN"] < 10.0
 
 
 def test_comparative_has_larger_forces(runs):

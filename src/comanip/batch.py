@@ -30,7 +30,6 @@ Units: um, mN, mN/um, rad.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field as _field
 from typing import Iterable, Sequence
 
@@ -1070,7 +1069,6 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
                 acc.slack_events = acc.slack_events + (slack_now & ~acc.prev_slack)
             acc.prev_slack = slack_now
             acc.over = acc.over + (fnorm > acc.fmax)
-            acc.final_x_a = xa + step_a
             acc.steps = acc.steps + 1
             cmd_a = step_a
             if faulty:                                      # FaultInjector.command("leader")
@@ -1078,6 +1076,7 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
                 reversed_ = ~blocked & _active(k, acc.reverse[:, 0], acc.reverse[:, 1])
                 cmd_a = np.where(_c(blocked), 0.0, np.where(_c(reversed_), -step_a, step_a))
             bench.move(cmd_a, step_b)
+            acc.final_x_a = bench.x_a                       # where the leader's stage ended up
             both = leader.done & follower.done
             acc.both_done_at = np.where(both, np.where(acc.both_done_at < 0, k, acc.both_done_at), -1)
             finished = ((both & (k - acc.both_done_at >= settle_steps)) | (k + 1 >= acc.limit)) & ~acc.retired
@@ -1123,6 +1122,7 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
     if log is not None:
         result.log = log
         result.extras["both_done_at"] = done_at
+        result.extras["final_x_a"] = acc["final_x_a"]
     return result
 
 
@@ -1130,7 +1130,8 @@ def log_metrics(result: BatchResult, i: int) -> dict[str, float]:
     """Episode i's metrics recomputed from its batched log by :func:`comanip.episode.compute_metrics`."""
     lg = result.episode_log(i)
     at = int(result.extras["both_done_at"][i])
-    return compute_metrics(lg, result.scenarios[i], at if at >= 0 else None)
+    return compute_metrics(lg, result.scenarios[i], at if at >= 0 else None,
+                           final_leader_um=result.extras["final_x_a"][i])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1172,4 +1173,3 @@ def sweep(scenarios, seeds, method: str = "proposed", params: PlannerParams | No
     return {name: np.concatenate([np.asarray(r[name], float) for r in parts]) for name in METRIC_NAMES}
 
 
-_ = math

@@ -28,6 +28,7 @@ def field(default: Any = dataclasses.MISSING, *, check: str = "finite", unit: st
     """A dataclass field with a validity check.
 
     ``check`` is one of ``finite``, ``positive``, ``nonneg``, ``unit`` (in [0, 1]),
+    ``unit_positive`` (in (0, 1]),
     ``int_positive``, ``int_nonneg``, ``vec3``, ``vec3_nonneg``, ``str``, ``bool``,
     ``choice:a|b|c``, ``pair`` (two finite numbers, low < high). ``record`` names a
     nested record type, filled from a nested table.
@@ -91,6 +92,8 @@ def _check(where: str, check: str, value: Any) -> Any:
         raise ConfigError(f"{where}: must be >= 0, got {value!r}")
     if check == "unit" and not 0 <= x <= 1:
         raise ConfigError(f"{where}: must be in [0, 1], got {value!r}")
+    if check == "unit_positive" and not 0 < x <= 1:
+        raise ConfigError(f"{where}: must be in (0, 1], got {value!r}")
     return x
 
 

@@ -281,7 +281,7 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
             log[name] = np.asarray(values, dtype=object)
         else:
             log[name] = np.asarray(values, float)
-    metrics = compute_metrics(log, scenario, both_done_at)
+    metrics = compute_metrics(log, scenario, both_done_at, final_leader_um=stage_a.true_position)
     extras = {"fault_events": faults.events}
     if guard_a is not None:
         metrics["guard_stops"] = float(np.count_nonzero(log["guard_hold"]))
@@ -311,8 +311,13 @@ def _reasons(guard_a: SafetyGuard | None, guard_b: SafetyGuard | None) -> str:
     return ",".join(parts)
 
 
-def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, both_done_at: int | None) -> dict:
+def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, both_done_at: int | None,
+                    final_leader_um: np.ndarray | None = None) -> dict:
     """The metrics of one episode (forces mN, positions um, counts in steps).
+
+    ``final_leader_um`` is where the leader's stage ended (bench frame, after the last
+    move); without it, the last logged position plus the last commanded step, which a
+    blocked, reversed or rounding stage does not execute as commanded.
 
     ``settle_step``: the first step from which the force stays within 10 % of the
     desired force (``|F - F_d| <= 0.1 |F_d|``) to the end; ``done_step``: the first
@@ -325,7 +330,7 @@ def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, both_done_at
     outside = np.flatnonzero(~within)
     settle = 0 if outside.size == 0 else (int(outside[-1]) + 1 if outside[-1] + 1 < len(err) else np.nan)
     slack = log["slack"].astype(bool)
-    final_x_a = log["x_a"][-1] + log["step_a"][-1]
+    final_x_a = (log["x_a"][-1] + log["step_a"][-1]) if final_leader_um is None else np.asarray(final_leader_um, float)
     return {
         "peak_force_mN": float(log["force_norm"].max()),
         "peak_force_measured_mN": float(np.linalg.norm(log["force_b_meas"], axis=1).max()),

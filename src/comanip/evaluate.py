@@ -124,6 +124,18 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
         if m not in METHOD_ALIASES:
             raise ValueError(f"unknown method {m!r} (known: paper, robust, comparative)")
     p = load_params(params) if params is not None else None
+    # What the episodes depend on besides (index, method, noise): a resume must match it.
+    from comanip.config import ConfigError, record_to_dict
+    config = {"seed": int(seed), "guard": bool(guard), "faults": faults, "quantum_mN": float(quantum),
+              "params": record_to_dict(load_params(p))}
+    config_path = out / "config.json"
+    if resume and log.exists() and config_path.exists():
+        before = json.loads(config_path.read_text())
+        if before != json.loads(json.dumps(config)):
+            changed = sorted(k for k in config if before.get(k) != json.loads(json.dumps(config))[k])
+            raise ConfigError(f"--resume: {out} holds an evaluation with other {', '.join(changed)}; "
+                             "use another --out or the same options")
+    config_path.write_text(json.dumps(config, indent=2))
     done: dict[tuple, dict] = {}
     if resume and log.exists():
         for line in log.read_text().splitlines():

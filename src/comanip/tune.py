@@ -52,7 +52,7 @@ SEARCH_SPACE: dict[str, tuple[float, float, bool, bool]] = {
     "leader.xi_min": (0.1, 0.9, False, False),
     "leader.xi_max": (1.0, 2.0, False, False),
     "leader.min_step": (0.05, 1.0, True, False),          # um
-    "leader.approach_gain_max": (0.2, 1.0, False, False),
+    "leader.approach_gain_max": (0.3, 1.0, False, False),  # >= approach_gain_min (0.3)
     "follower.k_p1": (0.0, 1.0, False, False),
     "follower.k_i1": (0.01, 0.5, True, False),
     "follower.max_angle_step": (5e-4, 0.02, True, False),  # rad
@@ -188,7 +188,6 @@ def _parts(p: dict) -> str:
 
 def _recover_stale(study) -> int:
     """Mark trials left RUNNING by a dead process as failed and queue their parameters again."""
-    import optuna
     from optuna.trial import TrialState
     stale = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
     storage = study._storage
@@ -196,7 +195,6 @@ def _recover_stale(study) -> int:
         storage.set_trial_state_values(t._trial_id, TrialState.FAIL)
         if t.params:
             study.enqueue_trial(t.params, user_attrs={"requeued_from": t.number}, skip_if_exists=False)
-    _ = optuna
     return len(stale)
 
 

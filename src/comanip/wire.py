@@ -46,9 +46,10 @@ def unit(v: np.ndarray, tiny: float = 1e-12) -> np.ndarray:
 def wire_vector(force_mN: np.ndarray, stiffness: float, natural_length: float) -> np.ndarray:
     """The vector from follower to leader (um) that a taut wire with this force has.
 
-    ``d = F / K + l0 * F / |F|`` (the relation behind eqs. 9 and 13). A zero force
-    has no direction: the result is the zero vector there, and callers that need
-    a slack wire's geometry must handle it themselves.
+    ``d = F / K + l0 * F / |F|`` (the relation behind eqs. 9 and 13). A zero (or
+    vanishing, below 1e-12 mN) force has no direction: the result is ``F / K`` there,
+    without the ``l0`` term, and callers that need a slack wire's geometry must handle
+    it themselves.
     """
     f = np.asarray(force_mN, dtype=float)
     if f.ndim == 1:

@@ -14,7 +14,6 @@ from comanip.hardware.agent import EXIT_SENSOR, Agent, timing_report
 from comanip.hardware.benchd import Bench
 from comanip.hardware.netft import NetFTClient
 from comanip.hardware.stage import LineStageDriver
-from comanip.scenarios import load_scenario
 
 
 def _agent(bench, role, **kw):

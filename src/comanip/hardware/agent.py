@@ -49,7 +49,7 @@ import numpy as np
 
 from comanip.hardware.netft import NetFTClient, SensorTimeout
 from comanip.hardware.stage import LineStageDriver, StageError
-from comanip.planners import FollowerPlanner, LeaderPlanner
+from comanip.planners import LeaderPlanner
 from comanip.planners.params import load_params
 from comanip.scenarios import Scenario
 

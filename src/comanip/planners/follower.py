@@ -139,11 +139,9 @@ class FollowerPlanner:
         self._comp_prev = _Z
         self._follow_prev = _Z
         self._confidence = base.initial_confidence
-        self._xi_c = 1.0
         self._estimated = False          # whether an estimate existed for the last leader move
         self._errors: list[float] = []
         self._slack: tuple[np.ndarray, float] | None = None   # (recovery direction, repeat length)
-        self._slack_steps = 0
         self._done = False
         self._diag = FollowerDiagnostics()
         # method="robust" (planners/robust.py): a Kalman filter on the wire model replaces
@@ -203,7 +201,6 @@ class FollowerPlanner:
         p = self.params
         K, l0 = self.stiffness, self.natural_length
         self._slack = None
-        self._slack_steps = 0
         reconstructed, xi_c, case, expected, pred_err = _Z, float("nan"), -1, _Z, float("nan")
         first = self._force_prev is None
         d = wire_vector(f, K, l0)                           # the wire vector, for eqs. 9, 13 and 15
@@ -237,7 +234,6 @@ class FollowerPlanner:
                 # after the start or a slack wire there was no estimate to judge yet.
                 if self._estimated:
                     self._confidence = update_confidence(self._confidence, xi_c, p.min_confidence)
-                self._xi_c = xi_c
                 self._estimated = True
                 estimate = self._estimator.update(reconstructed)                         # eq. 14
                 follow = following_motion(self._confidence, estimate, self._follow_prev)  # eq. 12
@@ -299,7 +295,7 @@ class FollowerPlanner:
                 step = direction * p.slack_repeat_step
                 rule = "retreat"
             else:
-                d = wire_vector(self._force_prev, self.stiffness, self.natural_length)
+                d = self._wire_prev                      # the wire vector at the last taut reading
                 # A retreat has no geometry behind it: it gets the short repeat length.
                 rec = recovery_step(d, self._follow_prev, self.natural_length, self.max_step)  # eqs. 28-31
                 if rec.rule == "retreat":
@@ -321,7 +317,6 @@ class FollowerPlanner:
         else:
             direction, length = self._slack
             step = direction * length
-        self._slack_steps += 1
         self._force_prev = None
         self._follow_prev = _Z
         self._comp_prev = _Z

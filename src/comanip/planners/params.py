@@ -8,7 +8,6 @@ file ``comanip/parameters.toml`` holds each one with a comment on why, and
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -62,6 +61,9 @@ class LeaderParams:
     def __post_init__(self):
         if self.xi_min > self.xi_max:
             raise ValueError(f"xi_min ({self.xi_min}) must not exceed xi_max ({self.xi_max})")
+        if self.approach_gain_min > self.approach_gain_max:
+            raise ValueError(f"approach_gain_min ({self.approach_gain_min}) must not exceed "
+                             f"approach_gain_max ({self.approach_gain_max})")
 
 
 @dataclass(frozen=True)
@@ -77,8 +79,9 @@ class FollowerParams:
     k_i2: float = field(_d("follower", "k_i2"), check="nonneg", doc="eq. 10")
     window: int = field(_d("follower", "window"), check="int_positive", doc="n1 of eq. 14")
     gamma1: float = field(_d("follower", "gamma1"), check="positive", doc="γ1 of eq. 14")
-    initial_confidence: float = field(_d("follower", "initial_confidence"), check="unit", doc="C(0)")
-    min_confidence: float = field(_d("follower", "min_confidence"), check="unit",
+    initial_confidence: float = field(_d("follower", "initial_confidence"), check="unit_positive",
+                                      doc="C(0); 0 would last for ever (eq. 18 is multiplicative)")
+    min_confidence: float = field(_d("follower", "min_confidence"), check="unit_positive",
                                   doc="floor of C (eq. 18 is multiplicative)")
     eps_confidence: float = field(_d("follower", "eps_confidence"), check="positive", unit="mN",
                                   doc="ε of eq. 19")
@@ -180,4 +183,3 @@ def replace(params: PlannerParams, **overrides: Any) -> PlannerParams:
 
 
 __all__ += ["params_to_toml", "replace"]
-_ = dataclasses
