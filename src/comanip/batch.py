@@ -259,6 +259,7 @@ class _Leader(_State):
         self.step_prev = np.zeros((n, 3))
         self.done = np.zeros(n, bool)
         self.approaching = np.zeros(n, bool)
+        self.started = np.zeros(n, bool)
         self.xi = np.full(n, np.nan)
         self.mode = np.zeros(n, np.int8)
 
@@ -298,16 +299,19 @@ def _leader_step(L: _Leader, f, x, k: int) -> np.ndarray:
     hold = ~done & (fn >= L.max_force)
     mode = np.where(done, _L["done"], np.where(hold, _L["hold"], 0)).astype(np.int8)
     moving = ~done & ~hold
-    if k == 0:                                                                  # eqs. 22-23
+    first = moving & ~L.started                                                 # eqs. 22-23
+    rest = moving & L.started
+    approach = np.zeros(len(fn), bool)
+    if first.any():
         s0 = _initial_step(remaining, fn, L.K, L.max_force, L.max_step, p.initial_step_fraction)
-        step = np.where(_c(moving), s0, step)
-        mode = np.where(moving, _L["initial"], mode).astype(np.int8)
-    else:
+        step = np.where(_c(first), s0, step)
+        mode = np.where(first, _L["initial"], mode).astype(np.int8)
+    if rest.any():
         x3 = _pace_factor(fn, L.force_prev, p.k_dF, p.k_F, p.reference_force)     # eq. 3
         x3 = np.minimum(np.maximum(x3, p.xi_min), p.xi_max)
         prev_len = _norm(L.step_prev)
         length = np.minimum(np.maximum(x3 * prev_len, p.min_step), L.max_step)   # eqs. 2, 4
-        approach = moving & (L.approaching | (length > dist))                    # eqs. 26-27
+        approach = rest & (L.approaching | (length > dist))                      # eqs. 26-27
         with np.errstate(divide="ignore", invalid="ignore"):
             s_tr = remaining * _c(length / np.where(dist > 0, dist, 1.0))
         s = s_tr
@@ -319,9 +323,9 @@ def _leader_step(L: _Leader, f, x, k: int) -> np.ndarray:
         n = _norm(s)
         over = n > L.max_step                                                    # eq. 4
         s = np.where(_c(over), s * _c(L.max_step / np.where(over, n, 1.0)), s)
-        step = _sel(_c(moving), s, step)
-        xi = _sel(moving, x3, xi)
-        mode = np.where(moving, np.where(approach, _L["approach"], _L["transport"]), mode).astype(np.int8)
+        step = _sel(_c(rest), s, step)
+        xi = _sel(rest, x3, xi)
+        mode = np.where(rest, np.where(approach, _L["approach"], _L["transport"]), mode).astype(np.int8)
     if p.method == "robust" and k < p.ramp_steps:
         # LeaderPlanner's robust ramp: the step length ramps up to x_am over ramp_steps steps.
         ramp = L.max_step * (k + 1) / (p.ramp_steps + 1)
@@ -329,8 +333,8 @@ def _leader_step(L: _Leader, f, x, k: int) -> np.ndarray:
         over = (mode != _L["hold"]) & (n > ramp)
         step = np.where(_c(over), step * _c(ramp / np.where(over, n, 1.0)), step)
     L.done = done
-    if k > 0:
-        L.approaching = L.approaching | approach
+    L.started = L.started | first
+    L.approaching = L.approaching | approach
     L.force_prev = fn
     L.step_prev = np.where(_c(mode != _L["done"]), step, L.step_prev)
     L.xi, L.mode = xi, mode

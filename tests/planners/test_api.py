@@ -94,3 +94,12 @@ def test_planner_modules_import_neither_the_bench_nor_each_other():
     # The package __init__ loads both planners for the public API; the leader module itself
     # must not need the bench or the episode.
     assert "comanip.bench" not in out and "comanip.episode" not in out
+
+
+def test_leader_holds_at_the_limit_and_still_takes_its_first_step_after():
+    leader = LeaderPlanner(goal=[400, 500, 100], stiffness=69.3, max_force=500, max_step=5)
+    assert np.all(leader.step(force=[600, 0, 0], position=np.zeros(3)) == 0)   # above the limit: hold
+    assert leader.diagnostics.mode == "hold"
+    step = leader.step(force=[-55.1, -42.8, -37.4], position=np.zeros(3))
+    assert leader.diagnostics.mode == "initial"                               # eqs. 22-23, not eq. 2
+    assert np.linalg.norm(step) == pytest.approx(2.5)

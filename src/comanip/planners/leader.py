@@ -118,6 +118,7 @@ class LeaderPlanner:
         self._step_prev = np.zeros(3)
         self._done = False
         self._approaching = False     # eqs. 26-27 once begun, until the goal is reached
+        self._started = False         # the first step (eqs. 22-23) taken; a hold delays it
         self._diag = LeaderDiagnostics()
 
     @property
@@ -144,7 +145,8 @@ class LeaderPlanner:
             step, mode = np.zeros(3), "done"
         elif fn >= self.max_force:
             step, mode = np.zeros(3), "hold"
-        elif self._k == 0:                                                 # eqs. 22-23
+        elif not self._started:                                            # eqs. 22-23
+            self._started = True
             step = initial_step(remaining, fn, self.stiffness, self.max_force, self.max_step,
                                 p.initial_step_fraction)
             mode = "initial"
