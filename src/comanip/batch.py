@@ -22,7 +22,8 @@ on the same scenarios and seeds and checks every logged signal of whole episodes
 to 1e-9: a change to a planner that is not mirrored here fails it.
 
 Noise: each episode draws from the same two generators as :func:`run_episode`
-(``SeedSequence(seed).spawn(2)``: leader's sensor, follower's sensor), in blocks
+(the first two children of ``SeedSequence(seed).spawn(5)``, as ``spawn(2)`` gives them: leader's
+sensor, follower's sensor), in blocks
 of steps, so a batched episode reads exactly the forces the plain one reads.
 
 Units: um, mN, mN/um, rad.
