@@ -38,6 +38,8 @@ def add_arguments(p) -> None:
     p.add_argument("--sensor-rate", type=float, default=1000.0, help="simulated Net F/T records per second")
     p.add_argument("--max-steps", type=int, default=None, help="agents' cycle limit (default: the scenario's max_steps)")
     p.add_argument("--done-cycles", type=int, default=1, help="agents exit after this many done cycles in a row")
+    p.add_argument("--move-phase", type=float, default=0.3,
+                   help="agents command their move this fraction of a period after the tick (default: %(default)s)")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the agents (default: %(default)s)")
     p.add_argument("--out", default=None, help="directory for the ports file and the logs (default: a temporary one)")
     p.add_argument("--realtime", action="store_true",
@@ -198,6 +200,7 @@ def run(args) -> int:
             procs[role] = subprocess.Popen(
                 _cmd("agent", role, *common, "--ports-file", str(ports_file), "--rate", str(args.rate),
                      "--max-steps", str(max_steps), "--done-cycles", str(args.done_cycles), "--wait-start", *rt,
+                     "--move-phase", str(args.move_phase),
                      "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json")),
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         for role in ("leader", "follower"):
