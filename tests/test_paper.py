@@ -36,7 +36,7 @@ def test_leader_increments_grow_to_x_am(runs):
 
 def test_direction_compensation_lasts_tens_of_steps(runs):
     theta = runs[0].log["theta"]
-    assert theta[0] > 0.15                                 # 9.4 deg at the start
+    assert theta[0] > 0.15                                 # 9.2 deg at the start
     aligned = int(np.argmax(theta < 0.01))
     assert 20 <= aligned <= 150
 
