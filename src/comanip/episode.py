@@ -296,10 +296,7 @@ def _guarded(guard: SafetyGuard, planner, force, position, sequence) -> np.ndarr
     """The planner's step through its guard; a faulty reading never reaches the planner."""
     if guard.stopped:
         return np.zeros(3)
-    fault, _ = guard._reading_fault(force, None)
-    if fault in ("missing_reading", "nan_reading", "inf_reading", "bad_reading"):
-        return guard.filter(np.zeros(3), force, sequence)
-    if guard._last_seq is not None and sequence <= guard._last_seq:    # stale: do not re-plan on it
+    if guard.check_reading(force, sequence):                 # held: the guard records why
         return guard.filter(np.zeros(3), force, sequence)
     return guard.filter(planner.step(force, position), force, sequence)
 

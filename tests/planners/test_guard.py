@@ -77,3 +77,14 @@ def test_bad_guard_parameters(kw):
     rest = {k: v for k, v in kw.items() if k not in args}
     with pytest.raises(PlannerInputError):
         SafetyGuard(args["stiffness"], args["natural_length"], args["max_force"], **rest)
+
+
+def test_check_reading_names_the_fault_and_changes_nothing():
+    from comanip.planners.guard import SafetyGuard
+    g = SafetyGuard(69.3, 3200, 500, max_step_um=5.0)
+    assert g.check_reading([600.0, 0, 0]) == "over_limit" and not g.stopped
+    assert g.check_reading([float("nan"), 0, 0]) == "nan_reading"
+    assert g.check_reading([50.0, 0, 0], sequence=3) == ""
+    assert g.check_reading([50.0, 0, 0], sequence=3) == ""          # asking twice is not stale
+    g.filter([1.0, 0, 0], [50.0, 0, 0], sequence=3)
+    assert g.check_reading([50.0, 0, 0], sequence=3) == "stale_reading"

@@ -181,6 +181,8 @@ class Agent:
             return np.zeros(3), np.zeros(3)
         if bad:   # a faulty reading never reaches the planner
             return np.zeros(3), g.filter(np.zeros(3), np.full(3, np.nan), reading.rdt_sequence)
+        if g.check_reading(force, reading.rdt_sequence):      # nor one the guard will hold
+            return np.zeros(3), g.filter(np.zeros(3), force, reading.rdt_sequence)
         planned = self.planner.step(force, position)
         return planned, g.filter(planned, force, reading.rdt_sequence)
 

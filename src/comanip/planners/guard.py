@@ -100,7 +100,15 @@ class SafetyGuard:
         return self._stopped
 
     # -- the check ------------------------------------------------------------------------
-    def _reading_fault(self, force, sequence) -> tuple[str, np.ndarray | None]:
+    def check_reading(self, force_mN, sequence: int | None = None) -> str:
+        """The fault this reading would be held for (one of :data:`FAULT_REASONS`), or ``""``.
+
+        Changes nothing: a caller asks it before handing the reading to its planner, so that
+        a planner never plans from a reading its guard will refuse.
+        """
+        return self._reading_fault(force_mN, sequence, update=False)[0]
+
+    def _reading_fault(self, force, sequence, update: bool = True) -> tuple[str, np.ndarray | None]:
         if force is None:
             return "missing_reading", None
         try:
@@ -118,7 +126,8 @@ class SafetyGuard:
         if sequence is not None:
             if self._last_seq is not None and sequence <= self._last_seq:
                 return "stale_reading", f
-            self._last_seq = sequence
+            if update:
+                self._last_seq = sequence
         if self.saturation_mN > 0 and np.any(np.abs(f) >= self.saturation_mN - 1e-9):
             return "saturated", f
         if not float(np.abs(f).max()) <= self.max_force:      # cheap first: no overflow in the norm
