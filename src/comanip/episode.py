@@ -27,7 +27,8 @@ from comanip.planners import CompensationFollower, FollowerPlanner, LeaderPlanne
 from comanip.planners.params import PlannerParams, load_params
 from comanip.scenarios import Scenario, load_scenario
 
-__all__ = ["EpisodeResult", "run_episode", "METHODS", "make_planners", "compute_metrics"]
+__all__ = ["EpisodeResult", "run_episode", "METHODS", "make_planners", "make_leader", "make_follower",
+           "make_guard", "make_guards", "compute_metrics"]
 
 #: Method name -> (leader method, follower class, follower method).
 METHODS = {
@@ -118,9 +119,22 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def make_planners(scenario: Scenario, method: str = "proposed", params: PlannerParams | None = None,
+def make_leader(scenario: Scenario, method: str = "proposed", params: PlannerParams | None = None):
+    """The leader of ``method`` for ``scenario``: its goal, the wire's stiffness, ``max_force``
+    and its step limit, nothing else."""
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+    from dataclasses import replace
+    s = scenario
+    lp = replace(load_params(params).leader, method=METHODS[method][0])
+    return LeaderPlanner(goal=s.leader.goal_um, stiffness=s.wire.stiffness, max_force=s.max_force_mN,
+                         max_step=s.leader.max_step_um, params=lp)
+
+
+def make_follower(scenario: Scenario, method: str = "proposed", params: PlannerParams | None = None,
                   true_noise: bool = True):
-    """The leader and the follower of ``method`` for ``scenario``: each gets only what its arm knows.
+    """The follower of ``method`` for ``scenario``: the desired force, the wire's stiffness and
+    natural length, ``max_force`` and its step limit, nothing else.
 
     With ``true_noise`` the robust follower's ``force_noise`` is the scenario's true reading
     error (mN per axis, after averaging and rounding, spikes included: :func:`reading_error_mN`),
@@ -128,20 +142,21 @@ def make_planners(scenario: Scenario, method: str = "proposed", params: PlannerP
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
-    params = load_params(params)
-    leader_method, follower_cls, follower_method = METHODS[method]
     from dataclasses import replace
-    lp = replace(params.leader, method=leader_method)
-    fp = replace(params.follower, method=follower_method)
+    _, follower_cls, follower_method = METHODS[method]
+    fp = replace(load_params(params).follower, method=follower_method)
     if follower_method == "robust" and true_noise:
         fp = replace(fp, force_noise=max(reading_error_mN(scenario), 0.01))
     s = scenario
-    leader = LeaderPlanner(goal=s.leader.goal_um, stiffness=s.wire.stiffness, max_force=s.max_force_mN,
-                           max_step=s.leader.max_step_um, params=lp)
-    follower = follower_cls(desired_force=s.follower.desired_force_mN, stiffness=s.wire.stiffness,
-                            natural_length=s.wire.natural_length, max_force=s.max_force_mN,
-                            max_step=s.follower.max_step_um, params=fp)
-    return leader, follower
+    return follower_cls(desired_force=s.follower.desired_force_mN, stiffness=s.wire.stiffness,
+                        natural_length=s.wire.natural_length, max_force=s.max_force_mN,
+                        max_step=s.follower.max_step_um, params=fp)
+
+
+def make_planners(scenario: Scenario, method: str = "proposed", params: PlannerParams | None = None,
+                  true_noise: bool = True):
+    """The leader and the follower of ``method`` for ``scenario``: each gets only what its arm knows."""
+    return make_leader(scenario, method, params), make_follower(scenario, method, params, true_noise)
 
 
 def _bench(scenario: Scenario, seed: int):
@@ -179,22 +194,30 @@ def reading_error_mN(scenario: Scenario) -> float:
     return float(noise)
 
 
-def make_guards(scenario: Scenario, guard: bool | dict) -> tuple[SafetyGuard, SafetyGuard]:
-    """One :class:`SafetyGuard` per arm. ``guard`` may be a dict of SafetyGuard keywords.
+def make_guard(role: str, scenario: Scenario, guard: bool | dict = True,
+               reserve_fraction: float = 0.05) -> SafetyGuard:
+    """The :class:`SafetyGuard` of one arm (``role`` is ``"leader"`` or ``"follower"``).
 
-    Defaults: the reading noise of the scenario's sensor, a reserve of 5 % of ``max_force``,
-    half the room below the limit for each arm, the sensor's saturation level, each arm's
-    step limit.
+    Defaults: the reading noise of the scenario's sensor (with its bias), a reserve of
+    ``reserve_fraction`` of ``max_force``, half the room below the limit for each arm, the
+    sensor's saturation level, the arm's step limit. ``guard`` may be a dict of
+    SafetyGuard keywords that override these.
     """
+    if role not in ("leader", "follower"):
+        raise ValueError(f"role must be leader or follower, got {role!r}")
     s = scenario
     noise = reading_error_mN(s) + np.linalg.norm(s.sensor.bias_mN) / (3.0 * np.sqrt(3.0))
-    kw = dict(noise_mN=noise, reserve_mN=0.05 * s.max_force_mN,
+    kw = dict(noise_mN=noise, reserve_mN=reserve_fraction * s.max_force_mN,
               saturation_mN=s.sensor.saturation_mN)
     if isinstance(guard, dict):
         kw.update(guard)
-    mk = lambda step: SafetyGuard(s.wire.stiffness, s.wire.natural_length, s.max_force_mN,
-                                  max_step_um=step, **kw)
-    return mk(s.leader.max_step_um), mk(s.follower.max_step_um)
+    step = s.leader.max_step_um if role == "leader" else s.follower.max_step_um
+    return SafetyGuard(s.wire.stiffness, s.wire.natural_length, s.max_force_mN, max_step_um=step, **kw)
+
+
+def make_guards(scenario: Scenario, guard: bool | dict) -> tuple[SafetyGuard, SafetyGuard]:
+    """One :class:`SafetyGuard` per arm (:func:`make_guard`), leader first."""
+    return make_guard("leader", scenario, guard), make_guard("follower", scenario, guard)
 
 
 def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",

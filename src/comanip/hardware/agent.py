@@ -42,21 +42,13 @@ import os
 import signal
 import sys
 import time
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 from comanip.hardware.netft import NetFTClient, SensorTimeout
 from comanip.hardware.stage import LineStageDriver, StageError
-from comanip.planners import LeaderPlanner
-from comanip.planners.params import load_params
 from comanip.scenarios import Scenario
-
-try:  # the safety guard (comanip.planners.guard); without it the agent's own checks still apply
-    from comanip.planners.guard import SafetyGuard
-except ImportError:  # pragma: no cover
-    SafetyGuard = None
 
 __all__ = ["make_planner", "make_guard", "Agent", "add_arguments", "run", "timing_report"]
 
@@ -66,39 +58,22 @@ EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
 
 def make_planner(role: str, scenario: Scenario, method: str = "proposed", params=None):
-    """The planner of one arm, given only what that arm knows of ``scenario``.
-
-    The leader: its goal, the wire's stiffness, ``max_force`` and its step limit. The
-    follower: the desired force, stiffness, natural length, ``max_force`` and its step limit.
-    """
-    from comanip.episode import METHODS
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
-    params = load_params(params)
-    leader_method, follower_cls, follower_method = METHODS[method]
-    s = scenario
+    """The planner of one arm, given only what that arm knows of ``scenario``
+    (:func:`comanip.episode.make_leader` / :func:`~comanip.episode.make_follower`)."""
+    from comanip.episode import make_follower, make_leader
     if role == "leader":
-        return LeaderPlanner(goal=s.leader.goal_um, stiffness=s.wire.stiffness, max_force=s.max_force_mN,
-                             max_step=s.leader.max_step_um, params=replace(params.leader, method=leader_method))
+        return make_leader(scenario, method, params)
     if role == "follower":
-        fp = replace(params.follower, method=follower_method)
-        if follower_method == "robust":
-            fp = replace(fp, force_noise=max(s.sensor.reading_noise_mN, 0.01))
-        return follower_cls(desired_force=s.follower.desired_force_mN, stiffness=s.wire.stiffness,
-                            natural_length=s.wire.natural_length, max_force=s.max_force_mN,
-                            max_step=s.follower.max_step_um, params=fp)
+        return make_follower(scenario, method, params)
     raise ValueError(f"role must be leader or follower, got {role!r}")
 
 
 def make_guard(role: str, scenario: Scenario):
-    """The arm's :class:`SafetyGuard` (as ``comanip.episode.make_guards``), or None without one."""
-    if SafetyGuard is None:
-        return None
-    s = scenario
-    step = s.leader.max_step_um if role == "leader" else s.follower.max_step_um
-    return SafetyGuard(s.wire.stiffness, s.wire.natural_length, s.max_force_mN, max_step_um=step,
-                       noise_mN=s.sensor.reading_noise_mN, reserve_mN=0.2 * s.max_force_mN,
-                       saturation_mN=s.sensor.saturation_mN)
+    """The arm's :class:`SafetyGuard`: :func:`comanip.episode.make_guard` with 20 % of
+    ``max_force`` in reserve (the simulated episode holds 5 %): on a real bench the two arms
+    do not move at the same instant, and the other arm's step lands before the next reading."""
+    from comanip.episode import make_guard as episode_guard
+    return episode_guard(role, scenario, reserve_fraction=0.2)
 
 
 def timing_report(starts: list[float], scheduled: list[float], works: list[float], late: int,
