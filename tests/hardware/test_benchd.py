@@ -23,10 +23,11 @@ def _fresh(client, timeout=1.0):
     return client.read(timeout)
 
 
-def test_bench_serves_both_arms_and_force_follows_the_stage(tmp_path):
+@pytest.mark.parametrize("sensor_processes", [False, True], ids=["sensor-threads", "sensor-processes"])
+def test_bench_serves_both_arms_and_force_follows_the_stage(tmp_path, sensor_processes):
     log = tmp_path / "bench.jsonl"
     s = load_scenario("paper").with_overrides(**{"sensor.noise_mN": 0.0})
-    with Bench(s, log_path=log, rate_hz=200) as bench:
+    with Bench(s, log_path=log, rate_hz=200, sensor_processes=sensor_processes) as bench:
         addr = bench.addresses
         ports = {tuple(addr[a][k]) for a in ("leader", "follower") for k in ("sensor", "stage")}
         assert len(ports) == 4

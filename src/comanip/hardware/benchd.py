@@ -79,6 +79,91 @@ def _vec(v) -> list[float]:
     return [round(float(x), 6) for x in v]
 
 
+class _SharedPositions:
+    """The two stages' true positions (um, bench frame) in shared memory, for sensor processes.
+
+    Layout: ``[seq, x_a (3), x_b (3)]``; a writer makes ``seq`` odd while it writes (a
+    sequence lock), so that a reader never takes half an update.
+    """
+
+    def __init__(self, name: str | None = None):
+        from multiprocessing import shared_memory
+        self._shm = shared_memory.SharedMemory(name=name, create=name is None, size=7 * 8)
+        self.name = self._shm.name
+        self._a = np.ndarray((7,), np.float64, buffer=self._shm.buf)
+        if name is None:
+            self._a[:] = 0.0
+
+    def write(self, x_a: np.ndarray, x_b: np.ndarray) -> None:
+        a = self._a
+        a[0] += 1.0
+        a[1:4], a[4:7] = x_a, x_b
+        a[0] += 1.0
+
+    def read(self) -> tuple[np.ndarray, np.ndarray]:
+        a = self._a
+        while True:
+            s1 = a[0]
+            v = a[1:7].copy()
+            if s1 == a[0] and s1 % 2 == 0:
+                return v[:3], v[3:]
+
+    def close(self, unlink: bool = False) -> None:
+        self._a = None
+        self._shm.close()
+        if unlink:
+            self._shm.unlink()
+
+
+def _sensor_process(conn, shm_name: str, wire: Wire, sensor: ForceSensor, sign: float, host: str, port: int,
+                    rate_hz: float) -> None:
+    """One arm's simulated Net F/T box in a process of its own (its own interpreter lock)."""
+    shared = _SharedPositions(shm_name)
+    server = None
+    try:
+        def source():
+            xa, xb = shared.read()
+            return sensor.read(sign * wire.force_on_follower(xa, xb))
+        server = NetFTServer(host, port, source=source, rate_hz=rate_hz).start()
+        conn.send(tuple(server.address))
+        conn.recv()                      # anything, or EOF: stop
+    except (EOFError, KeyboardInterrupt):
+        pass
+    finally:
+        if server is not None:
+            server.close()
+        shared.close()
+        conn.close()
+
+
+class _ProcessBox:
+    """A sensor endpoint served by :func:`_sensor_process`; offers ``address`` and ``close``."""
+
+    def __init__(self, shared: _SharedPositions, wire, sensor, sign, host, port, rate_hz):
+        import multiprocessing as mp
+        ctx = mp.get_context("fork")
+        self._conn, child = ctx.Pipe()
+        self._proc = ctx.Process(target=_sensor_process, name="comanip-bench-sensor", daemon=True,
+                                 args=(child, shared.name, wire, sensor, sign, host, port, rate_hz))
+        self._proc.start()
+        child.close()
+        if not self._conn.poll(10.0):
+            self.close()
+            raise RuntimeError("a sensor process did not start within 10 s")
+        self.address = self._conn.recv()
+
+    def close(self) -> None:
+        try:
+            self._conn.send("stop")
+        except (BrokenPipeError, OSError):
+            pass
+        self._proc.join(timeout=2.0)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=1.0)
+        self._conn.close()
+
+
 class Bench:
     """The simulated bench: both arms' sensors and stages over sockets, and the true state.
 
@@ -86,12 +171,16 @@ class Bench:
     ``host`` to listen on, ``rate_hz`` of the physics/log thread, ``sensor_rate_hz`` of
     each simulated Net F/T box, ``log_path`` for the JSONL true-state log (None: no log),
     ``ports`` an optional ``{"leader": {"sensor": p, "stage": p}, ...}`` of fixed ports
-    (0 or missing: ephemeral). ``start()`` binds everything; :attr:`addresses` then says where.
+    (0 or missing: ephemeral). With ``sensor_processes`` each arm's sensor box streams from a
+    process of its own, reading the stages' positions from shared memory, so that the sensor
+    streams do not hold up the stage servers (Python runs one thread of a process at a time).
+    ``start()`` binds everything; :attr:`addresses` then says where.
     """
 
     def __init__(self, scenario: Scenario | str = "paper", seed: int | None = None, *,
                  host: str = "127.0.0.1", rate_hz: float = 200.0, sensor_rate_hz: float = 1000.0,
-                 log_path: str | Path | None = None, ports: dict | None = None):
+                 log_path: str | Path | None = None, ports: dict | None = None,
+                 sensor_processes: bool = False):
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         s = self.scenario
         self.seed = s.seed if seed is None else int(seed)
@@ -102,6 +191,8 @@ class Bench:
         self.sensor_rate_hz = float(sensor_rate_hz)
         self.log_path = Path(log_path) if log_path is not None else None
         self._ports = ports or {}
+        self.sensor_processes = bool(sensor_processes)
+        self._shared: _SharedPositions | None = None
         self.wire = Wire(s.wire.stiffness, s.wire.natural_length)
         self.offset_b = np.asarray(s.follower.frame_offset_um, float)
         x_a0 = np.asarray(s.leader.start_um, float)
@@ -156,6 +247,9 @@ class Bench:
         return self.wire.force_on_follower(xa, xb)
 
     def _on_move(self) -> None:
+        if self._shared is not None:
+            with self._lock:
+                self._shared.write(*self.true_positions())
         n = float(np.linalg.norm(self.true_force()))
         with self._lock:
             self._peak = max(self._peak, n)
@@ -192,10 +286,19 @@ class Bench:
         if self._thread is not None:
             raise RuntimeError("Bench already started")
         try:
+            if self.sensor_processes:       # before any thread of ours starts: the processes fork
+                self._shared = _SharedPositions()
+                self._shared.write(*self.true_positions())
+                for arm in ARMS:
+                    sign = 1.0 if arm == "follower" else -1.0
+                    self.netft[arm] = _ProcessBox(self._shared, self.wire, self.sensors[arm], sign, self.host,
+                                                  int(self._ports.get(arm, {}).get("sensor", 0)),
+                                                  self.sensor_rate_hz)
             for arm in ARMS:
                 ports = self._ports.get(arm, {})
-                self.netft[arm] = NetFTServer(self.host, int(ports.get("sensor", 0)), source=self._source(arm),
-                                              rate_hz=self.sensor_rate_hz).start()
+                if not self.sensor_processes:
+                    self.netft[arm] = NetFTServer(self.host, int(ports.get("sensor", 0)),
+                                                  source=self._source(arm), rate_hz=self.sensor_rate_hz).start()
                 self.stage_servers[arm] = StageServer(self.stages[arm], self.host, int(ports.get("stage", 0)))
             if self.log_path is not None:
                 self.log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -253,6 +356,10 @@ class Bench:
             self._write({"event": "stop", "wall": time.time(), **self.state(), "peak_force_mN": self.peak_force_mN})
         for server in list(self.stage_servers.values()) + list(self.netft.values()):
             server.close()
+        self.stage_servers, self.netft = {}, {}
+        if self._shared is not None:
+            self._shared.close(unlink=True)
+            self._shared = None
         if self._log_fh is not None:
             self._log_fh.close()
             self._log_fh = None
@@ -292,6 +399,8 @@ def add_arguments(p) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="ask for SCHED_FIFO scheduling (best effort; needs the privilege)")
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until signalled)")
+    p.add_argument("--sensor-threads", action="store_true",
+                   help="stream the sensors from threads of this process, not from processes of their own")
 
 
 def run(args) -> int:
@@ -308,7 +417,7 @@ def run(args) -> int:
     old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         bench = Bench(scenario, args.seed, host=args.host, rate_hz=args.rate, sensor_rate_hz=args.sensor_rate,
-                      log_path=args.log).start()
+                      log_path=args.log, sensor_processes=not args.sensor_threads).start()
         try:
             addresses = bench.addresses
             line = json.dumps({"pid": os.getpid(), **addresses})

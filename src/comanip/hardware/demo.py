@@ -146,7 +146,7 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
         "leader_within_1um": out["leader_position_error_um"] <= 1.0,
         "force_within_10mN": out["final_force_error_mN"] <= 10.0,
         "peak_within_10pct_of_sim": abs(out["read_peak_vs_sim_pct"]) <= 10.0,
-        "rate_at_least_100Hz": bool(rates) and min(rates) >= 99.0 and len(rates) == 2,
+        "rate_at_least_100Hz": bool(rates) and min(rates) >= 99.95 and len(rates) == 2,   # 100 Hz, to rounding
         "late_under_1pct": bool(lates) and max(lates) < 1.0 and len(lates) == 2,
     }
     out["criteria"]["all"] = all(out["criteria"].values())
