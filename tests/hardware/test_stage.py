@@ -378,3 +378,14 @@ def test_driver_over_a_pyserial_loop_url_sees_its_own_echo_as_a_protocol_error()
     # loop:// hands back what was written: the driver must refuse it, not hang or crash
     with pytest.raises(StageProtocolError, match="should be 'LIM'"):
         LineStageDriver("loop://", timeout_s=0.2)
+
+
+def test_movw_moves_waits_and_answers_with_the_position():
+    from comanip.hardware.stage import LineStageDriver, SimulatedStage, StageServer, TravelLimitError
+    with StageServer(SimulatedStage(resolution_um=0.05)) as server, LineStageDriver(server.url) as drv:
+        pos = drv.move_to_and_wait([1.02, -2.0, 3.0])
+        np.testing.assert_allclose(pos, [1.0, -2.0, 3.0])            # rounded to the stage's grid
+        np.testing.assert_allclose(drv.get_position(), pos)
+        with pytest.raises(TravelLimitError):
+            drv.move_to_and_wait([1e9, 0, 0])                        # refused before sending
+        assert server.stats.moves == 1 and server.stats.move_requests == 1

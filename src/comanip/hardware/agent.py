@@ -190,6 +190,7 @@ class Agent:
         log({"event": "start", "t_wall": time.time(), "scenario": self.scenario.name, "rate_hz": self.rate_hz,
              "guard": self.guard is not None, "max_steps": self.max_steps})
         next_t = time.monotonic() if start_at_monotonic is None else float(start_at_monotonic)
+        known_position = None
         try:
             for k in range(self.max_steps):
                 if self.stop_requested is not None:
@@ -207,7 +208,10 @@ class Agent:
                 except SensorTimeout as e:
                     self.reason, code = f"sensor_timeout: {e}", EXIT_SENSOR
                     break
-                position = self.stage.get_position()
+                # The read-back of the last move's MOVW reply is where the stage is; ask only
+                # when there is none (the start, or a cycle without a move).
+                position = known_position if known_position is not None else self.stage.get_position()
+                known_position = None
                 planned, step = self._step(reading, position)
                 force_norm = float(np.linalg.norm(reading.force_mN)) if reading.ok else float("nan")
                 if force_norm > self.max_force:
@@ -216,8 +220,11 @@ class Agent:
                     wait = next_t + self.move_phase * period - time.monotonic()
                     if wait > 0:
                         time.sleep(wait)
-                    self.stage.move_to(position + step)
-                    self.stage.wait_move(self.move_timeout_s)
+                    if hasattr(self.stage, "move_to_and_wait"):    # one round trip: move, wait, read back
+                        known_position = self.stage.move_to_and_wait(position + step)
+                    else:
+                        self.stage.move_to(position + step)
+                        self.stage.wait_move(self.move_timeout_s)
                     try:   # records sampled before the move ended are stale now
                         self.sensor.read(0)
                     except SensorTimeout:

@@ -20,6 +20,11 @@ request                meaning                                reply
 ``MOVR dx dy dz``      move by this vector (um), relative to  ``OK`` or ``ERR <reason>``
                        the position ``POS?`` reports
 ``MOVA x y z``         move to this position (um)             ``OK`` or ``ERR <reason>``
+``MOVW x y z``         move to this position (um) and answer  ``POS x y z`` or ``ERR <reason>``
+                       when the motion is over, with where
+                       the stage then is (one round trip for
+                       a planning cycle's move, wait and
+                       read-back)
 ``POS?``               where the stage is (um)                ``POS x y z``
 ``MOV?``               whether an axis is still moving        ``MOV 1`` or ``MOV 0``
 ``STOP``               stop all axes now                      ``OK``
@@ -260,13 +265,17 @@ def _parse_numbers(words: list[str], n: int, what: str) -> np.ndarray:
     return values
 
 
+#: How long (s) a server waits for a ``MOVW`` motion to end before it answers with an error.
+MOVW_TIMEOUT_S = 10.0
+
+
 def _answer(stage: Stage, line: str) -> tuple[str, bool]:
     """The reply to one request line, and whether it was a move request."""
     words = line.split()
     if not words:
         return "ERR syntax empty line", False
     cmd, args = words[0], words[1:]
-    if cmd in ("MOVR", "MOVA"):
+    if cmd in ("MOVR", "MOVA", "MOVW"):
         try:
             vector = _parse_numbers(args, 3, cmd)
         except ValueError as e:
@@ -276,6 +285,9 @@ def _answer(stage: Stage, line: str) -> tuple[str, bool]:
                 stage.move_by(vector)
             else:
                 stage.move_to(vector)
+            if cmd == "MOVW":
+                stage.wait_move(MOVW_TIMEOUT_S)
+                return "POS " + " ".join(_fmt(x) for x in stage.get_position()), True
         except TravelLimitError as e:
             return f"ERR travel {_one_line(e)}", True
         except ValueError as e:
@@ -411,6 +423,12 @@ class LineStageDriver:
         """``MOVA``: move to ``target_um`` (3,) (um), checked against the travel range first."""
         target = check_travel(target_um, self._travel)
         self._ok("MOVA " + " ".join(_fmt(x) for x in target))
+
+    def move_to_and_wait(self, target_um) -> np.ndarray:
+        """``MOVW``: move to ``target_um`` (3,) (um), checked against the travel range first, and
+        return the (3,) position (um) the controller reports once the motion is over."""
+        target = check_travel(target_um, self._travel)
+        return self._numbers("MOVW " + " ".join(_fmt(x) for x in target), "POS", 3)
 
     def move_by(self, delta_um) -> None:
         """``MOVR``: move by ``delta_um`` (3,) (um); the target is checked before sending."""
@@ -563,9 +581,9 @@ class StageServer:
                         reply, moved = _answer(self.stage, text)
                     except Exception as e:  # the stage failed: say so, keep serving
                         reply, moved = f"ERR stage {_one_line(e)}", False
-                if text.split()[:1] in (["MOVR"], ["MOVA"]):
+                if text.split()[:1] in (["MOVR"], ["MOVA"], ["MOVW"]):
                     self._count(move_requests=1)
-                if moved and reply == "OK":
+                if moved and (reply == "OK" or reply.startswith("POS")):
                     self._count(moves=1)
         if reply.startswith("ERR"):
             self._count(errors=1)
