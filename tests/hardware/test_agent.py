@@ -97,3 +97,47 @@ def test_timing_report_counts_late_cycles():
     assert rep["cycles"] == 4 and rep["late_cycles"] == 1 and rep["late_pct"] == 25.0
     assert rep["rate_hz"] == pytest.approx(3 / 0.035, rel=1e-3)
     assert rep["jitter_ms"]["max"] == pytest.approx(5.0)
+
+
+class _Sensor:
+    """A sensor that always has a fresh record of the same force."""
+
+    def __init__(self):
+        self.seq = 0
+
+    def read(self, timeout):
+        from comanip.hardware.netft import Reading
+        self.seq += 1
+        return Reading(np.array([55.1, 42.8, 37.4]), np.zeros(3), self.seq, self.seq, 0, time.monotonic())
+
+
+class _SlowStage:
+    """A stage whose k-th move takes ``delays_s[k]`` seconds (0 when not listed)."""
+
+    def __init__(self, delays_s):
+        self.delays, self.moves, self.pos = dict(delays_s), 0, np.zeros(3)
+
+    def get_position(self):
+        return self.pos.copy()
+
+    def move_to_and_wait(self, target):
+        time.sleep(self.delays.get(self.moves, 0.0))
+        self.moves += 1
+        self.pos = np.asarray(target, float)
+        return self.pos.copy()
+
+    def stop(self):
+        pass
+
+
+@pytest.mark.parametrize("delay_s, skipped", [(0.021, 0), (0.035, 1)])
+def test_an_overrun_within_the_catch_up_window_loses_no_tick(delay_s, skipped):
+    # 50 Hz (20 ms), the move 2 ms after the tick: a 21 ms move ends ~23 ms into its cycle,
+    # 3 ms past the next tick, inside the 0.5-period (10 ms) window: that cycle starts at
+    # once. A 35 ms move ends ~17 ms past the tick: the agent waits for the tick after it.
+    from comanip.scenarios import load_scenario
+    agent = Agent("leader", load_scenario("paper"), _Sensor(), _SlowStage({3: delay_s}), rate_hz=50,
+                  max_steps=10, move_phase=0.1, guard=False)
+    assert agent.run() == 0 and agent.steps == 10
+    assert agent.skipped == skipped
+    assert agent.timing["late_cycles"] >= 1

@@ -20,3 +20,21 @@ def test_demo_runs_three_processes_and_prints_the_outcome(tmp_path):
     assert all(a["rate_hz"] > 0 and "late_pct" in a for a in o["agents"].values())
     for name in ("bench.jsonl", "leader.jsonl", "follower.jsonl"):
         assert (tmp_path / name).stat().st_size > 0
+
+
+def test_killing_the_follower_makes_the_leader_stop_by_itself(tmp_path):
+    """SIGKILL the follower mid-transport: nothing tells the leader but its own force reading.
+
+    Its guard lets the force rise towards the limit step by step and latches once it has held
+    the leader in the top 10 % below it for 50 cycles (0.5 s at 100 Hz): the bound asserted is
+    that, plus the rise, plus room for a slower machine (cycles then take longer)."""
+    p = subprocess.run([sys.executable, "-m", "comanip.cli", "demo", "--processes", "--json",
+                        "--kill", "follower", "--kill-after", "0.6", "--timeout", "30", "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=90)
+    assert p.returncode == 0, p.stderr
+    o = json.loads(p.stdout.strip().splitlines()[-1])
+    assert o["killed"] == "follower" and o["survivor"] == "leader"
+    assert o["survivor_code"] == 4 and o["survivor_reason"] == "guard: held_at_limit"
+    assert o["stopped_after_kill_s"] <= 3.0
+    assert o["last_move_after_kill_s"] <= o["stopped_after_kill_s"]
+    assert o["peak_force_mN"] <= o["max_force_mN"] == 500.0

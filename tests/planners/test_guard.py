@@ -70,7 +70,8 @@ def test_bad_step_is_zeroed_and_long_step_capped():
 
 @pytest.mark.parametrize("kw", [dict(stiffness=0), dict(natural_length=-1), dict(max_force=np.nan),
                                 dict(reserve_mN=-1), dict(max_fault_steps=0), dict(share=0),
-                                dict(reserve_mN=600.0)])
+                                dict(reserve_mN=600.0), dict(max_held_steps=0), dict(max_held_steps=2.5),
+                                dict(held_fraction=0), dict(held_fraction=1.5)])
 def test_bad_guard_parameters(kw):
     args = dict(stiffness=K, natural_length=L0, max_force=FM)
     args.update({k: v for k, v in kw.items() if k in args})
@@ -88,3 +89,50 @@ def test_check_reading_names_the_fault_and_changes_nothing():
     assert g.check_reading([50.0, 0, 0], sequence=3) == ""          # asking twice is not stale
     g.filter([1.0, 0, 0], [50.0, 0, 0], sequence=3)
     assert g.check_reading([50.0, 0, 0], sequence=3) == "stale_reading"
+
+
+def _pull_against_a_fixed_end(g, steps):
+    """An arm that asks for 5 um a step straight away from an other end that never moves
+    (its program has died): the wire's force, read exactly, after each guarded step."""
+    d = wire_vector(F, K, L0)                 # from this arm to the other end
+    u = d / np.linalg.norm(d)
+    forces = []
+    for _ in range(steps):
+        f = tension(d, K, L0)
+        d = d - g.filter(-5.0 * u, f)
+        forces.append(float(np.linalg.norm(tension(d, K, L0))))
+        if g.stopped:
+            break
+    return forces
+
+
+def test_an_arm_held_at_the_limit_latches_after_max_held_steps():
+    g = guard(max_held_steps=20, reserve_mN=100.0)
+    forces = _pull_against_a_fixed_end(g, 1000)
+    assert g.stopped and g.reason == "held_at_limit"
+    assert max(forces) <= g.limit_mN + 1e-6
+    # the force enters the band (>= 0.9 of the 400 mN limit) within a few steps, then 20 held steps
+    first_near = next(i for i, f in enumerate(forces) if f >= 0.9 * g.limit_mN)
+    assert len(forces) - 1 - first_near <= 21
+
+
+def test_without_max_held_steps_the_arm_creeps_below_the_limit_and_never_latches():
+    g = guard(reserve_mN=100.0)
+    forces = _pull_against_a_fixed_end(g, 1000)
+    assert len(forces) == 1000 and not g.stopped
+    assert forces[-1] <= g.limit_mN + 1e-6 and forces[-1] > 0.99 * g.limit_mN
+
+
+def test_held_count_restarts_when_a_step_passes():
+    g = guard(max_held_steps=3, reserve_mN=100.0)
+    d = wire_vector(F, K, L0)
+    near = tension(d * (1 + 380.0 / (K * np.linalg.norm(d))), K, L0)      # about 460 mN: past the 400 mN limit, under max_force
+    away = d / np.linalg.norm(d) * -5.0
+    for _ in range(2):
+        g.filter(away, near)
+    g.filter(np.zeros(3), near)              # a step that passes restarts the count
+    for _ in range(2):
+        g.filter(away, near)
+    assert not g.stopped
+    g.filter(away, near)
+    assert g.stopped and g.reason == "held_at_limit"

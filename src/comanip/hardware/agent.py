@@ -5,7 +5,9 @@ and drives only its own stage endpoint (:class:`~comanip.hardware.stage.LineStag
 ``socket://host:port`` or a serial device). It shares nothing with the other arm.
 
 Each cycle, on a deadline scheduler at ``--rate`` Hz (``time.monotonic``; it sleeps until the
-next tick, and a cycle that overran its period starts the next one at once, no burst):
+next tick; after a cycle that overran, the next one starts at once if its tick is less than
+``--catch-up`` periods past, else on the next tick to come, the missed ticks counted; never a
+burst):
 
 1. read the newest sensor record (:class:`~comanip.hardware.netft.SensorTimeout` after
    ``--sensor-timeout`` s stops the stage and ends the run);
@@ -17,7 +19,8 @@ next tick, and a cycle that overran its period starts the next one at once, no b
    in-process episode.
 
 It stops its stage (``STOP``) on SIGINT/SIGTERM, on a sensor timeout, on a latched guard
-(force above ``max_force``, saturation, repeated faults) and on a reading above
+(force above ``max_force``, saturation, repeated faults, held at the force limit for
+``--held-cycles`` cycles: the other arm has stopped yielding) and on a reading above
 ``max_force``; it exits when its planner has been done for ``--done-cycles`` cycles in a
 row, or after ``--max-steps`` cycles.
 
@@ -68,12 +71,17 @@ def make_planner(role: str, scenario: Scenario, method: str = "proposed", params
     raise ValueError(f"role must be leader or follower, got {role!r}")
 
 
-def make_guard(role: str, scenario: Scenario):
+def make_guard(role: str, scenario: Scenario, held_cycles: int | None = 50):
     """The arm's :class:`SafetyGuard`: :func:`comanip.episode.make_guard` with 20 % of
     ``max_force`` in reserve (the simulated episode holds 5 %): on a real bench the two arms
-    do not move at the same instant, and the other arm's step lands before the next reading."""
+    do not move at the same instant, and the other arm's step lands before the next reading.
+
+    ``held_cycles``: the guard latches (``held_at_limit``) once it has had to cut this many
+    steps in a row with the force within 10 % of its limit: the arm is pressing the wire
+    against the limit and the other end does not yield (its program died, or an obstacle).
+    ``None`` never latches on it."""
     from comanip.episode import make_guard as episode_guard
-    return episode_guard(role, scenario, reserve_fraction=0.2)
+    return episode_guard(role, scenario, {"max_held_steps": held_cycles}, reserve_fraction=0.2)
 
 
 def timing_report(starts: list[float], scheduled: list[float], works: list[float], late: int,
@@ -113,7 +121,8 @@ class Agent:
     def __init__(self, role: str, scenario: Scenario, sensor, stage, *, rate_hz: float = 100.0,
                  max_steps: int = 10_000, done_cycles: int = 1, sensor_timeout_s: float = 0.1,
                  move_timeout_s: float = 1.0, log_path: str | Path | None = None, method: str = "proposed",
-                 params=None, guard: bool = True, move_phase: float = 0.3):
+                 params=None, guard: bool = True, move_phase: float = 0.3, held_cycles: int | None = 50,
+                 catch_up: float = 0.5):
         if role not in ROLES:
             raise ValueError(f"role must be leader or follower, got {role!r}")
         self.role, self.scenario = role, scenario
@@ -126,11 +135,14 @@ class Agent:
         self.sensor_timeout_s = float(sensor_timeout_s)
         self.move_timeout_s = float(move_timeout_s)
         self.planner = make_planner(role, scenario, method, params)
-        self.guard = make_guard(role, scenario) if guard else None
+        self.guard = make_guard(role, scenario, held_cycles) if guard else None
         self.max_force = float(scenario.max_force_mN)
         self.move_phase = float(move_phase)
         if not 0.0 <= self.move_phase < 1.0:
             raise ValueError(f"move_phase: expected a fraction of the period in [0, 1), got {move_phase!r}")
+        self.catch_up = float(catch_up)
+        if not 0.0 <= self.catch_up < 1.0:
+            raise ValueError(f"catch_up: expected a fraction of the period in [0, 1), got {catch_up!r}")
         self.log_path = Path(log_path) if log_path is not None else None
         self.stop_requested: int | None = None   # a signal number once asked to stop
         self.reason = ""
@@ -253,13 +265,15 @@ class Agent:
                     break
                 next_t += period
                 now = time.monotonic()
-                if next_t < now:
-                    # overran: resume on the next tick of the time base, so that the phase with
-                    # the other arm (read at the tick, move later) is kept; the missed ticks are
-                    # counted, not burst through
+                if now > next_t + self.catch_up * period:
+                    # overran by more than the catch-up window: resume on the next tick of the
+                    # time base, so that the phase with the other arm (read at the tick, move
+                    # later) is kept; the missed ticks are counted, not burst through
                     missed = math.ceil((now - next_t) / period)
                     self.skipped += missed
                     next_t += missed * period
+                # else: a small overrun, this tick's cycle starts at once (late) and still
+                # moves in the same period as the other arm: no step is lost
             else:
                 self.reason = "max_steps"
             if self.stop_requested is not None:
@@ -301,6 +315,9 @@ def add_arguments(p) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="ask for SCHED_FIFO scheduling (best effort; needs the privilege)")
     p.add_argument("--no-guard", action="store_true", help="run without the safety guard (own checks only)")
+    p.add_argument("--held-cycles", type=int, default=50,
+                   help="stop once the guard has held the arm at the force limit this many cycles in a row: "
+                        "the other end of the wire is not yielding (0: never; default: %(default)s)")
     p.add_argument("--start-at", type=float, default=None,
                    help="wall-clock time (time.time(), s) of tick 0: arms on synchronised clocks then tick together")
     p.add_argument("--wait-start", action="store_true",
@@ -308,6 +325,10 @@ def add_arguments(p) -> None:
                         "(a number, time.time() s) from a line on stdin: the operator's common 'go'")
     p.add_argument("--move-phase", type=float, default=0.3,
                    help="command the move this fraction of a period after the tick's read (default: %(default)s)")
+    p.add_argument("--catch-up", type=float, default=0.5,
+                   help="a cycle that overran its tick by less than this fraction of a period starts at once; "
+                        "later than that it waits for the next tick (the missed ticks are counted) "
+                        "(default: %(default)s)")
     p.add_argument("--log", default=None, help="step log (JSON Lines, appended)")
     p.add_argument("--timing-file", default=None, help="also write the timing JSON to this file")
 
@@ -347,7 +368,8 @@ def run(args) -> int:
         agent = Agent(args.role, scenario, sensor, stage, rate_hz=args.rate, max_steps=args.max_steps,
                       done_cycles=args.done_cycles, sensor_timeout_s=args.sensor_timeout, log_path=args.log,
                       method=args.method, params=args.params, guard=not args.no_guard,
-                      move_phase=args.move_phase)
+                      move_phase=args.move_phase, held_cycles=args.held_cycles or None,
+                      catch_up=args.catch_up)
 
         def on_signal(signum, _frame):
             agent.stop_requested = signum

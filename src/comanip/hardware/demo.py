@@ -40,10 +40,17 @@ def add_arguments(p) -> None:
     p.add_argument("--done-cycles", type=int, default=1, help="agents exit after this many done cycles in a row")
     p.add_argument("--move-phase", type=float, default=0.3,
                    help="agents command their move this fraction of a period after the tick (default: %(default)s)")
+    p.add_argument("--catch-up", type=float, default=0.5,
+                   help="agents start an overrun cycle at once if its tick is less than this fraction of a "
+                        "period past (default: %(default)s)")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the agents (default: %(default)s)")
     p.add_argument("--out", default=None, help="directory for the ports file and the logs (default: a temporary one)")
     p.add_argument("--realtime", action="store_true",
                    help="run the bench and the agents under SCHED_FIFO (best effort; needs the privilege)")
+    p.add_argument("--kill", choices=("leader", "follower"), default=None,
+                   help="SIGKILL this arm's agent --kill-after s into the run (a crashed arm: its stage is "
+                        "left as it is); the outcome then reports how the other arm stopped")
+    p.add_argument("--kill-after", type=float, default=1.0, help="seconds after the start for --kill (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print the outcome as one JSON line only")
     p.add_argument("--strict", action="store_true", help="exit 1 when the done-when criteria are not all met")
 
@@ -153,6 +160,38 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
     return out
 
 
+def kill_outcome(scenario, bench_rows: list[dict], agent_rows: dict[str, list[dict]], killed: str,
+                 killed_at_wall: float, codes: dict) -> dict:
+    """How the surviving arm stopped after ``killed``'s program was killed at ``killed_at_wall``
+    (``time.time()``, s): its exit reason and code, the seconds from the kill to its last
+    stage motion (the read-back position last changed) and to its exit, and the bench's peak force (any instant) after the kill."""
+    other = "follower" if killed == "leader" else "leader"
+    rows = agent_rows.get(other, [])
+    steps = [r for r in rows if r.get("event") == "step"]
+    # the stage's read-back is the truth of motion (a step below the stage's resolution moves nothing)
+    moves = [b["t_wall"] for a, b in zip(steps, steps[1:]) if a["position"] != b["position"]]
+    end = next((r for r in reversed(rows) if r.get("event") == "end"), None)
+    states = [r for r in bench_rows if r.get("event") in ("state", "stop")]
+    peak = max([r.get("peak_mN", r.get("force_norm", 0.0)) for r in states]
+               + [r["peak_force_mN"] for r in states if "peak_force_mN" in r], default=float("nan"))
+    out = {
+        "killed": killed,
+        "survivor": other,
+        "survivor_code": codes.get(other),
+        "survivor_reason": end["reason"] if end else "no end line",
+        "last_move_after_kill_s": max(max(moves) - killed_at_wall, 0.0) if moves else 0.0,
+        "stopped_after_kill_s": (end["t_wall"] - killed_at_wall) if end else float("nan"),
+        "peak_force_mN": float(peak),
+        "max_force_mN": float(scenario.max_force_mN),
+    }
+    out["criteria"] = {
+        "survivor_stopped_by_itself": end is not None and codes.get(other) in (0, 4),
+        "peak_below_max_force": float(peak) <= scenario.max_force_mN,
+    }
+    out["criteria"]["all"] = all(out["criteria"].values())
+    return out
+
+
 def _print_human(o: dict) -> None:
     print(f"scenario {o['scenario']}: three processes over loopback")
     print(f"  leader's final error to goal   {o['leader_position_error_um']:.3f} um")
@@ -200,7 +239,7 @@ def run(args) -> int:
             procs[role] = subprocess.Popen(
                 _cmd("agent", role, *common, "--ports-file", str(ports_file), "--rate", str(args.rate),
                      "--max-steps", str(max_steps), "--done-cycles", str(args.done_cycles), "--wait-start", *rt,
-                     "--move-phase", str(args.move_phase),
+                     "--move-phase", str(args.move_phase), "--catch-up", str(args.catch_up),
                      "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json")),
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         for role in ("leader", "follower"):
@@ -210,6 +249,11 @@ def run(args) -> int:
             procs[role].stdin.write(f"{start_at!r}\n")
             procs[role].stdin.flush()
         deadline = time.monotonic() + args.timeout
+        killed_at = None
+        if args.kill:
+            time.sleep(max(start_at + args.kill_after - time.time(), 0.0))
+            procs[args.kill].kill()
+            killed_at = time.time()
         for role in ("leader", "follower"):
             try:
                 codes[role] = procs[role].wait(timeout=max(deadline - time.monotonic(), 0.1))
@@ -235,7 +279,20 @@ def run(args) -> int:
         timings[role] = json.loads(path.read_text()) if path.exists() else {"code": codes.get(role), "reason": "no report"}
     agent_rows = {role: read_log(out_dir / f"{role}.jsonl") for role in ("leader", "follower")
                   if (out_dir / f"{role}.jsonl").exists()}
-    o = outcome(scenario, read_log(bench_log), timings, codes, seed=args.seed, agent_rows=agent_rows)
+    bench_rows = read_log(bench_log)
+    if args.kill:
+        o = kill_outcome(scenario, bench_rows, agent_rows, args.kill, killed_at, codes)
+        o["out_dir"] = str(out_dir)
+        if args.json:
+            print(json.dumps(o), flush=True)
+        else:
+            print(f"scenario {scenario.name}: the {args.kill} agent killed {args.kill_after:g} s into the run")
+            print(f"  {o['survivor']} exit {o['survivor_code']} ({o['survivor_reason']}): last move "
+                  f"{o['last_move_after_kill_s']:.3f} s and exit {o['stopped_after_kill_s']:.3f} s after the kill")
+            print(f"  peak force, bench, any instant {o['peak_force_mN']:.1f} mN (limit {o['max_force_mN']:g} mN)")
+            print("  criteria: " + ", ".join(f"{k}={'yes' if v else 'NO'}" for k, v in o["criteria"].items()))
+        return 0 if o["criteria"]["all"] and codes.get("bench") == 0 else 1
+    o = outcome(scenario, bench_rows, timings, codes, seed=args.seed, agent_rows=agent_rows)
     o["out_dir"] = str(out_dir)
     o["load_avg"] = os.getloadavg()
     if args.json:

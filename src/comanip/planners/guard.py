@@ -22,6 +22,13 @@ the planner commands (um), and returns the increment that is safe to execute:
   though neither knows what the other does.
 * a bad increment (wrong shape, NaN, inf) becomes a zero increment (reason
   ``"bad_step"``); one longer than ``max_step_um`` is scaled to it (no jumps).
+* an arm pressed against the limit: with ``max_held_steps`` set, the guard latches
+  (reason ``"held_at_limit"``) once it has had to cut the commanded step, with the
+  worst true force at or above ``held_fraction`` of ``L``, that many steps in a row. The
+  force prediction lets the force approach the limit only step by step, so an arm whose
+  partner has stopped yielding (a crashed program, an obstacle) would otherwise creep
+  towards the limit for ever; its own force reading is all it needs to tell. Off by
+  default.
 
 Forces in mN, lengths in um, stiffness in mN/um.
 """
@@ -39,7 +46,7 @@ __all__ = ["SafetyGuard", "FAULT_REASONS"]
 
 #: Every reason the guard can give for holding or stopping an arm.
 FAULT_REASONS = ("missing_reading", "nan_reading", "inf_reading", "bad_reading", "stale_reading",
-                 "saturated", "over_limit", "bad_step")
+                 "saturated", "over_limit", "bad_step", "held_at_limit")
 _LATCHING = ("saturated", "over_limit")
 
 
@@ -59,7 +66,8 @@ class SafetyGuard:
     def __init__(self, stiffness: float, natural_length: float, max_force: float, *,
                  reserve_mN: float = 0.0, noise_mN: float = 0.0, margin_sigmas: float = 3.0,
                  saturation_mN: float = 0.0, max_step_um: float | None = None,
-                 max_fault_steps: int = 5, share: float = 0.5):
+                 max_fault_steps: int = 5, share: float = 0.5, max_held_steps: int | None = None,
+                 held_fraction: float = 0.9):
         self.stiffness = positive(stiffness, "stiffness", "mN/um")
         self.natural_length = positive(natural_length, "natural_length", "um")
         self.max_force = positive(max_force, "max_force", "mN")
@@ -72,6 +80,14 @@ class SafetyGuard:
                 or max_fault_steps < 1:
             raise PlannerInputError(f"max_fault_steps must be a whole number >= 1, got {max_fault_steps!r}")
         self.max_fault_steps = int(max_fault_steps)
+        if max_held_steps is not None and (isinstance(max_held_steps, bool)
+                                           or not isinstance(max_held_steps, (int, np.integer))
+                                           or max_held_steps < 1):
+            raise PlannerInputError(f"max_held_steps must be None or a whole number >= 1, got {max_held_steps!r}")
+        self.max_held_steps = None if max_held_steps is None else int(max_held_steps)
+        self.held_fraction = _nonneg(held_fraction, "held_fraction", "")
+        if not 0 < self.held_fraction <= 1:
+            raise PlannerInputError(f"held_fraction must be in (0, 1], got {held_fraction!r}")
         self.share = _nonneg(share, "share", "")
         if not 0 < self.share <= 1:
             raise PlannerInputError(f"share must be in (0, 1], got {share!r}")
@@ -83,6 +99,7 @@ class SafetyGuard:
         self._reason = ""
         self._stopped = False
         self._faults_in_row = 0
+        self._held_in_row = 0
         self._last_seq = None
         self.holds = 0        # steps zeroed by a fault
         self.scaled = 0       # steps scaled down by the force prediction
@@ -185,6 +202,7 @@ class SafetyGuard:
         fn = float(np.linalg.norm(f)) + self.error_mN        # the worst true force now
         target = fn + self.share * (self.limit_mN - fn) if fn < self.limit_mN else fn  # above: no rise
         if self.predicted_force_norm(f, s) <= target:
+            self._held_in_row = 0
             return s
         # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
         lo, hi = 0.0, 1.0
@@ -200,4 +218,9 @@ class SafetyGuard:
                 hi = mid
         self.scaled += 1
         self.last_scale = lo
+        near = fn >= self.held_fraction * self.limit_mN
+        self._held_in_row = self._held_in_row + 1 if near else 0
+        if self.max_held_steps is not None and self._held_in_row >= self.max_held_steps:
+            self._stopped, self._reason = True, "held_at_limit"
+            return np.zeros(3)
         return s * lo
