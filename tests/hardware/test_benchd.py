@@ -31,6 +31,7 @@ def test_bench_serves_both_arms_and_force_follows_the_stage(tmp_path, sensor_pro
         addr = bench.addresses
         ports = {tuple(addr[a][k]) for a in ("leader", "follower") for k in ("sensor", "stage")}
         assert len(ports) == 4
+        assert {host for host, _ in ports} == {"127.0.0.1"}        # nothing listens beyond loopback
         with NetFTClient(*addr["follower"]["sensor"]) as fb, NetFTClient(*addr["leader"]["sensor"]) as fa, \
                 LineStageDriver(bench.stage_url("leader"), timeout_s=1.0) as sa:
             fb.start()
@@ -70,6 +71,7 @@ def test_bench_process_prints_ports_and_stops_on_sigterm(tmp_path):
     try:
         line = json.loads(p.stdout.readline())
         assert set(line) >= {"leader", "follower"}
+        assert {line[a][k][0] for a in ("leader", "follower") for k in ("sensor", "stage")} == {"127.0.0.1"}
         assert json.loads(ports_file.read_text()) == line
         with NetFTClient(*line["leader"]["sensor"]) as c:
             c.start()
