@@ -202,10 +202,12 @@ def _print_human(o: dict) -> None:
     print(f"  peak force, bench, any instant {o['peak_force_mN']:.1f} mN (includes the instants between "
           f"one arm's move and the other's)")
     for role, a in o["agents"].items():
+        jit = a.get("jitter_ms") or {}
         print(f"  {role:<8} exit {a['code']} ({a['reason']}), {a['steps']} cycles at {a['rate_hz']} Hz, "
-              f"late {a['late_cycles']} ({a['late_pct']} %), start jitter {a.get('jitter_ms')} ms")
+              f"late {a['late_cycles']} ({a['late_pct']} %), skipped ticks {a.get('skipped_ticks')}, "
+              f"start lateness p99 {jit.get('p99', float('nan')):.2f} ms")
     print("  criteria: " + ", ".join(f"{k}={'yes' if v else 'NO'}" for k, v in o["criteria"].items()))
-    print(json.dumps(o), flush=True)
+    print(f"  logs in {o['out_dir']} (--json: this outcome as one JSON line)", flush=True)
 
 
 def run(args) -> int:
