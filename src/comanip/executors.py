@@ -10,12 +10,22 @@ and shows a progress bar, so a caller can write results as they come and resume.
 from __future__ import annotations
 
 import os
+import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Callable, Iterable, Iterator
 
 from tqdm.auto import tqdm
 
-__all__ = ["LocalExecutor", "DaskExecutor", "SerialExecutor", "get_executor"]
+__all__ = ["LocalExecutor", "DaskExecutor", "SerialExecutor", "get_executor", "progress_bar"]
+
+
+def progress_bar(iterable=None, *, total: int | None = None, desc: str = "", progress: bool = True,
+                 initial: int = 0):
+    """A tqdm bar on stderr: redrawn as it goes on a terminal; into a log file (not a
+    terminal), a line every 30 s and one at the end, not a redraw every 0.1 s."""
+    tty = hasattr(sys.stderr, "isatty") and sys.stderr.isatty()
+    return tqdm(iterable, total=total, desc=desc, disable=not progress, initial=initial,
+                mininterval=0.1 if tty else 30.0)
 
 
 class SerialExecutor:
@@ -23,7 +33,7 @@ class SerialExecutor:
 
     def map(self, fn: Callable, items: Iterable, desc: str = "", progress: bool = True) -> Iterator[tuple[int, Any]]:
         items = list(items)
-        for i, item in enumerate(tqdm(items, desc=desc, disable=not progress)):
+        for i, item in enumerate(progress_bar(items, desc=desc, progress=progress)):
             yield i, fn(item)
 
     def close(self) -> None:
@@ -46,7 +56,7 @@ class LocalExecutor(SerialExecutor):
     def map(self, fn, items, desc="", progress=True):
         items = list(items)
         futures = {self._pool.submit(fn, item): i for i, item in enumerate(items)}
-        with tqdm(total=len(items), desc=desc, disable=not progress) as bar:
+        with progress_bar(total=len(items), desc=desc, progress=progress) as bar:
             for fut in as_completed(futures):
                 bar.update(1)
                 yield futures[fut], fut.result()
@@ -84,7 +94,7 @@ class DaskExecutor(SerialExecutor):
         items = list(items)
         futures = self._client.map(fn, items, pure=False)
         index = {f.key: i for i, f in enumerate(futures)}
-        with tqdm(total=len(items), desc=desc, disable=not progress) as bar:
+        with progress_bar(total=len(items), desc=desc, progress=progress) as bar:
             for fut in dask_completed(futures):
                 bar.update(1)
                 yield index[fut.key], fut.result()

@@ -211,9 +211,7 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
     """
     import optuna
     from optuna.trial import TrialState
-    from tqdm.auto import tqdm
-
-    from comanip.executors import get_executor
+    from comanip.executors import get_executor, progress_bar
 
     if method not in BATCH_METHODS:
         raise ConfigError(f"tune: method {method!r} is not modelled by the batched simulator "
@@ -247,8 +245,8 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
     t0 = time.perf_counter()
     failed = 0
     try:
-        with tqdm(total=trials, initial=min(finished(), trials), desc=f"tune {study_name}",
-                  disable=not progress) as bar:
+        with progress_bar(total=trials, initial=min(finished(), trials), desc=f"tune {study_name}",
+                          progress=progress) as bar:
             while finished() < trials:
                 n = min(per_round, trials - finished())
                 asked = [study.ask() for _ in range(n)]
