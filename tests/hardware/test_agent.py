@@ -130,14 +130,15 @@ class _SlowStage:
         pass
 
 
-@pytest.mark.parametrize("delay_s, skipped", [(0.021, 0), (0.035, 1)])
+@pytest.mark.parametrize("delay_s, skipped", [(0.055, 0), (0.085, 1)])
 def test_an_overrun_within_the_catch_up_window_loses_no_tick(delay_s, skipped):
-    # 50 Hz (20 ms), the move 2 ms after the tick: a 21 ms move ends ~23 ms into its cycle,
-    # 3 ms past the next tick, inside the 0.5-period (10 ms) window: that cycle starts at
-    # once. A 35 ms move ends ~17 ms past the tick: the agent waits for the tick after it.
+    # 20 Hz (50 ms), the move 5 ms after the tick: a 55 ms move ends ~60 ms into its cycle,
+    # 10 ms past the next tick, inside the 0.5-period (25 ms) window: that cycle starts at
+    # once. An 85 ms move ends ~40 ms past the tick: the agent waits for the tick after it.
+    # (15 ms of room either side for a slow machine's sleeps.)
     from comanip.scenarios import load_scenario
-    agent = Agent("leader", load_scenario("paper"), _Sensor(), _SlowStage({3: delay_s}), rate_hz=50,
-                  max_steps=10, move_phase=0.1, guard=False)
-    assert agent.run() == 0 and agent.steps == 10
+    agent = Agent("leader", load_scenario("paper"), _Sensor(), _SlowStage({3: delay_s}), rate_hz=20,
+                  max_steps=8, move_phase=0.1, guard=False)
+    assert agent.run() == 0 and agent.steps == 8
     assert agent.skipped == skipped
     assert agent.timing["late_cycles"] >= 1
