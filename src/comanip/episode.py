@@ -307,7 +307,7 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
     metrics = compute_metrics(log, scenario, both_done_at, final_leader_um=stage_a.true_position)
     extras = {"fault_events": faults.events}
     if guard_a is not None:
-        metrics["guard_stops"] = float(np.count_nonzero(log["guard_hold"]))
+        metrics["guard_held_steps"] = float(np.count_nonzero(log["guard_hold"]))
         metrics["guard_scaled_steps"] = float(np.count_nonzero(log["guard_scaled"]))
         metrics["guard_stopped"] = float(guard_a.stopped or guard_b.stopped)
         extras["guard_reason"] = _reasons(guard_a, guard_b) if metrics["guard_stopped"] else ""

@@ -192,7 +192,7 @@ def summarise(records: list[dict], methods, noise) -> list[dict]:
                 "steps_to_done_p50": _pct(steps, 50), "not_done": len(rs) - len(steps),
                 "slack_events": g("slack_events"),
                 "limit_violations": sum(1 for r in rs if (r.get("over_limit_steps") or 0) > 0),
-                "guard_stops": g("guard_stops"), "guard_stopped_episodes": g("guard_stopped"),
+                "guard_held_steps": g("guard_held_steps"), "guard_stopped_episodes": g("guard_stopped"),
                 "errors": sum(1 for r in rs if r.get("error")),
             })
     return rows
@@ -211,7 +211,7 @@ def _write_summary(rows: list[dict], out: Path) -> None:
 def format_table(rows: list[dict]) -> str:
     cols = ["method", "noise_mN", "reading_noise_mN", "episodes", "success_rate", "peak_p50_mN",
             "peak_p95_mN", "peak_max_mN", "steps_to_done_p50", "slack_events", "limit_violations",
-            "guard_stops", "errors"]
+            "guard_held_steps", "guard_stopped_episodes", "errors"]
     def fmt(v):
         return f"{v:.3g}" if isinstance(v, float) else str(v)
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
