@@ -142,3 +142,59 @@ def test_an_overrun_within_the_catch_up_window_loses_no_tick(delay_s, skipped):
     assert agent.run() == 0 and agent.steps == 8
     assert agent.skipped == skipped
     assert agent.timing["late_cycles"] >= 1
+
+
+def _agent_args(*argv):
+    import argparse
+    from comanip.hardware.agent import add_arguments
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    return p.parse_args(["leader", *argv])
+
+
+CALIBRATION = """<netft><cfgcpf>500</cfgcpf><cfgcpt>2000</cfgcpt><scfgfu>lbf</scfgfu><scfgtu>lbf-in</scfgtu></netft>"""
+
+
+def test_sensor_scale_from_options_from_a_saved_page_and_from_the_box(tmp_path):
+    import http.server
+    from comanip.hardware.agent import make_sensor
+    with make_sensor(_agent_args("--counts-per-force", "250", "--force-unit", "mN"), "127.0.0.1", 49152) as c:
+        assert c.counts_per_force == 250 and c.force_unit_mN == 1.0
+    page = tmp_path / "netftapi2.xml"
+    page.write_text(CALIBRATION)
+    with make_sensor(_agent_args("--calibration", str(page)), "127.0.0.1", 49152) as c:
+        assert c.counts_per_force == 500 and c.counts_per_torque == 2000
+        assert c.force_unit_mN == pytest.approx(4448.2216152605)
+
+    class Handler(http.server.BaseHTTPRequestHandler):
+        def do_GET(self):
+            data = CALIBRATION.encode() if self.path == "/netftapi2.xml" else b""
+            self.send_response(200 if data else 404)
+            self.send_header("Content-Length", str(len(data)))
+            self.end_headers()
+            self.wfile.write(data)
+
+        def log_message(self, *args):
+            pass
+
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
+    t = threading.Thread(target=httpd.serve_forever, kwargs=dict(poll_interval=0.05), daemon=True)
+    t.start()
+    try:
+        where = f"127.0.0.1:{httpd.server_address[1]}"
+        with make_sensor(_agent_args("--calibration", where), "127.0.0.1", 49152) as c:
+            assert c.counts_per_force == 500
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
+        t.join(timeout=2)
+
+
+def test_a_bad_calibration_stops_the_agent_before_it_moves(tmp_path):
+    page = tmp_path / "bad.xml"
+    page.write_text(CALIBRATION.replace("<cfgcpf>500", "<cfgcpf>-1"))
+    p = subprocess.run([sys.executable, "-m", "comanip.cli", "agent", "leader", "--sensor-port", "1",
+                        "--stage-port", "1", "--calibration", str(page)], capture_output=True, text=True, timeout=30)
+    assert p.returncode == 1
+    assert p.stderr.strip().splitlines()[-1] == \
+        "comanip agent leader: sensor calibration: Net F/T calibration: <cfgcpf> must be positive, got '-1'"

@@ -53,7 +53,7 @@ from comanip.hardware.netft import NetFTClient, SensorTimeout
 from comanip.hardware.stage import LineStageDriver, StageError
 from comanip.scenarios import Scenario
 
-__all__ = ["make_planner", "make_guard", "Agent", "add_arguments", "run", "timing_report"]
+__all__ = ["make_planner", "make_guard", "make_sensor", "Agent", "add_arguments", "run", "timing_report"]
 
 ROLES = ("leader", "follower")
 EXIT_OK, EXIT_SENSOR, EXIT_FORCE, EXIT_STAGE = 0, 3, 4, 5
@@ -305,6 +305,13 @@ def add_arguments(p) -> None:
     p.add_argument("--stage-url", default=None, help="a pyserial URL of the stage instead (e.g. /dev/ttyUSB0)")
     p.add_argument("--ports-file", default=None,
                    help="read this arm's ports from the file `comanip bench --ports-file` wrote")
+    p.add_argument("--calibration", default=None, metavar="HOST[:PORT]|FILE",
+                   help="scale the sensor's counts by the Net F/T box's own calibration: its web server "
+                        "(http://HOST/netftapi2.xml; 'box' for --host) or a saved copy of that page; "
+                        "default: --counts-per-force and --force-unit")
+    p.add_argument("--counts-per-force", type=float, default=1e6,
+                   help="counts per force unit of the box (default: %(default)g, the simulated box's)")
+    p.add_argument("--force-unit", default="N", help="the box's force unit: N, mN, lbf, ... (default: %(default)s)")
     p.add_argument("--rate", type=float, default=100.0, help="planning rate in Hz (default: %(default)s)")
     p.add_argument("--max-steps", type=int, default=10_000, help="stop after this many cycles (default: %(default)s)")
     p.add_argument("--done-cycles", type=int, default=1,
@@ -349,6 +356,23 @@ def _endpoints(args) -> tuple[str, int, str]:
     return host, int(sensor_port), url
 
 
+def make_sensor(args, host: str, port: int) -> NetFTClient:
+    """This arm's Net F/T client, scaled as the options say (``--calibration``, else
+    ``--counts-per-force`` and ``--force-unit``). One-line ValueError on a bad calibration."""
+    from comanip.hardware.netft import fetch_calibration, force_unit_scale_mN, read_calibration
+    cal = getattr(args, "calibration", None)
+    if cal:
+        if Path(cal).is_file():
+            text = Path(cal).read_text(encoding="utf-8", errors="replace")
+        else:
+            text = fetch_calibration(host if cal == "box" else cal, timeout_s=2.0)
+        cpf, cpt, force_unit, _ = read_calibration(text)
+        return NetFTClient(host, port, counts_per_force=cpf, counts_per_torque=cpt,
+                           force_unit_mN=force_unit_scale_mN(force_unit), timeout_s=args.sensor_timeout)
+    return NetFTClient(host, port, counts_per_force=args.counts_per_force, counts_per_torque=args.counts_per_force,
+                       force_unit_mN=force_unit_scale_mN(args.force_unit), timeout_s=args.sensor_timeout)
+
+
 def set_realtime(priority: int = 10) -> str:
     """Best effort: run this process under SCHED_FIFO at ``priority``; returns what was done."""
     try:
@@ -363,7 +387,11 @@ def run(args) -> int:
     scenario = scenario_from_args(args)
     sched = set_realtime() if args.realtime else "normal"
     host, sensor_port, url = _endpoints(args)
-    with NetFTClient(host, sensor_port, timeout_s=args.sensor_timeout) as sensor, \
+    try:
+        sensor = make_sensor(args, host, sensor_port)
+    except (ValueError, OSError) as e:
+        raise SystemExit(f"comanip agent {args.role}: sensor calibration: {e}") from None
+    with sensor, \
             LineStageDriver(url, timeout_s=1.0) as stage:
         agent = Agent(args.role, scenario, sensor, stage, rate_hz=args.rate, max_steps=args.max_steps,
                       done_cycles=args.done_cycles, sensor_timeout_s=args.sensor_timeout, log_path=args.log,
