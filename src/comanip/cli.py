@@ -23,6 +23,7 @@ COMMANDS = {
     "bench": ("comanip.hardware.benchd", "serve a simulated bench over Net F/T and stage protocols"),
     "agent": ("comanip.hardware.agent", "run one arm (leader or follower) against its own sensor and stage"),
     "demo": ("comanip.hardware.demo", "start the bench and both agents as separate processes"),
+    "plot": ("comanip.commands.plot", "draw a bench run (both agents' logs) as a figure"),
 }
 
 

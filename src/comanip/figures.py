@@ -3,7 +3,9 @@
 ``fig7`` (panels a-h: force, both trajectories, both increments, compensation,
 confidence, intention estimate), ``fig8`` (3-D trajectories) and ``fig9`` (the
 comparative method beside the proposed one). Each returns a matplotlib Figure;
-``save_paper_figures`` writes them as PNG files. Forces in mN, positions in um.
+``save_paper_figures`` writes them as PNG files. ``bench_run_figure`` draws a run of the
+two agents from their logs (:class:`comanip.hardware.runlog.BenchRun`). Forces in mN,
+positions in um.
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ matplotlib.use("Agg")  # figures are files; no screen is needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["fig7", "fig8", "fig9", "save_paper_figures"]
+__all__ = ["fig7", "fig8", "fig9", "save_paper_figures", "bench_run_figure"]
 
 _AXES = ("x", "y", "z")
 _COLORS = ("tab:red", "tab:green", "tab:blue")
@@ -164,3 +166,69 @@ def save_paper_figures(proposed, comparative, out_dir: str | Path, dpi: int = 11
         plt.close(fig)
         paths[name] = path
     return paths
+
+
+_ROLE_STYLE = {"leader": dict(color="tab:purple"), "follower": dict(color="tab:orange")}
+
+
+def bench_run_figure(run, scenario=None, rate_hz: float | None = None):
+    """One bench run, from both agents' logs (and the simulated bench's, if there is one).
+
+    (a) the force magnitude each arm read at its planning instants, with the bench's true
+    force at any instant, ``|F_d|`` and ``max_force``; (b) the follower's force components
+    against the desired ones; (c) the leader's position against its goal (its own frame);
+    (d) each arm's step length, executed (solid) and as planned before the guard (dotted);
+    (e) each cycle's work time against the period, late cycles marked; (f) the interval
+    between cycle starts. ``scenario`` gives ``F_d``, the goal and ``max_force``;
+    ``rate_hz`` the period (default: the agents' logged rate). Time in s since the first
+    cycle.
+    """
+    fig, axes = plt.subplots(3, 2, figsize=(12, 10), constrained_layout=True)
+    a, b, c, d, e, f = axes.ravel()
+    arms = [x for x in (run.leader, run.follower) if x is not None and x.cycles]
+    if run.bench_t_wall is not None:
+        tb = run.t(run.bench_t_wall)
+        keep = tb >= -0.05                  # the bench runs before the agents start: not drawn
+        a.plot(tb[keep], run.bench_peak_mN[keep], color="0.75", lw=0.8, label="bench, any instant")
+    for arm in arms:
+        t = run.t(arm.t_wall)
+        st = _ROLE_STYLE.get(arm.role, {})
+        a.plot(t, np.linalg.norm(arm.force_mN, axis=1), lw=1.2, label=f"read by the {arm.role}", **st)
+        d.plot(t, np.linalg.norm(arm.step_um, axis=1), lw=1.1, label=f"{arm.role}, executed", **st)
+        d.plot(t, np.linalg.norm(arm.planned_um, axis=1), lw=0.9, ls=":", label=f"{arm.role}, planned", **st)
+        e.plot(t, arm.work_ms, lw=0.8, label=arm.role, **st)
+        if arm.late.any():
+            e.plot(t[arm.late], arm.work_ms[arm.late], "x", ms=5, label=f"{arm.role}: late", **st)
+        if arm.cycles > 1:
+            f.plot(t[1:], 1e3 * np.diff(arm.t_wall), lw=0.8, label=arm.role, **st)
+    if rate_hz is None:
+        rates = [float(x.start.get("rate_hz")) for x in arms if x.start and x.start.get("rate_hz")]
+        rate_hz = rates[0] if rates else None
+    if rate_hz:
+        for ax in (e, f):
+            ax.axhline(1e3 / rate_hz, color="k", ls="--", lw=0.8, label="period")
+    if scenario is not None:
+        a.axhline(np.linalg.norm(scenario.follower.desired_force_mN), color="k", ls=":", lw=0.8, label="|F_d|")
+        a.axhline(scenario.max_force_mN, color="tab:red", ls="--", lw=0.8, label="max_force")
+    if run.follower is not None and run.follower.cycles:
+        fl = run.follower
+        _components(b, run.t(fl.t_wall), fl.force_mN, "F_",
+                    desired=None if scenario is None else scenario.follower.desired_force_mN)
+    if run.leader is not None and run.leader.cycles:
+        ld = run.leader
+        _components(c, run.t(ld.t_wall), ld.position_um, "x_",
+                    desired=None if scenario is None else scenario.leader.goal_um)
+    a.set(title="(a) force magnitude", ylabel="mN")
+    b.set(title="(b) follower's force (dashed: desired)", ylabel="mN")
+    c.set(title="(c) leader's position, its own frame (dashed: goal)", ylabel="um")
+    d.set(title="(d) step length: executed (solid), planned (dotted)", ylabel="um")
+    e.set(title="(e) work per cycle (x: late)", ylabel="ms")
+    f.set(title="(f) interval between cycle starts", ylabel="ms")
+    for ax in axes.ravel():
+        ax.set_xlabel("time (s)")
+        ax.grid(alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7, ncol=2, loc="upper right")
+    name = scenario.name if scenario is not None else (run.scenario or "?")
+    fig.suptitle(f"bench run, scenario '{name}': each arm as its own program")
+    return fig

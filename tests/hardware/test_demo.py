@@ -20,6 +20,8 @@ def test_demo_runs_three_processes_and_prints_the_outcome(tmp_path):
     assert all(a["rate_hz"] > 0 and "late_pct" in a for a in o["agents"].values())
     for name in ("bench.jsonl", "leader.jsonl", "follower.jsonl"):
         assert (tmp_path / name).stat().st_size > 0
+    assert o["figure"] == str(tmp_path / "run.png")
+    assert (tmp_path / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_killing_the_follower_makes_the_leader_stop_by_itself(tmp_path):

@@ -71,6 +71,10 @@ def make_planner(role: str, scenario: Scenario, method: str = "proposed", params
     raise ValueError(f"role must be leader or follower, got {role!r}")
 
 
+#: The share of ``max_force`` an agent's guard holds in reserve (the simulated episode: 5 %).
+RESERVE_FRACTION = 0.2
+
+
 def make_guard(role: str, scenario: Scenario, held_cycles: int | None = 50):
     """The arm's :class:`SafetyGuard`: :func:`comanip.episode.make_guard` with 20 % of
     ``max_force`` in reserve (the simulated episode holds 5 %): on a real bench the two arms
@@ -81,7 +85,7 @@ def make_guard(role: str, scenario: Scenario, held_cycles: int | None = 50):
     against the limit and the other end does not yield (its program died, or an obstacle).
     ``None`` never latches on it."""
     from comanip.episode import make_guard as episode_guard
-    return episode_guard(role, scenario, {"max_held_steps": held_cycles}, reserve_fraction=0.2)
+    return episode_guard(role, scenario, {"max_held_steps": held_cycles}, reserve_fraction=RESERVE_FRACTION)
 
 
 def timing_report(starts: list[float], scheduled: list[float], works: list[float], late: int,

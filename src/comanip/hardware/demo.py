@@ -51,6 +51,7 @@ def add_arguments(p) -> None:
                    help="SIGKILL this arm's agent --kill-after s into the run (a crashed arm: its stage is "
                         "left as it is); the outcome then reports how the other arm stopped")
     p.add_argument("--kill-after", type=float, default=1.0, help="seconds after the start for --kill (default: %(default)s)")
+    p.add_argument("--no-figure", action="store_true", help="do not draw the run (OUT/run.png, as `comanip plot`)")
     p.add_argument("--json", action="store_true", help="print the outcome as one JSON line only")
     p.add_argument("--strict", action="store_true", help="exit 1 when the done-when criteria are not all met")
 
@@ -128,6 +129,9 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
     peak = max([r.get("peak_mN", r.get("force_norm", 0.0)) for r in states]
                + [r["peak_force_mN"] for r in states if "peak_force_mN" in r])
     sim = run_episode(scenario, seed=seed).metrics
+    # the same episode with each arm behind the agents' guard: the bench's own reference
+    from comanip.hardware.agent import RESERVE_FRACTION
+    sim_g = run_episode(scenario, seed=seed, guard={"reserve_mN": RESERVE_FRACTION * scenario.max_force_mN}).metrics
     read_peak = max((_read_peak(r) for r in (agent_rows or {}).values()), default=float("nan"))
     out = {
         "scenario": scenario.name,
@@ -142,6 +146,8 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
         "read_peak_force_mN": read_peak,
         "sim_read_peak_force_mN": sim["peak_force_measured_mN"],
         "read_peak_vs_sim_pct": 100.0 * (read_peak - sim["peak_force_measured_mN"]) / sim["peak_force_measured_mN"],
+        "sim_guarded_read_peak_force_mN": sim_g["peak_force_measured_mN"],
+        "sim_guarded_steps": sim_g["steps"],
         "agents": {role: {k: t.get(k) for k in ("code", "reason", "steps", "rate_hz", "late_cycles", "late_pct",
                                                 "skipped_ticks", "jitter_ms", "work_ms", "guard", "scheduling")}
                    for role, t in timings.items()},
@@ -199,6 +205,10 @@ def _print_human(o: dict) -> None:
           f"error {o['final_force_error_mN']:.2f} mN)")
     print(f"  peak force read by the arms    {o['read_peak_force_mN']:.1f} mN; in-process simulation "
           f"{o['sim_read_peak_force_mN']:.1f} mN ({o['read_peak_vs_sim_pct']:+.1f} %)")
+    steps = {r: a.get("steps") for r, a in o["agents"].items()}
+    print(f"  cycles                         leader {steps.get('leader')}, follower {steps.get('follower')}; "
+          f"in-process simulation {o['sim_steps']:.0f} steps, {o['sim_guarded_steps']:.0f} with the agents' guard "
+          f"(read peak {o['sim_guarded_read_peak_force_mN']:.1f} mN)")
     print(f"  peak force, bench, any instant {o['peak_force_mN']:.1f} mN (includes the instants between "
           f"one arm's move and the other's)")
     for role, a in o["agents"].items():
@@ -207,7 +217,8 @@ def _print_human(o: dict) -> None:
               f"late {a['late_cycles']} ({a['late_pct']} %), skipped ticks {a.get('skipped_ticks')}, "
               f"start lateness p99 {jit.get('p99', float('nan')):.2f} ms")
     print("  criteria: " + ", ".join(f"{k}={'yes' if v else 'NO'}" for k, v in o["criteria"].items()))
-    print(f"  logs in {o['out_dir']} (--json: this outcome as one JSON line)", flush=True)
+    print(f"  logs in {o['out_dir']}" + (f", figure {o['figure']}" if o.get("figure") else "")
+          + " (--json: this outcome as one JSON line)", flush=True)
 
 
 def run(args) -> int:
@@ -296,6 +307,12 @@ def run(args) -> int:
         return 0 if o["criteria"]["all"] and codes.get("bench") == 0 else 1
     o = outcome(scenario, bench_rows, timings, codes, seed=args.seed, agent_rows=agent_rows)
     o["out_dir"] = str(out_dir)
+    if not args.no_figure:
+        from comanip.commands.plot import plot_run
+        try:
+            o["figure"] = str(plot_run(out_dir, scenario=scenario))
+        except (ValueError, OSError) as e:      # a figure is a bonus: the outcome stands without it
+            print(f"comanip demo: no figure: {e}", file=sys.stderr)
     o["load_avg"] = os.getloadavg()
     if args.json:
         print(json.dumps(o), flush=True)
