@@ -16,6 +16,9 @@ from comanip.scenarios import load_scenario
 
 
 def _fresh(client, timeout=1.0):
+    """A record sampled after the caller's last move: one sampled just before it may still be
+    on its way when the queue is drained, so wait 20 ms (20 sample periods) before draining."""
+    time.sleep(0.02)
     try:
         client.read(0)          # drain what was sampled before
     except Exception:
