@@ -111,17 +111,30 @@ class _Sensor:
         return Reading(np.array([55.1, 42.8, 37.4]), np.zeros(3), self.seq, self.seq, 0, time.monotonic())
 
 
-class _SlowStage:
-    """A stage whose k-th move takes ``delays_s[k]`` seconds (0 when not listed)."""
+class _Clock:
+    """A simulated scheduler clock (s): ``sleep`` advances it; so does a slow stage."""
 
-    def __init__(self, delays_s):
-        self.delays, self.moves, self.pos = dict(delays_s), 0, np.zeros(3)
+    def __init__(self):
+        self.now = 100.0
+
+    def __call__(self):
+        return self.now
+
+    def sleep(self, dt):
+        self.now += max(float(dt), 0.0)
+
+
+class _SlowStage:
+    """A stage whose k-th move takes ``delays_s[k]`` seconds of ``clock`` (1 ms when not listed)."""
+
+    def __init__(self, clock, delays_s):
+        self.clock, self.delays, self.moves, self.pos = clock, dict(delays_s), 0, np.zeros(3)
 
     def get_position(self):
         return self.pos.copy()
 
     def move_to_and_wait(self, target):
-        time.sleep(self.delays.get(self.moves, 0.0))
+        self.clock.sleep(self.delays.get(self.moves, 0.001))
         self.moves += 1
         self.pos = np.asarray(target, float)
         return self.pos.copy()
@@ -130,18 +143,23 @@ class _SlowStage:
         pass
 
 
-@pytest.mark.parametrize("delay_s, skipped", [(0.055, 0), (0.085, 1)])
-def test_an_overrun_within_the_catch_up_window_loses_no_tick(delay_s, skipped):
-    # 20 Hz (50 ms), the move 5 ms after the tick: a 55 ms move ends ~60 ms into its cycle,
-    # 10 ms past the next tick, inside the 0.5-period (25 ms) window: that cycle starts at
-    # once. An 85 ms move ends ~40 ms past the tick: the agent waits for the tick after it.
-    # (15 ms of room either side for a slow machine's sleeps.)
+@pytest.mark.parametrize("delay_s, catch_up, skipped, starts_ms", [
+    (0.009, 0.5, 0, [0, 10, 20, 30, 40, 50]),          # ends 2 ms after its period: next starts at once, 2 ms late
+    (0.009, 0.0, 1, [0, 10, 20, 30, 50, 60]),          # the earlier policy: that tick is skipped
+    (0.014, 0.5, 1, [0, 10, 20, 30, 50, 60]),          # 7 ms past the tick, beyond half a period: skipped
+])
+def test_an_overrun_within_the_catch_up_window_loses_no_tick(delay_s, catch_up, skipped, starts_ms):
+    # 100 Hz, the move 3 ms after the tick; move 3 takes delay_s, the others 1 ms.
     from comanip.scenarios import load_scenario
-    agent = Agent("leader", load_scenario("paper"), _Sensor(), _SlowStage({3: delay_s}), rate_hz=20,
-                  max_steps=8, move_phase=0.1, guard=False)
-    assert agent.run() == 0 and agent.steps == 8
+    clock = _Clock()
+    agent = Agent("leader", load_scenario("paper"), _Sensor(), _SlowStage(clock, {3: delay_s}), rate_hz=100,
+                  max_steps=6, move_phase=0.3, guard=False, catch_up=catch_up, clock=clock, sleep=clock.sleep)
+    assert agent.run(start_at_monotonic=100.0) == 0 and agent.steps == 6
     assert agent.skipped == skipped
-    assert agent.timing["late_cycles"] >= 1
+    assert agent.timing["late_cycles"] == 1
+    lateness = 2.0 if skipped == 0 else 0.0           # the caught-up cycle starts 2 ms after its tick
+    assert agent.timing["jitter_ms"]["max"] == pytest.approx(lateness, abs=1e-6)
+    assert [round(1e3 * (t - 100.0), 6) for t in agent.schedule] == starts_ms
 
 
 def _agent_args(*argv):

@@ -120,13 +120,15 @@ class Agent:
 
     ``sensor`` is a started :class:`NetFTClient`-like object (``read(timeout)``), ``stage``
     a :class:`Stage`. ``stop_requested`` is polled each cycle (set it from a signal handler).
+    ``clock`` (s) and ``sleep`` are the scheduler's time base, ``time.monotonic`` and
+    ``time.sleep`` unless a test gives a simulated one.
     """
 
     def __init__(self, role: str, scenario: Scenario, sensor, stage, *, rate_hz: float = 100.0,
                  max_steps: int = 10_000, done_cycles: int = 1, sensor_timeout_s: float = 0.1,
                  move_timeout_s: float = 1.0, log_path: str | Path | None = None, method: str = "proposed",
                  params=None, guard: bool = True, move_phase: float = 0.3, held_cycles: int | None = 50,
-                 catch_up: float = 0.5):
+                 catch_up: float = 0.5, clock=time.monotonic, sleep=time.sleep):
         if role not in ROLES:
             raise ValueError(f"role must be leader or follower, got {role!r}")
         self.role, self.scenario = role, scenario
@@ -144,6 +146,7 @@ class Agent:
         self.move_phase = float(move_phase)
         if not 0.0 <= self.move_phase < 1.0:
             raise ValueError(f"move_phase: expected a fraction of the period in [0, 1), got {move_phase!r}")
+        self._clock, self._sleep = clock, sleep      # the scheduler's time (s): injectable for tests
         self.catch_up = float(catch_up)
         if not 0.0 <= self.catch_up < 1.0:
             raise ValueError(f"catch_up: expected a fraction of the period in [0, 1), got {catch_up!r}")
@@ -153,6 +156,7 @@ class Agent:
         self.timing: dict = {}
         self.steps = 0
         self.skipped = 0
+        self.schedule: list[float] = []
 
     def _stop_stage(self) -> None:
         try:
@@ -189,34 +193,35 @@ class Agent:
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             fh = self.log_path.open("a", encoding="utf-8")
-        t0 = time.monotonic()
+        t0 = self._clock()
 
         def log(row: dict) -> None:
             if fh is not None:
-                fh.write(json.dumps({"role": self.role, "t": round(time.monotonic() - t0, 6), **row}) + "\n")
+                fh.write(json.dumps({"role": self.role, "t": round(self._clock() - t0, 6), **row}) + "\n")
                 fh.flush()
 
         period = 1.0 / self.rate_hz
         starts: list[float] = []
-        scheduled: list[float] = []
+        scheduled: list[float] = []      # the tick (s, scheduler clock) each cycle ran for
+        self.schedule = scheduled
         works: list[float] = []
         late = 0
         done_in_row = 0
         code = EXIT_OK
         log({"event": "start", "t_wall": time.time(), "scenario": self.scenario.name, "rate_hz": self.rate_hz,
              "guard": self.guard is not None, "max_steps": self.max_steps})
-        next_t = time.monotonic() if start_at_monotonic is None else float(start_at_monotonic)
+        next_t = self._clock() if start_at_monotonic is None else float(start_at_monotonic)
         known_position = None
         try:
             for k in range(self.max_steps):
                 if self.stop_requested is not None:
                     break
-                now = time.monotonic()
+                now = self._clock()
                 if next_t > now:
-                    time.sleep(next_t - now)
+                    self._sleep(next_t - now)
                     if self.stop_requested is not None:
                         break
-                t_start = time.monotonic()
+                t_start = self._clock()
                 starts.append(t_start)
                 scheduled.append(next_t)
                 try:
@@ -233,9 +238,9 @@ class Agent:
                 if force_norm > self.max_force:
                     step = np.zeros(3)
                 if np.any(step != 0):
-                    wait = next_t + self.move_phase * period - time.monotonic()
+                    wait = next_t + self.move_phase * period - self._clock()
                     if wait > 0:
-                        time.sleep(wait)
+                        self._sleep(wait)
                     if hasattr(self.stage, "move_to_and_wait"):    # one round trip: move, wait, read back
                         known_position = self.stage.move_to_and_wait(position + step)
                     else:
@@ -247,9 +252,9 @@ class Agent:
                         pass
                 done = bool(self.planner.done)
                 done_in_row = done_in_row + 1 if done else 0
-                work = time.monotonic() - t_start
+                work = self._clock() - t_start
                 works.append(work)
-                is_late = time.monotonic() > next_t + period
+                is_late = self._clock() > next_t + period
                 late += is_late
                 diag = self.planner.diagnostics
                 log({"event": "step", "k": k, "t_wall": time.time(), "force": _vec(reading.force_mN),
@@ -268,7 +273,7 @@ class Agent:
                     self.reason = "done"
                     break
                 next_t += period
-                now = time.monotonic()
+                now = self._clock()
                 if now > next_t + self.catch_up * period:
                     # overran by more than the catch-up window: resume on the next tick of the
                     # time base, so that the phase with the other arm (read at the tick, move
