@@ -632,8 +632,11 @@ def _slack_step(F: _Follower, slack: np.ndarray):
         with np.errstate(divide="ignore", invalid="ignore"):
             direction = np.where(_c(nn > 0), rs / _c(np.where(nn > 0, nn, 1.0)), -d / _c(_norm(d)))
         length = np.minimum(np.maximum(nn, 1e-3), p.slack_repeat_step)
-        # After eq. 31's step the follower backs away along the wire (FollowerPlanner._slack_step).
-        direction = np.where(_c(rr == _R["eq31"]), -d / _c(_norm(d)), direction)
+        # After eq. 31's step, or one of eq. 30's that points too little away from the leader,
+        # the follower backs away along the wire (FollowerPlanner._slack_step).
+        away = -d / _c(_norm(d))
+        across = (rr == _R["eq31"]) | (np.einsum("ij,ij->i", direction, away) < p.slack_min_away)
+        direction = np.where(_c(across), away, direction)
         direction = np.where(_c(none), d_ret, direction)
         length = np.where(none, p.slack_repeat_step, length)
         st = np.where(_c(none), d_ret * p.slack_repeat_step, rs)

@@ -43,3 +43,31 @@ def test_slack_along_the_wire_repeats_eq30_step():
     assert f.diagnostics.slack_rule == "eq30" and first[0] < 0          # steps back along the line
     again = f.step(np.zeros(3), x_b)
     assert np.allclose(again / np.linalg.norm(again), first / np.linalg.norm(first))
+
+
+def test_eq30_step_nearly_across_the_wire_is_not_repeated_across_it():
+    # the following motion ran almost perpendicular to the wire: eq. 30's step is short and
+    # sideways, and repeating it would barely lengthen the wire; the repeats back away along it
+    f = follower()
+    x_b = np.zeros(3)
+    d = np.array([3200 + 80 / 69.3, 0, 0])
+    f.step(tension(d, 69.3, 3200), x_b)
+    x_b = x_b + f.diagnostics.step_um
+    for _ in range(3):                                     # the leader: mostly sideways, a little along
+        d = d + [0.3, 4.0, 0] - f.diagnostics.step_um
+        last = tension(d, 69.3, 3200)
+        x_b = x_b + f.step(last, x_b)
+    first = f.step(np.zeros(3), x_b)
+    away = -last / np.linalg.norm(last)
+    assert f.diagnostics.slack_rule == "eq30"
+    assert first @ away / np.linalg.norm(first) < 0.5       # eq. 30 itself: mostly sideways
+    again = f.step(np.zeros(3), x_b)
+    assert f.diagnostics.slack_rule == "repeat"
+    assert np.allclose(again, away * np.linalg.norm(again)) and np.linalg.norm(again) > 0
+
+
+def test_paper_seed_218_recovers_from_its_slack_wire():
+    # seed 218 once stayed slack from step 139 to the end: eq. 30's sideways step, repeated
+    from comanip.episode import run_episode
+    m = run_episode("paper", seed=218).metrics
+    assert m["success"] == 1.0 and m["final_force_error_mN"] < 10.0

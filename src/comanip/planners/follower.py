@@ -304,10 +304,11 @@ class FollowerPlanner:
                 n = norm3(step)
                 away = -d / norm3(d)
                 direction = step / n if n > 0 else away
-                # Eq. 30's step is repeated, as the paper says; it always has a part away from
-                # the leader. Eq. 31's may run almost across the wire, so that repeating it can
-                # leave the wire slack for ever: after it, the follower backs away along the wire.
-                if rec.rule == "eq31":
+                # Eq. 30's step is repeated, as the paper says, when it points away from the
+                # leader. Eq. 31's, and eq. 30's when the following motion ran nearly across
+                # the wire, barely lengthen it: repeating them can leave the wire slack for
+                # ever. Then the repeats back away along the wire (docs/readings.md).
+                if rec.rule == "eq31" or float(direction @ away) < p.slack_min_away:
                     direction = away
                 self._slack = (direction, min(max(n, 1e-3), p.slack_repeat_step))
                 rule = rec.rule

@@ -101,6 +101,9 @@ class FollowerParams:
                                doc="a reading below this is a slack wire")
     slack_repeat_step: float = field(_d("follower", "slack_repeat_step"), check="positive", unit="um",
                                      doc="cap of the repeated recovery steps after the first")
+    slack_min_away: float = field(_d("follower", "slack_min_away"), check="unit",
+                                  doc="least cosine between eq. 30's repeated step and straight away from "
+                                      "the leader; below it the repeats back away along the wire")
     slack_confidence: float = field(_d("follower", "slack_confidence"), check="unit",
                                     doc="factor on C when the wire goes slack")
     # -- robust method only (planners/robust.py, docs/robust.md) --
