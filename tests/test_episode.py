@@ -54,3 +54,12 @@ def test_cli_bad_override_is_one_line(capsys):
     assert main(["run", "--set", "wire.stiffness=-1"]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("comanip:") and "stiffness" in err and "\n" not in err
+
+
+def test_paper_is_another_name_for_the_proposed_method():
+    a = run_episode("paper", "paper", max_steps=40)
+    b = run_episode("paper", "proposed", max_steps=40)
+    assert a.method == b.method == "proposed"
+    np.testing.assert_array_equal(a.log["step_b"], b.log["step_b"])
+    with pytest.raises(ValueError, match="unknown method 'papers'"):
+        run_episode("paper", "papers", max_steps=5)

@@ -100,3 +100,12 @@ def test_killed_tune_resumes_to_the_target_without_losing_trials(tmp_path):
         assert after[number] == value
     assert "default" in done.stdout and "best" in done.stdout
     load_params(tmp_path / "k.toml")
+
+
+def test_tune_without_optuna_says_which_extra_in_one_line(monkeypatch, capsys):
+    import sys
+
+    from comanip.cli import main
+    monkeypatch.setitem(sys.modules, "optuna", None)      # import optuna now raises ImportError
+    assert main(["tune", "--trials", "1", "--storage", "memory", "--no-progress"]) == 2
+    assert capsys.readouterr().err.strip() == "comanip: comanip tune needs optuna: pip install 'comanip[tune]'"

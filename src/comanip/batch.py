@@ -994,8 +994,8 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
     """
     if noise not in ("episode", "batch"):
         raise ValueError(f"noise must be 'episode' or 'batch', got {noise!r}")
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+    from comanip.episode import canonical_method
+    method = canonical_method(method)
     if fp_method_unsupported(method):
         raise NotImplementedError(f"run_batch does not model the {method!r} follower yet (use run_episode)")
     scenarios, seeds = _as_list(scenarios, seeds)

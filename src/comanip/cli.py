@@ -58,6 +58,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, PlannerInputError) as exc:
         print(f"comanip: {exc}", file=sys.stderr)
         return 2
+    except ImportError as exc:          # an optional dependency: its message names the extra
+        print(f"comanip: {exc}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("comanip: interrupted", file=sys.stderr)
         return 130

@@ -36,6 +36,17 @@ METHODS = {
     "comparative": ("paper", CompensationFollower, "paper"),
     "robust": ("robust", FollowerPlanner, "robust"),
 }
+#: Other names accepted for a method: "paper" is the paper's proposed method (the name
+#: ``comanip evaluate`` and the planners' ``method=`` keyword use).
+METHOD_ALIASES = {"paper": "proposed"}
+
+
+def canonical_method(method: str) -> str:
+    """The key of :data:`METHODS` for ``method`` (an alias resolved); ValueError if unknown."""
+    m = METHOD_ALIASES.get(method, method)
+    if m not in METHODS:
+        raise ValueError(f"unknown method {method!r} (known: {', '.join((*METHODS, *METHOD_ALIASES))})")
+    return m
 
 # Log columns: vectors (n_steps x 3) and scalars (n_steps). comanip.batch logs the same ones.
 LOG_VECTORS = ("x_a", "x_b", "force_b", "force_b_meas", "force_a_meas", "step_a", "step_b",
@@ -82,8 +93,11 @@ class EpisodeResult:
         return out
 
     def to_pandas(self):
-        """The log as a pandas DataFrame (pandas is not a dependency of comanip)."""
-        import pandas as pd
+        """The log as a pandas DataFrame (``pip install 'comanip[data]'``)."""
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("EpisodeResult.to_pandas needs pandas: pip install 'comanip[data]'") from None
         return pd.DataFrame(self.columns())
 
     def to_csv(self, path: str | Path) -> Path:
@@ -122,8 +136,7 @@ def _fmt(v) -> str:
 def make_leader(scenario: Scenario, method: str = "proposed", params: PlannerParams | None = None):
     """The leader of ``method`` for ``scenario``: its goal, the wire's stiffness, ``max_force``
     and its step limit, nothing else."""
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+    method = canonical_method(method)
     from dataclasses import replace
     s = scenario
     lp = replace(load_params(params).leader, method=METHODS[method][0])
@@ -140,8 +153,7 @@ def make_follower(scenario: Scenario, method: str = "proposed", params: PlannerP
     error (mN per axis, after averaging and rounding, spikes included: :func:`reading_error_mN`),
     the level a real follower would measure of its own sensor at rest.
     """
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r} (known: {', '.join(METHODS)})")
+    method = canonical_method(method)
     from dataclasses import replace
     _, follower_cls, follower_method = METHODS[method]
     fp = replace(load_params(params).follower, method=follower_method)
@@ -241,6 +253,7 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
+    method = canonical_method(method)
     params = load_params(params)
     seed = scenario.seed if seed is None else int(seed)
     max_steps = scenario.max_steps if max_steps is None else int(max_steps)

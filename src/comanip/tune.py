@@ -209,8 +209,12 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
     ``workers``/``scheduler``: as :func:`comanip.executors.get_executor`; that many
     trials are evaluated at a time. ``out``: write the best parameters there.
     """
-    import optuna
+    try:
+        import optuna
+    except ImportError:
+        raise ImportError("comanip tune needs optuna: pip install 'comanip[tune]'") from None
     from optuna.trial import TrialState
+
     from comanip.executors import get_executor, progress_bar
 
     if method not in BATCH_METHODS:

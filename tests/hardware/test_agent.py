@@ -216,3 +216,11 @@ def test_a_bad_calibration_stops_the_agent_before_it_moves(tmp_path):
     assert p.returncode == 1
     assert p.stderr.strip().splitlines()[-1] == \
         "comanip agent leader: sensor calibration: Net F/T calibration: <cfgcpf> must be positive, got '-1'"
+
+
+def test_a_stage_that_cannot_be_opened_is_one_line_and_exit_5():
+    p = subprocess.run([sys.executable, "-m", "comanip.cli", "agent", "leader", "--sensor-port", "1",
+                        "--stage-url", "socket://127.0.0.1:1"], capture_output=True, text=True, timeout=30)
+    assert p.returncode == 5
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("comanip agent leader: stage socket://127.0.0.1:1: ")

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from comanip.commands._common import add_scenario_arguments, metrics_table, scenario_from_args
-from comanip.episode import METHODS, run_episode
+from comanip.episode import METHOD_ALIASES, METHODS, run_episode
 
 
 def add_arguments(p) -> None:
     add_scenario_arguments(p)
-    p.add_argument("--method", default="proposed", choices=sorted(METHODS))
+    p.add_argument("--method", default="proposed", choices=sorted((*METHODS, *METHOD_ALIASES)),
+                   help="proposed (also: paper), comparative or robust (default: %(default)s)")
     p.add_argument("--out", default=None, help="folder for <scenario>-<method>.csv/.json")
 
 

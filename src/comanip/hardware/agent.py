@@ -312,6 +312,7 @@ def add_arguments(p) -> None:
     p.add_argument("--sensor-port", type=int, default=None, help="this arm's Net F/T (RDT, UDP) port")
     p.add_argument("--stage-port", type=int, default=None, help="this arm's stage (line protocol, TCP) port")
     p.add_argument("--stage-url", default=None, help="a pyserial URL of the stage instead (e.g. /dev/ttyUSB0)")
+    p.add_argument("--baud", type=int, default=115200, help="serial baud rate of --stage-url (default: %(default)s)")
     p.add_argument("--ports-file", default=None,
                    help="read this arm's ports from the file `comanip bench --ports-file` wrote")
     p.add_argument("--calibration", default=None, metavar="HOST[:PORT]|FILE",
@@ -327,7 +328,9 @@ def add_arguments(p) -> None:
                    help="exit once the planner has been done this many cycles in a row (default: %(default)s)")
     p.add_argument("--sensor-timeout", type=float, default=0.1, help="seconds without a record before stopping")
     p.add_argument("--startup-timeout", type=float, default=5.0, help="seconds to wait for the first record")
-    p.add_argument("--method", default="proposed", help="planner method (default: %(default)s)")
+    p.add_argument("--method", default="proposed",
+                   help="proposed (also: paper), comparative or robust; on a sensor with 1/128 N counts "
+                        "(an ATI Nano-43) use robust (docs/robust.md) (default: %(default)s)")
     p.add_argument("--realtime", action="store_true",
                    help="ask for SCHED_FIFO scheduling (best effort; needs the privilege)")
     p.add_argument("--no-guard", action="store_true", help="run without the safety guard (own checks only)")
@@ -400,8 +403,16 @@ def run(args) -> int:
         sensor = make_sensor(args, host, sensor_port)
     except (ValueError, OSError) as e:
         raise SystemExit(f"comanip agent {args.role}: sensor calibration: {e}") from None
-    with sensor, \
-            LineStageDriver(url, timeout_s=1.0) as stage:
+    try:
+        stage = LineStageDriver(url, timeout_s=1.0, baudrate=args.baud)
+    except ImportError as e:
+        sensor.close()
+        raise SystemExit(f"comanip agent {args.role}: {e}") from None
+    except (StageError, OSError, ValueError) as e:      # serial.SerialException is an OSError
+        sensor.close()
+        print(f"comanip agent {args.role}: stage {url}: {e}", file=sys.stderr)
+        return EXIT_STAGE
+    with sensor, stage:
         agent = Agent(args.role, scenario, sensor, stage, rate_hz=args.rate, max_steps=args.max_steps,
                       done_cycles=args.done_cycles, sensor_timeout_s=args.sensor_timeout, log_path=args.log,
                       method=args.method, params=args.params, guard=not args.no_guard,

@@ -33,6 +33,9 @@ def add_arguments(p) -> None:
     add_scenario_arguments(p)
     p.add_argument("--processes", action="store_true", default=True,
                    help="run the bench and each arm as a separate OS process (the only mode; default)")
+    p.add_argument("--method", default="proposed",
+                   help="both agents' planner method: proposed (also: paper), comparative or robust "
+                        "(default: %(default)s)")
     p.add_argument("--rate", type=float, default=100.0, help="agents' planning rate in Hz (default: %(default)s)")
     p.add_argument("--bench-rate", type=float, default=200.0, help="bench physics/log rate in Hz")
     p.add_argument("--sensor-rate", type=float, default=1000.0, help="simulated Net F/T records per second")
@@ -111,7 +114,7 @@ def _read_peak(rows: list[dict]) -> float:
 
 
 def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: int | None = None,
-            agent_rows: dict[str, list[dict]] | None = None) -> dict:
+            agent_rows: dict[str, list[dict]] | None = None, method: str = "proposed") -> dict:
     """The demo's outcome from the bench log, the agents' logs and timing, and exit codes.
 
     Two peaks are reported. ``peak_force_mN`` is the bench's truth between any two moves,
@@ -128,13 +131,14 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
     f = np.asarray(last["force_b"], float)
     peak = max([r.get("peak_mN", r.get("force_norm", 0.0)) for r in states]
                + [r["peak_force_mN"] for r in states if "peak_force_mN" in r])
-    sim = run_episode(scenario, seed=seed).metrics
+    sim = run_episode(scenario, method, seed=seed).metrics
     # the same episode with each arm behind the agents' guard: the bench's own reference
     from comanip.hardware.agent import RESERVE_FRACTION
-    sim_g = run_episode(scenario, seed=seed, guard={"reserve_mN": RESERVE_FRACTION * scenario.max_force_mN}).metrics
+    sim_g = run_episode(scenario, method, seed=seed, guard={"reserve_mN": RESERVE_FRACTION * scenario.max_force_mN}).metrics
     read_peak = max((_read_peak(r) for r in (agent_rows or {}).values()), default=float("nan"))
     out = {
         "scenario": scenario.name,
+        "method": method,
         "leader_position_error_um": float(np.linalg.norm(np.asarray(last["x_a"]) - goal)),
         "final_force_mN": [round(float(x), 3) for x in f],
         "desired_force_mN": fd.tolist(),
@@ -253,6 +257,7 @@ def run(args) -> int:
                 _cmd("agent", role, *common, "--ports-file", str(ports_file), "--rate", str(args.rate),
                      "--max-steps", str(max_steps), "--done-cycles", str(args.done_cycles), "--wait-start", *rt,
                      "--move-phase", str(args.move_phase), "--catch-up", str(args.catch_up),
+                     "--method", args.method,
                      "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json")),
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         for role in ("leader", "follower"):
@@ -305,7 +310,7 @@ def run(args) -> int:
             print(f"  peak force, bench, any instant {o['peak_force_mN']:.1f} mN (limit {o['max_force_mN']:g} mN)")
             print("  criteria: " + ", ".join(f"{k}={'yes' if v else 'NO'}" for k, v in o["criteria"].items()))
         return 0 if o["criteria"]["all"] and codes.get("bench") == 0 else 1
-    o = outcome(scenario, bench_rows, timings, codes, seed=args.seed, agent_rows=agent_rows)
+    o = outcome(scenario, bench_rows, timings, codes, seed=args.seed, agent_rows=agent_rows, method=args.method)
     o["out_dir"] = str(out_dir)
     if not args.no_figure:
         from comanip.commands.plot import plot_run
