@@ -171,8 +171,8 @@ class TuneResult:
             lines.append(f"best beats the defaults by {self.default_value - self.best_value:.4f}")
         else:
             lines.append("no trial beat the defaults (trial 0): the defaults are kept. With few trials the "
-                         "sampler has not left its random start-up; the defaults were chosen by hand for "
-                         "these scenarios (docs/parameters.md), so a random draw of every searched field rarely beats "
+                         "sampler has not left its random start-up; the defaults were searched on the paper "
+                         "scenario (docs/parameters.md), and a random draw of every searched field rarely beats "
                          "them on success rate, the first term.")
         if self.out:
             lines.append(f"wrote {self.out}")
