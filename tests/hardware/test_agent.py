@@ -173,8 +173,7 @@ def _agent_args(*argv):
 CALIBRATION = """<netft><cfgcpf>500</cfgcpf><cfgcpt>2000</cfgcpt><scfgfu>lbf</scfgfu><scfgtu>lbf-in</scfgtu></netft>"""
 
 
-def test_sensor_scale_from_options_from_a_saved_page_and_from_the_box(tmp_path):
-    import http.server
+def test_sensor_scale_from_options_from_a_saved_page_and_from_the_box(tmp_path, box_page):
     from comanip.hardware.agent import make_sensor
     with make_sensor(_agent_args("--counts-per-force", "250", "--force-unit", "mN"), "127.0.0.1", 49152) as c:
         assert c.counts_per_force == 250 and c.force_unit_mN == 1.0
@@ -184,28 +183,9 @@ def test_sensor_scale_from_options_from_a_saved_page_and_from_the_box(tmp_path):
         assert c.counts_per_force == 500 and c.counts_per_torque == 2000
         assert c.force_unit_mN == pytest.approx(4448.2216152605)
 
-    class Handler(http.server.BaseHTTPRequestHandler):
-        def do_GET(self):
-            data = CALIBRATION.encode() if self.path == "/netftapi2.xml" else b""
-            self.send_response(200 if data else 404)
-            self.send_header("Content-Length", str(len(data)))
-            self.end_headers()
-            self.wfile.write(data)
-
-        def log_message(self, *args):
-            pass
-
-    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-    t = threading.Thread(target=httpd.serve_forever, kwargs=dict(poll_interval=0.05), daemon=True)
-    t.start()
-    try:
-        where = f"127.0.0.1:{httpd.server_address[1]}"
-        with make_sensor(_agent_args("--calibration", where), "127.0.0.1", 49152) as c:
-            assert c.counts_per_force == 500
-    finally:
-        httpd.shutdown()
-        httpd.server_close()
-        t.join(timeout=2)
+    with box_page(CALIBRATION) as where, \
+            make_sensor(_agent_args("--calibration", where), "127.0.0.1", 49152) as c:
+        assert c.counts_per_force == 500
 
 
 def test_a_bad_calibration_stops_the_agent_before_it_moves(tmp_path):

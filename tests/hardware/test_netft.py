@@ -6,7 +6,6 @@ waits are socket timeouts, and loops that wait for a record are bounded.
 
 from __future__ import annotations
 
-import http.server
 import socket
 import struct
 import threading
@@ -468,30 +467,10 @@ def test_force_units():
         force_unit_scale_mN("furlong")
 
 
-def test_fetch_calibration_over_http_and_build_a_client():
+def test_fetch_calibration_over_http_and_build_a_client(box_page):
     body = NETFTAPI2.replace("<cfgcpf>1000000", "<cfgcpf>500").replace("<scfgfu>N", "<scfgfu>lbf")
-
-    class Handler(http.server.BaseHTTPRequestHandler):
-        def do_GET(self):
-            data = body.encode() if self.path == "/netftapi2.xml" else b""
-            self.send_response(200 if data else 404)
-            self.send_header("Content-Length", str(len(data)))
-            self.end_headers()
-            self.wfile.write(data)
-
-        def log_message(self, *args):
-            pass
-
-    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), Handler)
-    thread = threading.Thread(target=httpd.serve_forever, kwargs=dict(poll_interval=0.05), daemon=True)
-    thread.start()
-    try:
-        host = "127.0.0.1:%d" % httpd.server_address[1]
+    with box_page(body) as host:
         text = fetch_calibration(host, timeout_s=1.0)
-    finally:
-        httpd.shutdown()
-        httpd.server_close()
-        thread.join(timeout=2)
     assert read_calibration(text) == (500, 1000000, "lbf", "Nm")
     with NetFTClient.from_box("127.0.0.1", xml_text=text) as client:
         assert client.counts_per_force == 500
