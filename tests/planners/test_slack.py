@@ -11,17 +11,23 @@ def follower():
                            max_step=10, initial_confidence=1.0)
 
 
-def test_sideways_leader_then_slack_uses_eq31_then_backs_away_along_the_wire():
+def tracked(leader_step, steps=3):
+    """A follower that has tracked a leader moving by ``leader_step`` (um) a step for ``steps``
+    steps after the start; returns it, its position (um) and the last force it read (mN)."""
     f = follower()
     x_b = np.zeros(3)
     d = np.array([3200 + 80 / 69.3, 0, 0])
     f.step(tension(d, 69.3, 3200), x_b)                    # start: compensation only
     x_b = x_b + f.diagnostics.step_um
-    for _ in range(3):                                     # the leader moves 4 um sideways a step
-        d = d + [0, 4.0, 0] - f.diagnostics.step_um
+    for _ in range(steps):
+        d = d + np.asarray(leader_step, float) - f.diagnostics.step_um
         last = tension(d, 69.3, 3200)
-        step = f.step(last, x_b)
-        x_b = x_b + step
+        x_b = x_b + f.step(last, x_b)
+    return f, x_b, last
+
+
+def test_sideways_leader_then_slack_uses_eq31_then_backs_away_along_the_wire():
+    f, x_b, last = tracked([0, 4.0, 0])                    # the leader moves 4 um sideways a step
     assert f.diagnostics.following[1] > 1.0                # it follows sideways
     f.step(np.zeros(3), x_b)                               # the wire goes slack
     assert f.diagnostics.mode == "slack" and f.diagnostics.slack_rule == "eq31"
@@ -31,14 +37,7 @@ def test_sideways_leader_then_slack_uses_eq31_then_backs_away_along_the_wire():
 
 
 def test_slack_along_the_wire_repeats_eq30_step():
-    f = follower()
-    x_b = np.zeros(3)
-    d = np.array([3200 + 80 / 69.3, 0, 0])
-    f.step(tension(d, 69.3, 3200), x_b)
-    x_b = x_b + f.diagnostics.step_um
-    for _ in range(3):                                     # the leader moves 3 um along the wire
-        d = d + [3.0, 0, 0] - f.diagnostics.step_um
-        x_b = x_b + f.step(tension(d, 69.3, 3200), x_b)
+    f, x_b, _ = tracked([3.0, 0, 0])                       # the leader moves 3 um along the wire
     first = f.step(np.zeros(3), x_b)
     assert f.diagnostics.slack_rule == "eq30" and first[0] < 0          # steps back along the line
     again = f.step(np.zeros(3), x_b)
@@ -48,15 +47,7 @@ def test_slack_along_the_wire_repeats_eq30_step():
 def test_eq30_step_nearly_across_the_wire_is_not_repeated_across_it():
     # the following motion ran almost perpendicular to the wire: eq. 30's step is short and
     # sideways, and repeating it would barely lengthen the wire; the repeats back away along it
-    f = follower()
-    x_b = np.zeros(3)
-    d = np.array([3200 + 80 / 69.3, 0, 0])
-    f.step(tension(d, 69.3, 3200), x_b)
-    x_b = x_b + f.diagnostics.step_um
-    for _ in range(3):                                     # the leader: mostly sideways, a little along
-        d = d + [0.3, 4.0, 0] - f.diagnostics.step_um
-        last = tension(d, 69.3, 3200)
-        x_b = x_b + f.step(last, x_b)
+    f, x_b, last = tracked([0.3, 4.0, 0])                  # the leader: mostly sideways, a little along
     first = f.step(np.zeros(3), x_b)
     away = -last / np.linalg.norm(last)
     assert f.diagnostics.slack_rule == "eq30"
