@@ -113,6 +113,14 @@ def _read_peak(rows: list[dict]) -> float:
     return max(norms, default=float("nan"))
 
 
+def _bench_peak(bench_rows: list[dict]) -> float:
+    """The largest true force (mN) the bench logged at any instant (``peak_mN`` of each row,
+    ``peak_force_mN`` of its stop line)."""
+    states = [r for r in bench_rows if r.get("event") in ("state", "stop")]
+    return float(max([r.get("peak_mN", r.get("force_norm", 0.0)) for r in states]
+                     + [r["peak_force_mN"] for r in states if "peak_force_mN" in r], default=float("nan")))
+
+
 def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: int | None = None,
             agent_rows: dict[str, list[dict]] | None = None, method: str = "proposed") -> dict:
     """The demo's outcome from the bench log, the agents' logs and timing, and exit codes.
@@ -129,8 +137,7 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
     goal = np.asarray(scenario.leader.goal_um, float)
     fd = np.asarray(scenario.follower.desired_force_mN, float)
     f = np.asarray(last["force_b"], float)
-    peak = max([r.get("peak_mN", r.get("force_norm", 0.0)) for r in states]
-               + [r["peak_force_mN"] for r in states if "peak_force_mN" in r])
+    peak = _bench_peak(bench_rows)
     sim = run_episode(scenario, method, seed=seed).metrics
     # the same episode with each arm behind the agents' guard: the bench's own reference
     from comanip.hardware.agent import RESERVE_FRACTION
@@ -174,16 +181,15 @@ def kill_outcome(scenario, bench_rows: list[dict], agent_rows: dict[str, list[di
                  killed_at_wall: float, codes: dict) -> dict:
     """How the surviving arm stopped after ``killed``'s program was killed at ``killed_at_wall``
     (``time.time()``, s): its exit reason and code, the seconds from the kill to its last
-    stage motion (the read-back position last changed) and to its exit, and the bench's peak force (any instant) after the kill."""
+    stage motion (the read-back position last changed) and to its exit, and the bench's
+    peak force (any instant) over the whole run."""
     other = "follower" if killed == "leader" else "leader"
     rows = agent_rows.get(other, [])
     steps = [r for r in rows if r.get("event") == "step"]
     # the stage's read-back is the truth of motion (a step below the stage's resolution moves nothing)
     moves = [b["t_wall"] for a, b in zip(steps, steps[1:]) if a["position"] != b["position"]]
     end = next((r for r in reversed(rows) if r.get("event") == "end"), None)
-    states = [r for r in bench_rows if r.get("event") in ("state", "stop")]
-    peak = max([r.get("peak_mN", r.get("force_norm", 0.0)) for r in states]
-               + [r["peak_force_mN"] for r in states if "peak_force_mN" in r], default=float("nan"))
+    peak = _bench_peak(bench_rows)
     out = {
         "killed": killed,
         "survivor": other,
