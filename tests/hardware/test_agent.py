@@ -204,3 +204,35 @@ def test_a_stage_that_cannot_be_opened_is_one_line_and_exit_5():
     assert p.returncode == 5
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("comanip agent leader: stage socket://127.0.0.1:1: ")
+
+
+class _RotatedSensor(_Sensor):
+    """The same force, read by a sensor mounted rotated by ``m`` (stage = m @ sensor)."""
+
+    def __init__(self, m):
+        super().__init__()
+        self.m = np.asarray(m)
+
+    def read(self, timeout):
+        r = super().read(timeout)
+        import dataclasses
+        return dataclasses.replace(r, force_mN=self.m.T @ r.force_mN)
+
+
+def test_a_rotated_and_inverted_sensor_plans_as_one_mounted_along_the_stage():
+    from comanip.hardware.agent import sensor_to_stage
+    from comanip.scenarios import load_scenario
+    m = sensor_to_stage(_agent_args("--sensor-rotation", "10", "-35", "120", "--invert-force"))
+    assert np.allclose(m @ m.T, np.eye(3)) and np.linalg.det(m) == pytest.approx(-1.0)
+    ends = []
+    for sensor, matrix in ((_Sensor(), None), (_RotatedSensor(m), m)):
+        clock = _Clock()
+        stage = _SlowStage(clock, {})
+        agent = Agent("follower", load_scenario("paper"), sensor, stage, max_steps=5, guard=False,
+                      clock=clock, sleep=clock.sleep, sensor_to_stage=matrix)
+        assert agent.run(start_at_monotonic=100.0) == 0
+        ends.append(stage.pos)
+    assert np.linalg.norm(ends[0]) > 1.0
+    np.testing.assert_allclose(ends[1], ends[0], atol=1e-9)
+    with pytest.raises(ValueError, match="sensor_to_stage: expected a 3 x 3 rotation"):
+        Agent("follower", load_scenario("paper"), _Sensor(), _SlowStage(_Clock(), {}), sensor_to_stage=np.ones((3, 3)))

@@ -39,6 +39,7 @@ stop, 5 stage error, 130 SIGINT, 143 SIGTERM.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import os
@@ -121,14 +122,17 @@ class Agent:
     ``sensor`` is a started :class:`NetFTClient`-like object (``read(timeout)``), ``stage``
     a :class:`Stage`. ``stop_requested`` is polled each cycle (set it from a signal handler).
     ``clock`` (s) and ``sleep`` are the scheduler's time base, ``time.monotonic`` and
-    ``time.sleep`` unless a test gives a simulated one.
+    ``time.sleep`` unless a test gives a simulated one. ``sensor_to_stage`` (3 x 3) takes
+    the sensor's force into the stage's axes as the wire's pull on the gripper (a rotation,
+    times -1 for a sensor that reads the gripper's pull on the wire); the planner, the guard
+    and the log see the force in the stage's axes. Default: the identity.
     """
 
     def __init__(self, role: str, scenario: Scenario, sensor, stage, *, rate_hz: float = 100.0,
                  max_steps: int = 10_000, done_cycles: int = 1, sensor_timeout_s: float = 0.1,
                  move_timeout_s: float = 1.0, log_path: str | Path | None = None, method: str = "proposed",
                  params=None, guard: bool = True, move_phase: float = 0.3, held_cycles: int | None = 50,
-                 catch_up: float = 0.5, clock=time.monotonic, sleep=time.sleep):
+                 catch_up: float = 0.5, clock=time.monotonic, sleep=time.sleep, sensor_to_stage=None):
         if role not in ROLES:
             raise ValueError(f"role must be leader or follower, got {role!r}")
         self.role, self.scenario = role, scenario
@@ -147,6 +151,14 @@ class Agent:
         if not 0.0 <= self.move_phase < 1.0:
             raise ValueError(f"move_phase: expected a fraction of the period in [0, 1), got {move_phase!r}")
         self._clock, self._sleep = clock, sleep      # the scheduler's time (s): injectable for tests
+        self.sensor_to_stage = None
+        if sensor_to_stage is not None:
+            m = np.asarray(sensor_to_stage, dtype=float)
+            if m.shape != (3, 3) or not np.isfinite(m).all() \
+                    or not np.allclose(m @ m.T, np.eye(3), atol=1e-6):
+                raise ValueError("sensor_to_stage: expected a 3 x 3 rotation (or minus one), "
+                                 f"got {np.array2string(m, precision=3, separator=',')}")
+            self.sensor_to_stage = m
         self.catch_up = float(catch_up)
         if not 0.0 <= self.catch_up < 1.0:
             raise ValueError(f"catch_up: expected a fraction of the period in [0, 1), got {catch_up!r}")
@@ -229,6 +241,10 @@ class Agent:
                 except SensorTimeout as e:
                     self.reason, code = f"sensor_timeout: {e}", EXIT_SENSOR
                     break
+                if self.sensor_to_stage is not None:      # into the stage's axes, as the pull on the gripper
+                    f_stage = self.sensor_to_stage @ reading.force_mN
+                    f_stage.setflags(write=False)
+                    reading = dataclasses.replace(reading, force_mN=f_stage)
                 # The read-back of the last move's MOVW reply is where the stage is; ask only
                 # when there is none (the start, or a cycle without a move).
                 position = known_position if known_position is not None else self.stage.get_position()
@@ -322,6 +338,11 @@ def add_arguments(p) -> None:
     p.add_argument("--counts-per-force", type=float, default=1e6,
                    help="counts per force unit of the box (default: %(default)g, the simulated box's)")
     p.add_argument("--force-unit", default="N", help="the box's force unit: N, mN, lbf, ... (default: %(default)s)")
+    p.add_argument("--sensor-rotation", type=float, nargs=3, default=None, metavar=("RX", "RY", "RZ"),
+                   help="the sensor's mounting: rotate its force into the stage's axes by these angles "
+                        "(deg, about the stage's x, y, z in that order)")
+    p.add_argument("--invert-force", action="store_true",
+                   help="the sensor reads the gripper's pull on the wire: take minus its force")
     p.add_argument("--rate", type=float, default=100.0, help="planning rate in Hz (default: %(default)s)")
     p.add_argument("--max-steps", type=int, default=10_000, help="stop after this many cycles (default: %(default)s)")
     p.add_argument("--done-cycles", type=int, default=1,
@@ -366,6 +387,16 @@ def _endpoints(args) -> tuple[str, int, str]:
         raise SystemExit("comanip agent: give --ports-file, or --sensor-port and --stage-port (or --stage-url)")
     url = args.stage_url or f"socket://{stage_host}:{stage_port}"
     return host, int(sensor_port), url
+
+
+def sensor_to_stage(args) -> np.ndarray | None:
+    """The 3 x 3 matrix of ``--sensor-rotation`` and ``--invert-force`` (None: neither given)."""
+    rot, invert = getattr(args, "sensor_rotation", None), getattr(args, "invert_force", False)
+    if rot is None and not invert:
+        return None
+    from scipy.spatial.transform import Rotation
+    m = Rotation.from_euler("xyz", rot or (0.0, 0.0, 0.0), degrees=True).as_matrix()
+    return -m if invert else m
 
 
 def make_sensor(args, host: str, port: int) -> NetFTClient:
@@ -417,7 +448,7 @@ def run(args) -> int:
                       done_cycles=args.done_cycles, sensor_timeout_s=args.sensor_timeout, log_path=args.log,
                       method=args.method, params=args.params, guard=not args.no_guard,
                       move_phase=args.move_phase, held_cycles=args.held_cycles or None,
-                      catch_up=args.catch_up)
+                      catch_up=args.catch_up, sensor_to_stage=sensor_to_stage(args))
 
         def on_signal(signum, _frame):
             agent.stop_requested = signum
