@@ -349,7 +349,8 @@ def add_arguments(p) -> None:
                    help="exit once the planner has been done this many cycles in a row (default: %(default)s)")
     p.add_argument("--sensor-timeout", type=float, default=0.1, help="seconds without a record before stopping")
     p.add_argument("--startup-timeout", type=float, default=5.0, help="seconds to wait for the first record")
-    p.add_argument("--method", default="proposed",
+    from comanip.episode import METHOD_ALIASES, METHODS
+    p.add_argument("--method", default="proposed", choices=sorted((*METHODS, *METHOD_ALIASES)),
                    help="proposed (also: paper), comparative or robust; on a sensor with 1/128 N counts "
                         "(an ATI Nano-43) use robust (docs/robust.md) (default: %(default)s)")
     p.add_argument("--realtime", action="store_true",

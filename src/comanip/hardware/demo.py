@@ -33,7 +33,8 @@ def add_arguments(p) -> None:
     add_scenario_arguments(p)
     p.add_argument("--processes", action="store_true", default=True,
                    help="run the bench and each arm as a separate OS process (the only mode; default)")
-    p.add_argument("--method", default="proposed",
+    from comanip.episode import METHOD_ALIASES, METHODS
+    p.add_argument("--method", default="proposed", choices=sorted((*METHODS, *METHOD_ALIASES)),
                    help="both agents' planner method: proposed (also: paper), comparative or robust "
                         "(default: %(default)s)")
     p.add_argument("--rate", type=float, default=100.0, help="agents' planning rate in Hz (default: %(default)s)")
