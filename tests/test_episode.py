@@ -63,3 +63,11 @@ def test_paper_is_another_name_for_the_proposed_method():
     np.testing.assert_array_equal(a.log["step_b"], b.log["step_b"])
     with pytest.raises(ValueError, match="unknown method 'papers'"):
         run_episode("paper", "papers", max_steps=5)
+
+
+def test_the_log_becomes_a_dataframe_one_row_a_step():
+    pd = pytest.importorskip("pandas")          # the 'data' extra
+    r = run_episode("paper", max_steps=12)
+    df = r.to_pandas()
+    assert isinstance(df, pd.DataFrame) and len(df) == r.n_steps == 12
+    np.testing.assert_array_equal(df["force_norm"].to_numpy(), r.log["force_norm"])
