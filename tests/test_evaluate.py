@@ -21,6 +21,7 @@ def test_evaluate_writes_as_it_goes_and_resumes(tmp_path):
     lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
     assert len(lines) == 4 and {r["method"] for r in rows} == {"paper", "robust"}
     assert (tmp_path / "summary.csv").exists() and json.loads((tmp_path / "summary.json").read_text())
+    assert (tmp_path / "summary.png").read_bytes()[:4] == b"\x89PNG"
     # a killed run: drop a line and cut another; --resume redoes only those
     (tmp_path / "episodes.jsonl").write_text("\n".join(lines[:2]) + "\n" + lines[2][:10])
     evaluate(episodes=2, noise=(0.5,), methods=("paper", "robust"), out=tmp_path, workers=1,

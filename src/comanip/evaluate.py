@@ -165,7 +165,23 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
     wanted = {(j["index"], j["method"], j["noise"]) for j in jobs}
     rows = summarise([r for k, r in done.items() if k in wanted], methods, noise)
     _write_summary(rows, out)
+    _draw_summary(rows, out, f"{episodes} random episodes a method and level, seed {seed}"
+                  + (", guard" if guard else "") + ("" if faults == "none" else f", faults {faults}")
+                  + (f", counts of {quantum:g} mN" if quantum > 0 else ", no counts"))
     return rows
+
+
+def _draw_summary(rows: list[dict], out: Path, title: str) -> None:
+    """``out/summary.png``: :func:`comanip.figures.evaluation_figure` of the rows."""
+    if not rows:
+        return
+    import matplotlib.pyplot as plt
+
+    from comanip.figures import evaluation_figure
+    from comanip.scenarios import load_scenario
+    fig = evaluation_figure(rows, max_force_mN=load_scenario("paper").max_force_mN, title=title)
+    fig.savefig(out / "summary.png", dpi=100)
+    plt.close(fig)
 
 
 def _pct(values, q):
@@ -262,5 +278,5 @@ def run(args) -> int:
                     quantum=args.quantum, workers=args.workers, scheduler=args.scheduler,
                     resume=args.resume)
     print(format_table(rows))
-    print(f"\nwritten: {Path(args.out) / 'episodes.jsonl'}, summary.csv, summary.json")
+    print(f"\nwritten: {Path(args.out) / 'episodes.jsonl'}, summary.csv, summary.json, summary.png")
     return 0

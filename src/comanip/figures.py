@@ -19,7 +19,7 @@ matplotlib.use("Agg")  # figures are files; no screen is needed
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["fig7", "fig8", "fig9", "save_paper_figures", "bench_run_figure"]
+__all__ = ["fig7", "fig8", "fig9", "save_paper_figures", "bench_run_figure", "evaluation_figure"]
 
 _AXES = ("x", "y", "z")
 _COLORS = ("tab:red", "tab:green", "tab:blue")
@@ -231,4 +231,39 @@ def bench_run_figure(run, scenario=None, rate_hz: float | None = None):
             ax.legend(fontsize=7, ncol=2, loc="upper right")
     name = scenario.name if scenario is not None else (run.scenario or "?")
     fig.suptitle(f"bench run, scenario '{name}': each arm as its own program")
+    return fig
+
+
+def evaluation_figure(rows: list[dict], max_force_mN: float | None = None, title: str = ""):
+    """The summary of ``comanip evaluate`` (:func:`comanip.evaluate.summarise` rows): (a) the
+    success rate and (b) the peak force (bar: p50; whisker: p95; dot: max), per method at
+    each noise level. ``max_force_mN`` draws the limit on (b)."""
+    methods = list(dict.fromkeys(r["method"] for r in rows))
+    noise = sorted({float(r["noise_mN"]) for r in rows})
+    by = {(r["method"], float(r["noise_mN"])): r for r in rows}
+    fig, (a, b) = plt.subplots(1, 2, figsize=(12, 4.5), constrained_layout=True)
+    width = 0.8 / max(len(methods), 1)
+    x = np.arange(len(noise))
+    for j, m in enumerate(methods):
+        xs = x - 0.4 + width * (j + 0.5)
+        get = lambda key: np.array([by[(m, n)][key] if (m, n) in by else np.nan for n in noise], float)
+        a.bar(xs, 100.0 * get("success_rate"), width, label=m)
+        p50, p95, pmax = get("peak_p50_mN"), get("peak_p95_mN"), get("peak_max_mN")
+        bars = b.bar(xs, p50, width, label=m)
+        color = bars.patches[0].get_facecolor() if bars.patches else None
+        b.errorbar(xs, p50, yerr=[np.zeros_like(p50), np.clip(p95 - p50, 0, None)], fmt="none",
+                   ecolor="k", capsize=3, lw=1)
+        b.plot(xs, pmax, "o", color=color, mec="k", ms=5)
+    if max_force_mN is not None:
+        b.axhline(max_force_mN, color="tab:red", ls="--", lw=0.9, label="max_force")
+    labels = [f"{n:g}" for n in noise]
+    a.set(title="(a) success rate", ylabel="%", ylim=(0, 105), xticks=x, xticklabels=labels,
+          xlabel="sensor noise (mN per axis)")
+    b.set(title="(b) peak force: p50 (bar), p95 (whisker), max (dot)", ylabel="mN", xticks=x,
+          xticklabels=labels, xlabel="sensor noise (mN per axis)")
+    for ax in (a, b):
+        ax.grid(alpha=0.3, axis="y")
+    b.legend(fontsize=8)                    # one legend: the colours are the same in (a)
+    if title:
+        fig.suptitle(title)
     return fig
