@@ -22,6 +22,7 @@ import numpy as np
 
 from comanip.bench import ForceSensor, SimStage, Wire
 from comanip.bench.faults import FaultInjector
+from comanip.planners.follower import FollowerDiagnostics
 from comanip.planners.guard import SafetyGuard
 from comanip.planners import CompensationFollower, FollowerPlanner, LeaderPlanner
 from comanip.planners.params import PlannerParams, load_params
@@ -251,6 +252,38 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
     ``[faults]`` are applied in either case; without a guard a missing reading reaches
     the planner, which refuses it with a :class:`~comanip.planners.PlannerInputError`.
     """
+    loop = episode_loop(scenario, method, params, seed, max_steps, settle_steps, on_step, guard)
+    try:
+        next(loop)                      # with the follower planner inside, the loop never yields
+    except StopIteration as end:
+        return end.value
+    raise RuntimeError("episode_loop yielded without an external follower")  # pragma: no cover
+
+
+class ExternalFollower:
+    """The follower's place in :func:`episode_loop` when its steps come from outside (a
+    learned policy, :mod:`comanip.envs`): never done, no diagnostics of its own."""
+
+    done = False
+    diagnostics = FollowerDiagnostics(mode="external")
+
+
+def episode_loop(scenario: Scenario | str = "paper", method: str = "proposed",
+                 params: PlannerParams | str | None = None, seed: int | None = None,
+                 max_steps: int | None = None, settle_steps: int = 0,
+                 on_step: Callable[[int, dict], None] | None = None,
+                 guard: bool | dict = False, external_follower: bool = False):
+    """The episode loop of :func:`run_episode`, as a generator; returns (``StopIteration.value``)
+    the :class:`EpisodeResult`.
+
+    With ``external_follower`` the follower's planner is replaced: at each step the loop
+    yields what the follower's own arm knows, ``{"k", "force_mN", "position_um"}`` (its
+    sensor's reading and its stage's read-back, own frame) with the true state for a
+    trainer's reward (``"true_force_mN"``, ``"leader_done"``), and takes the follower's
+    increment (um, (3,)) by ``send``; the guard, if on, filters it as it would the planner's.
+    Sending ``None`` ends the episode there.
+    Everything else (bench, faults, leader, log, metrics) is the same code as ``run_episode``.
+    """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     method = canonical_method(method)
@@ -258,7 +291,8 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
     seed = scenario.seed if seed is None else int(seed)
     max_steps = scenario.max_steps if max_steps is None else int(max_steps)
     wire, sensor_a, sensor_b, stage_a, stage_b, faults = _bench(scenario, seed)
-    leader, follower = make_planners(scenario, method, params)
+    leader = make_leader(scenario, method, params)
+    follower = ExternalFollower() if external_follower else make_follower(scenario, method, params)
     guard_a, guard_b = make_guards(scenario, guard) if guard else (None, None)
 
     rows: dict[str, list] = {k: [] for k in (*_VECTORS, *_SCALARS, *_TEXT)}
@@ -272,11 +306,21 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
         hold_a = hold_b = False
         if guard_a is not None:
             step_a = _guarded(guard_a, leader, f_a_meas, stage_a.read_position(), sensor_a.sequence)
-            step_b = _guarded(guard_b, follower, f_b_meas, stage_b.read_position(), sensor_b.sequence)
-            hold_a, hold_b = bool(guard_a.reason), bool(guard_b.reason)
         else:
             step_a = leader.step(f_a_meas, stage_a.read_position())
+        if external_follower:
+            action = yield {"k": k, "force_mN": f_b_meas, "position_um": stage_b.read_position(),
+                            "true_force_mN": f_b, "leader_done": bool(leader.done)}
+            if action is None:          # the caller ends the episode here (steps 0..k-1 logged)
+                break
+            step_b = np.asarray(action, float) if guard_b is None else \
+                _guarded(guard_b, _Given(action), f_b_meas, stage_b.read_position(), sensor_b.sequence)
+        elif guard_b is not None:
+            step_b = _guarded(guard_b, follower, f_b_meas, stage_b.read_position(), sensor_b.sequence)
+        else:
             step_b = follower.step(f_b_meas, stage_b.read_position())
+        if guard_a is not None:
+            hold_a, hold_b = bool(guard_a.reason), bool(guard_b.reason)
         ld, fdg = leader.diagnostics, follower.diagnostics
         row = {
             "x_a": xa, "x_b": xb, "force_b": f_b, "force_b_meas": f_b_meas, "force_a_meas": f_a_meas,
@@ -326,6 +370,16 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
         extras["guard_reason"] = _reasons(guard_a, guard_b) if metrics["guard_stopped"] else ""
     return EpisodeResult(scenario=scenario, method=method, params=params, log=log, metrics=metrics,
                          seed=seed, extras=extras)
+
+
+class _Given:
+    """A "planner" whose step is the increment it was given (the external follower's)."""
+
+    def __init__(self, step):
+        self._step = step
+
+    def step(self, force, position):
+        return self._step
 
 
 def _guarded(guard: SafetyGuard, planner, force, position, sequence) -> np.ndarray:
