@@ -25,7 +25,7 @@ def progress_bar(iterable=None, *, total: int | None = None, desc: str = "", pro
     terminal), a line every 30 s and one at the end, not a redraw every 0.1 s."""
     tty = hasattr(sys.stderr, "isatty") and sys.stderr.isatty()
     return tqdm(iterable, total=total, desc=desc, disable=not progress, initial=initial,
-                mininterval=0.1 if tty else 30.0)
+                mininterval=0.1 if tty else 30.0, maxinterval=10.0 if tty else 60.0)
 
 
 class SerialExecutor:
