@@ -24,6 +24,7 @@ COMMANDS = {
     "agent": ("comanip.hardware.agent", "run one arm (leader or follower) against its own sensor and stage"),
     "demo": ("comanip.hardware.demo", "start the bench and both agents as separate processes"),
     "plot": ("comanip.commands.plot", "draw a bench run (both agents' logs) as a figure"),
+    "sensor": ("comanip.commands.sensor", "read one Net F/T sensor at rest: rate, mean, noise"),
 }
 
 
