@@ -236,3 +236,20 @@ def test_a_rotated_and_inverted_sensor_plans_as_one_mounted_along_the_stage():
     np.testing.assert_allclose(ends[1], ends[0], atol=1e-9)
     with pytest.raises(ValueError, match="sensor_to_stage: expected a 3 x 3 rotation"):
         Agent("follower", load_scenario("paper"), _Sensor(), _SlowStage(_Clock(), {}), sensor_to_stage=np.ones((3, 3)))
+
+
+def test_average_plans_from_the_mean_of_the_cycles_records():
+    from comanip.scenarios import load_scenario
+
+    class Counting(_Sensor):
+        means = 0
+
+        def read_mean(self, timeout):
+            self.means += 1
+            return self.read(timeout)
+
+    sensor, clock = Counting(), _Clock()
+    agent = Agent("follower", load_scenario("paper"), sensor, _SlowStage(clock, {}), max_steps=4, guard=False,
+                  clock=clock, sleep=clock.sleep, average=True)
+    assert agent.run(start_at_monotonic=100.0) == 0
+    assert sensor.means == 4                        # one mean a cycle, for the plan

@@ -9,6 +9,7 @@ from __future__ import annotations
 import socket
 import struct
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -480,3 +481,33 @@ def test_fetch_calibration_over_http_and_build_a_client(box_page):
 def test_record_layout_matches_struct():
     data = encode_record(7, 8, 9, [1, 2, 3, 4, 5, 6])
     assert struct.unpack(">3I6i", data) == (7, 8, 9, 1, 2, 3, 4, 5, 6)
+
+
+def test_read_mean_averages_the_records_since_the_last_call():
+    rng = np.random.default_rng(7)
+    with NetFTServer(source=lambda: [100.0, 0.0, 0.0] + rng.normal(0.0, 10.0, 3), rate_hz=1000.0) as srv, \
+            NetFTClient(*srv.address, timeout_s=1.0) as client:
+        client.start()
+        client.read(1.0)
+        singles, means = [], []
+        for _ in range(25):
+            time.sleep(0.02)                                  # about 20 records a call
+            means.append(client.read_mean().force_mN)
+            time.sleep(0.02)
+            singles.append(client.read().force_mN)
+    singles, means = np.array(singles), np.array(means)
+    assert np.all(np.abs(means.mean(axis=0) - [100.0, 0.0, 0.0]) < 3.0)
+    assert singles.std(axis=0).mean() > 6.0                   # one record: 10 mN per axis
+    assert means.std(axis=0).mean() < 4.5                     # ~20 records: about 2.2 mN
+
+
+def test_one_faulty_record_makes_the_mean_faulty():
+    values = iter([[1.0, 2.0, 3.0]] * 5 + [[np.nan, 0.0, 0.0]] + [[1.0, 2.0, 3.0]] * 10_000)
+    with NetFTServer(source=lambda: next(values), rate_hz=1000.0) as srv, \
+            NetFTClient(*srv.address, timeout_s=1.0) as client:
+        client.start()
+        time.sleep(0.05)
+        r = client.read_mean()
+        assert not r.ok and r.status & STATUS_FAULT
+        time.sleep(0.02)
+        assert client.read_mean().ok                          # the next period is clean

@@ -125,14 +125,17 @@ class Agent:
     ``time.sleep`` unless a test gives a simulated one. ``sensor_to_stage`` (3 x 3) takes
     the sensor's force into the stage's axes as the wire's pull on the gripper (a rotation,
     times -1 for a sensor that reads the gripper's pull on the wire); the planner, the guard
-    and the log see the force in the stage's axes. Default: the identity.
+    and the log see the force in the stage's axes. Default: the identity. ``average``: plan
+    from the mean of the records that arrived since the last move (``read_mean``), not the
+    newest one.
     """
 
     def __init__(self, role: str, scenario: Scenario, sensor, stage, *, rate_hz: float = 100.0,
                  max_steps: int = 10_000, done_cycles: int = 1, sensor_timeout_s: float = 0.1,
                  move_timeout_s: float = 1.0, log_path: str | Path | None = None, method: str = "proposed",
                  params=None, guard: bool = True, move_phase: float = 0.3, held_cycles: int | None = 50,
-                 catch_up: float = 0.5, clock=time.monotonic, sleep=time.sleep, sensor_to_stage=None):
+                 catch_up: float = 0.5, clock=time.monotonic, sleep=time.sleep, sensor_to_stage=None,
+                 average: bool = False):
         if role not in ROLES:
             raise ValueError(f"role must be leader or follower, got {role!r}")
         self.role, self.scenario = role, scenario
@@ -151,6 +154,7 @@ class Agent:
         if not 0.0 <= self.move_phase < 1.0:
             raise ValueError(f"move_phase: expected a fraction of the period in [0, 1), got {move_phase!r}")
         self._clock, self._sleep = clock, sleep      # the scheduler's time (s): injectable for tests
+        self.average = bool(average)                 # plan from the mean of the cycle's records
         self.sensor_to_stage = None
         if sensor_to_stage is not None:
             m = np.asarray(sensor_to_stage, dtype=float)
@@ -237,7 +241,8 @@ class Agent:
                 starts.append(t_start)
                 scheduled.append(next_t)
                 try:
-                    reading = self.sensor.read(self.sensor_timeout_s)
+                    reading = (self.sensor.read_mean(self.sensor_timeout_s) if self.average
+                               else self.sensor.read(self.sensor_timeout_s))
                 except SensorTimeout as e:
                     self.reason, code = f"sensor_timeout: {e}", EXIT_SENSOR
                     break
@@ -343,6 +348,9 @@ def add_arguments(p) -> None:
                         "(deg, about the stage's x, y, z in that order)")
     p.add_argument("--invert-force", action="store_true",
                    help="the sensor reads the gripper's pull on the wire: take minus its force")
+    p.add_argument("--average", action="store_true",
+                   help="plan from the mean of the records that arrived since the last move, not the "
+                        "newest (the noise falls by the square root of their number)")
     p.add_argument("--rate", type=float, default=100.0, help="planning rate in Hz (default: %(default)s)")
     p.add_argument("--max-steps", type=int, default=10_000, help="stop after this many cycles (default: %(default)s)")
     p.add_argument("--done-cycles", type=int, default=1,
@@ -449,7 +457,7 @@ def run(args) -> int:
                       done_cycles=args.done_cycles, sensor_timeout_s=args.sensor_timeout, log_path=args.log,
                       method=args.method, params=args.params, guard=not args.no_guard,
                       move_phase=args.move_phase, held_cycles=args.held_cycles or None,
-                      catch_up=args.catch_up, sensor_to_stage=sensor_to_stage(args))
+                      catch_up=args.catch_up, sensor_to_stage=sensor_to_stage(args), average=args.average)
 
         def on_signal(signum, _frame):
             agent.stop_requested = signum

@@ -438,7 +438,7 @@ class NetFTClient:
         self._accepted += 1
         return rec
 
-    def _drain(self) -> tuple[Record, float] | None:
+    def _drain(self, collect: list | None = None) -> tuple[Record, float] | None:
         newest = None
         received_before = self._received
         t = 0.0
@@ -453,6 +453,8 @@ class NetFTClient:
             rec = self._accept(data, addr)
             if rec is not None:
                 newest = (rec, t)
+                if collect is not None:
+                    collect.append(rec)
         if self._received > received_before:
             self._note_rate(t)
         return newest
@@ -499,6 +501,41 @@ class NetFTClient:
                 raise SensorTimeout(f"no Net F/T record from {self._box[0]}:{self._box[1]} "
                                     f"within {timeout:g} s")
             select.select([self._sock], [], [], remaining)
+
+    def read_mean(self, timeout_s: float | None = None) -> Reading:
+        """The mean of every record that arrived since the last call, as one :class:`Reading`.
+
+        As :meth:`read` (the same waiting and :class:`SensorTimeout`), but the force and
+        torque are the means over all the accepted records drained (at 1 kHz and a 100 Hz
+        planning rate, about ten: the noise falls by their square root). The sequence
+        numbers and time are the newest record's; the status is the OR of all of theirs, so
+        one faulty record makes the whole reading faulty.
+        """
+        if self._closed:
+            raise RuntimeError("NetFTClient is closed")
+        timeout = self.timeout_s if timeout_s is None else self._checked_timeout(timeout_s)
+        deadline = time.monotonic() + timeout
+        records: list = []
+        while True:
+            newest = self._drain(records)
+            if newest is not None:
+                break
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise SensorTimeout(f"no Net F/T record from {self._box[0]}:{self._box[1]} "
+                                    f"within {timeout:g} s")
+            select.select([self._sock], [], [], remaining)
+        rec, t = newest
+        reading = self._reading(rec, t)
+        counts = np.mean([r.counts for r in records], axis=0)
+        force = counts[:3] / self.counts_per_force * self.force_unit_mN
+        torque = counts[3:] / self.counts_per_torque
+        force.setflags(write=False)
+        torque.setflags(write=False)
+        status = 0
+        for r in records:
+            status |= r.status
+        return dataclasses.replace(reading, force_mN=force, torque=torque, status=status)
 
     def close(self) -> None:
         """Stop the stream (best effort) and close the socket; safe to call twice."""
