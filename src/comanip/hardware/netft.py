@@ -471,12 +471,17 @@ class NetFTClient:
             return 0.0
         return (w[-1][1] - w[0][1]) / (w[-1][0] - w[0][0])
 
-    def _reading(self, rec: Record, t: float) -> Reading:
-        c = np.asarray(rec.counts, dtype=float)
+    def _scaled(self, counts) -> tuple[np.ndarray, np.ndarray]:
+        """Read-only (force mN, torque) arrays of (6,) counts."""
+        c = np.asarray(counts, dtype=float)
         force = c[:3] / self.counts_per_force * self.force_unit_mN
         torque = c[3:] / self.counts_per_torque
         force.setflags(write=False)
         torque.setflags(write=False)
+        return force, torque
+
+    def _reading(self, rec: Record, t: float) -> Reading:
+        force, torque = self._scaled(rec.counts)
         return Reading(force, torque, rec.rdt_sequence, rec.ft_sequence, rec.status, t)
 
     def read(self, timeout_s: float | None = None) -> Reading:
@@ -527,11 +532,7 @@ class NetFTClient:
             select.select([self._sock], [], [], remaining)
         rec, t = newest
         reading = self._reading(rec, t)
-        counts = np.mean([r.counts for r in records], axis=0)
-        force = counts[:3] / self.counts_per_force * self.force_unit_mN
-        torque = counts[3:] / self.counts_per_torque
-        force.setflags(write=False)
-        torque.setflags(write=False)
+        force, torque = self._scaled(np.mean([r.counts for r in records], axis=0))
         status = 0
         for r in records:
             status |= r.status
