@@ -493,14 +493,20 @@ class NetFTClient:
         nothing new arrives in time. A reading with a nonzero status is returned
         (``ok`` is False), not raised.
         """
+        return self._reading(*self._wait(timeout_s))
+
+    def _wait(self, timeout_s: float | None, collect: list | None = None) -> tuple[Record, float]:
+        """Drain the socket; if nothing new came, wait for it up to ``timeout_s`` (s; default
+        the client's). The newest accepted record and when it arrived; ``collect`` gets
+        every accepted record. :class:`SensorTimeout` when none arrives in time."""
         if self._closed:
             raise RuntimeError("NetFTClient is closed")
         timeout = self.timeout_s if timeout_s is None else self._checked_timeout(timeout_s)
         deadline = time.monotonic() + timeout
         while True:
-            newest = self._drain()
+            newest = self._drain(collect)
             if newest is not None:
-                return self._reading(*newest)
+                return newest
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 raise SensorTimeout(f"no Net F/T record from {self._box[0]}:{self._box[1]} "
@@ -516,22 +522,8 @@ class NetFTClient:
         numbers and time are the newest record's; the status is the OR of all of theirs, so
         one faulty record makes the whole reading faulty.
         """
-        if self._closed:
-            raise RuntimeError("NetFTClient is closed")
-        timeout = self.timeout_s if timeout_s is None else self._checked_timeout(timeout_s)
-        deadline = time.monotonic() + timeout
         records: list = []
-        while True:
-            newest = self._drain(records)
-            if newest is not None:
-                break
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                raise SensorTimeout(f"no Net F/T record from {self._box[0]}:{self._box[1]} "
-                                    f"within {timeout:g} s")
-            select.select([self._sock], [], [], remaining)
-        rec, t = newest
-        reading = self._reading(rec, t)
+        reading = self._reading(*self._wait(timeout_s, records))
         force, torque = self._scaled(np.mean([r.counts for r in records], axis=0))
         status = 0
         for r in records:
