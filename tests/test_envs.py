@@ -26,7 +26,8 @@ def test_the_papers_follower_through_the_env_is_run_episode(guard):
     env = FollowerEnv(scenario, guard=guard, max_steps=ref.n_steps, settle_window=10_000)
     policy = make_follower(scenario)
     obs, info = env.reset(seed=3)
-    np.testing.assert_array_equal(obs[6:], scenario.follower.desired_force_mN)
+    np.testing.assert_array_equal(obs[6:9], scenario.follower.desired_force_mN)
+    assert obs[9] == 1.0
     rewards, ended = [], False
     while not ended:
         obs, reward, terminated, truncated, info = env.step(policy.step(obs[:3], obs[3:6]))
@@ -69,3 +70,30 @@ def test_the_first_episode_is_the_scenarios_seed_and_later_ones_are_seeded_from_
     seeds_b = [b.reset()[1]["seed"] for _ in range(3)]
     assert seeds_a[0] == load_scenario("paper").seed and seeds_a == seeds_b
     assert len(set(seeds_a)) == 3
+
+
+def test_a_learned_follower_that_settles_the_force_is_scored_as_the_planners_are():
+    scenario = load_scenario("paper")
+    env, policy = FollowerEnv(scenario), make_follower(scenario)
+    obs, _ = env.reset(seed=3)
+    terminated = truncated = False
+    while not (terminated or truncated):
+        obs, _, terminated, truncated, _ = env.step(policy.step(obs[:3], obs[3:6]))
+    m = env.result.metrics
+    assert terminated and m["success"] == 1.0 and not np.isnan(m["done_step"])
+    assert m["final_force_error_mN"] < 10.0 and m["final_position_error_um"] < 1.0
+
+
+def test_a_dropout_shows_as_an_invalid_reading_and_the_guard_holds_a_nan_action():
+    env = FollowerEnv("fault-dropout", guard=True, max_steps=80)
+    obs, _ = env.reset()
+    invalid = 0
+    terminated = truncated = False
+    while not (terminated or truncated):
+        assert env.observation_space.contains(obs)
+        invalid += obs[9] == 0.0
+        action = np.full(3, np.nan) if obs[9] == 0.0 else 0.02 * (obs[6:9] - obs[:3])
+        obs, reward, terminated, truncated, info = env.step(action)
+        assert np.isfinite(reward)
+    assert invalid >= 1
+    assert env.result.log["guard_hold"].sum() >= invalid   # each invalid reading held by the guard

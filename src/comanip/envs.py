@@ -5,10 +5,12 @@
 follower's steps come from the agent. The agent sees what the paper's follower sees and
 nothing else:
 
-- observation (9,): its own sensor's force reading (mN, the wire's pull on its gripper), its
-  own stage's read-back position (um, its own frame) and the desired force (mN);
+- observation (10,): its own sensor's force reading (mN, the wire's pull on its gripper), its
+  own stage's read-back position (um, its own frame), the desired force (mN), and 1.0 when
+  the reading is a number (0.0, with the force zeroed, when the sensor gave none: a dropout);
 - action (3,): the follower's increment (um); one longer than the scenario's
-  ``follower.max_step_um`` is scaled to it (eq. 5's cap), and the guard, if on, filters it.
+  ``follower.max_step_um`` is scaled to it (eq. 5's cap), and the guard, if on, filters it
+  (a non-finite action then becomes a zero step; without a guard it is refused).
 
 Reward per step: ``-|F - F_d| / |F_d|`` on the true force, and ``-limit_penalty`` more on a
 step whose true force passes ``max_force`` (which ends the episode). The episode ends
@@ -16,7 +18,8 @@ step whose true force passes ``max_force`` (which ends the episode). The episode
 of the desired force for ``settle_window`` steps, on a force above the limit, or on a
 latched guard; it is cut (``truncated``) at the scenario's ``max_steps``. After an episode,
 :attr:`FollowerEnv.result` is its :class:`~comanip.episode.EpisodeResult` (log arrays and
-metrics, the same as every other method's).
+metrics computed as for every other method; the learned follower counts as done while the
+true force is within ``tolerance`` of the desired one).
 
 Randomness: ``reset(seed=...)`` seeds the episode (the bench's noise and faults) and the
 environment's generator; without a seed the first episode uses the scenario's seed (which
@@ -34,15 +37,15 @@ try:
 except ImportError:  # pragma: no cover - depends on the install
     raise ImportError("comanip.envs needs gymnasium: pip install 'comanip[gym]'") from None
 
-from comanip.episode import EpisodeResult, episode_loop
+from comanip.episode import EpisodeResult, ExternalFollower, episode_loop
 from comanip.scenarios import Scenario, load_scenario
 
 __all__ = ["FollowerEnv"]
 
 
 class FollowerEnv(gym.Env):
-    """The follower's seat: observation (9,) = own force (mN), own position (um), desired
-    force (mN); action (3,) = increment (um). See the module docstring."""
+    """The follower's seat: observation (10,) = own force (mN), own position (um), desired
+    force (mN), reading valid (1/0); action (3,) = increment (um). See the module docstring."""
 
     metadata = {"render_modes": []}
 
@@ -64,16 +67,23 @@ class FollowerEnv(gym.Env):
         s = self.scenario
         self._desired = np.asarray(s.follower.desired_force_mN, float)
         self._max_step = float(s.follower.max_step_um)
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(9,), dtype=np.float64)
+        low = np.full(10, -np.inf)
+        high = np.full(10, np.inf)
+        low[9], high[9] = 0.0, 1.0
+        self.observation_space = spaces.Box(low, high, shape=(10,), dtype=np.float64)
         self.action_space = spaces.Box(-self._max_step, self._max_step, shape=(3,), dtype=np.float64)
         self._loop = None
+        self._follower: ExternalFollower | None = None
         self._seen = None
         self._settled = 0
         self._first = True
         self.result: EpisodeResult | None = None
 
     def _observation(self, seen: dict) -> np.ndarray:
-        return np.concatenate([seen["force_mN"], seen["position_um"], self._desired]).astype(np.float64)
+        f = np.asarray(seen["force_mN"], float)
+        valid = bool(np.isfinite(f).all())
+        return np.concatenate([f if valid else np.zeros(3), seen["position_um"], self._desired,
+                               [1.0 if valid else 0.0]]).astype(np.float64)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         if seed is None and self._first:
@@ -86,8 +96,11 @@ class FollowerEnv(gym.Env):
         self._first = False
         self._settled = 0
         self.result = None
+        self._follower = ExternalFollower()
+        # settle_steps = max_steps: the environment, not the loop, ends a done episode
         self._loop = episode_loop(self.scenario, self.leader_method, self.params, int(seed), self.max_steps,
-                                  guard=self.guard, external_follower=True)
+                                  settle_steps=self.max_steps, guard=self.guard,
+                                  external_follower=self._follower)
         self._seen = next(self._loop)
         return self._observation(self._seen), {"k": 0, "seed": int(seed)}
 
@@ -96,11 +109,14 @@ class FollowerEnv(gym.Env):
             raise RuntimeError("FollowerEnv.step before reset (or after the episode ended)")
         a = np.asarray(action, dtype=float).reshape(3)
         if not np.isfinite(a).all():
-            raise ValueError(f"action: expected 3 finite increments (um), got {a.tolist()}")
-        n = float(np.linalg.norm(a))
-        if n > self._max_step:
-            a = a * (self._max_step / n)
+            if not self.guard:
+                raise ValueError(f"action: expected 3 finite increments (um), got {a.tolist()}")
+        else:
+            n = float(np.linalg.norm(a))
+            if n > self._max_step:
+                a = a * (self._max_step / n)
         true_force = np.asarray(self._seen["true_force_mN"], float)
+        self._follower.done = self._within(true_force)
         try:
             seen = self._loop.send(a)
         except StopIteration as end:            # max_steps reached, or a latched guard
@@ -112,13 +128,16 @@ class FollowerEnv(gym.Env):
         self._seen = seen
         f = np.asarray(seen["true_force_mN"], float)
         over = float(np.linalg.norm(f)) > self.scenario.max_force_mN
-        within = float(np.linalg.norm(f - self._desired)) <= self.tolerance * float(np.linalg.norm(self._desired))
+        within = self._within(f)
         self._settled = self._settled + 1 if within else 0
         done = over or (seen["leader_done"] and self._settled >= self.settle_window)
         info = {"k": seen["k"], "true_force_mN": f, "leader_done": seen["leader_done"], "over_limit": over}
         if done:
             self._finish()
         return self._observation(seen), self._reward(f) - (self.limit_penalty if over else 0.0), done, False, info
+
+    def _within(self, true_force: np.ndarray) -> bool:
+        return float(np.linalg.norm(true_force - self._desired)) <= self.tolerance * float(np.linalg.norm(self._desired))
 
     def _reward(self, true_force: np.ndarray) -> float:
         return -float(np.linalg.norm(true_force - self._desired)) / float(np.linalg.norm(self._desired))

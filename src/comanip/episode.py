@@ -262,21 +262,26 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
 
 class ExternalFollower:
     """The follower's place in :func:`episode_loop` when its steps come from outside (a
-    learned policy, :mod:`comanip.envs`): never done, no diagnostics of its own."""
+    learned policy, :mod:`comanip.envs`): no diagnostics of its own; ``done`` is whatever
+    the caller sets (before it sends the step), and counts as the planner's ``done`` does
+    for the episode's ``done_step`` and success."""
 
-    done = False
     diagnostics = FollowerDiagnostics(mode="external")
+
+    def __init__(self):
+        self.done = False
 
 
 def episode_loop(scenario: Scenario | str = "paper", method: str = "proposed",
                  params: PlannerParams | str | None = None, seed: int | None = None,
                  max_steps: int | None = None, settle_steps: int = 0,
                  on_step: Callable[[int, dict], None] | None = None,
-                 guard: bool | dict = False, external_follower: bool = False):
+                 guard: bool | dict = False, external_follower: "bool | ExternalFollower" = False):
     """The episode loop of :func:`run_episode`, as a generator; returns (``StopIteration.value``)
     the :class:`EpisodeResult`.
 
-    With ``external_follower`` the follower's planner is replaced: at each step the loop
+    With ``external_follower`` (True, or an :class:`ExternalFollower` whose ``done`` the
+    caller sets) the follower's planner is replaced: at each step the loop
     yields what the follower's own arm knows, ``{"k", "force_mN", "position_um"}`` (its
     sensor's reading and its stage's read-back, own frame) with the true state for a
     trainer's reward (``"true_force_mN"``, ``"leader_done"``), and takes the follower's
@@ -292,7 +297,11 @@ def episode_loop(scenario: Scenario | str = "paper", method: str = "proposed",
     max_steps = scenario.max_steps if max_steps is None else int(max_steps)
     wire, sensor_a, sensor_b, stage_a, stage_b, faults = _bench(scenario, seed)
     leader = make_leader(scenario, method, params)
-    follower = ExternalFollower() if external_follower else make_follower(scenario, method, params)
+    if isinstance(external_follower, ExternalFollower):
+        follower = external_follower
+    else:
+        follower = ExternalFollower() if external_follower else make_follower(scenario, method, params)
+    external = isinstance(follower, ExternalFollower)
     guard_a, guard_b = make_guards(scenario, guard) if guard else (None, None)
 
     rows: dict[str, list] = {k: [] for k in (*_VECTORS, *_SCALARS, *_TEXT)}
@@ -308,7 +317,7 @@ def episode_loop(scenario: Scenario | str = "paper", method: str = "proposed",
             step_a = _guarded(guard_a, leader, f_a_meas, stage_a.read_position(), sensor_a.sequence)
         else:
             step_a = leader.step(f_a_meas, stage_a.read_position())
-        if external_follower:
+        if external:
             action = yield {"k": k, "force_mN": f_b_meas, "position_um": stage_b.read_position(),
                             "true_force_mN": f_b, "leader_done": bool(leader.done)}
             if action is None:          # the caller ends the episode here (steps 0..k-1 logged)

@@ -208,7 +208,9 @@ def summarise(records: list[dict], methods, noise) -> list[dict]:
                 "steps_to_done_p50": _pct(steps, 50), "not_done": len(rs) - len(steps),
                 "slack_events": g("slack_events"),
                 "limit_violations": sum(1 for r in rs if (r.get("over_limit_steps") or 0) > 0),
-                "guard_held_steps": g("guard_held_steps"), "guard_stopped_episodes": g("guard_stopped"),
+                # records written before the rename call the held steps guard_stops
+                "guard_held_steps": sum(float(r.get("guard_held_steps", r.get("guard_stops")) or 0.0) for r in rs),
+                "guard_stopped_episodes": g("guard_stopped"),
                 "errors": sum(1 for r in rs if r.get("error")),
             })
     return rows

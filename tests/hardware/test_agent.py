@@ -133,7 +133,7 @@ class _SlowStage:
     def get_position(self):
         return self.pos.copy()
 
-    def move_to_and_wait(self, target):
+    def move_to_and_wait(self, target, timeout_s=None):
         self.clock.sleep(self.delays.get(self.moves, 0.001))
         self.moves += 1
         self.pos = np.asarray(target, float)
@@ -144,9 +144,9 @@ class _SlowStage:
 
 
 @pytest.mark.parametrize("delay_s, catch_up, skipped, starts_ms", [
-    (0.009, 0.5, 0, [0, 10, 20, 30, 40, 50]),          # ends 2 ms after its period: next starts at once, 2 ms late
+    (0.009, 0.25, 0, [0, 10, 20, 30, 40, 50]),         # ends 2 ms after its period: next starts at once, 2 ms late
     (0.009, 0.0, 1, [0, 10, 20, 30, 50, 60]),          # the earlier policy: that tick is skipped
-    (0.014, 0.5, 1, [0, 10, 20, 30, 50, 60]),          # 7 ms past the tick, beyond half a period: skipped
+    (0.014, 0.25, 1, [0, 10, 20, 30, 50, 60]),         # 7 ms past the tick, beyond the 2.5 ms window: skipped
 ])
 def test_an_overrun_within_the_catch_up_window_loses_no_tick(delay_s, catch_up, skipped, starts_ms):
     # 100 Hz, the move 3 ms after the tick; move 3 takes delay_s, the others 1 ms.
@@ -253,3 +253,57 @@ def test_average_plans_from_the_mean_of_the_cycles_records():
                   clock=clock, sleep=clock.sleep, average=True)
     assert agent.run(start_at_monotonic=100.0) == 0
     assert sensor.means == 4                        # one mean a cycle, for the plan
+
+
+def test_the_catch_up_window_ends_before_the_other_arms_move():
+    from comanip.scenarios import load_scenario
+    with pytest.raises(ValueError, match="catch_up: expected a fraction of the period from 0 to move_phase"):
+        Agent("leader", load_scenario("paper"), _Sensor(), _SlowStage(_Clock(), {}), move_phase=0.3, catch_up=0.5)
+
+
+class _OldStage(_SlowStage):
+    """A controller that knows no MOVW: MOVA and MOV? only."""
+
+    def __init__(self, clock):
+        super().__init__(clock, {})
+        self.movw_tries = self.movas = 0
+
+    def move_to_and_wait(self, target, timeout_s=None):
+        from comanip.hardware.stage import StageError
+        self.movw_tries += 1
+        raise StageError("stage refused 'MOVW 1 2 3': unknown command MOVW")
+
+    def move_to(self, target):
+        self.movas += 1
+        self.pos = np.asarray(target, float)
+
+    def wait_move(self, timeout_s):
+        pass
+
+
+def test_a_controller_without_movw_gets_mova_from_the_first_refusal_on():
+    from comanip.scenarios import load_scenario
+    clock = _Clock()
+    stage = _OldStage(clock)
+    agent = Agent("leader", load_scenario("paper"), _Sensor(), stage, max_steps=5, guard=False,
+                  clock=clock, sleep=clock.sleep)
+    assert agent.run(start_at_monotonic=100.0) == 0
+    assert stage.movw_tries == 1 and stage.movas == 5 and np.linalg.norm(stage.pos) > 0
+
+
+def test_a_saturated_channel_stops_the_arm_even_through_a_sensor_rotation():
+    from comanip.hardware.agent import EXIT_FORCE
+    from comanip.scenarios import load_scenario
+
+    class Saturated(_Sensor):
+        def read(self, timeout):
+            import dataclasses
+            return dataclasses.replace(super().read(timeout), force_mN=np.array([60.0, 0.0, 0.0]))
+
+    s = load_scenario("fault-saturation")                 # saturation at 60 mN a channel
+    c, si = np.cos(np.radians(45)), np.sin(np.radians(45))
+    rot = np.array([[c, -si, 0.0], [si, c, 0.0], [0.0, 0.0, 1.0]])
+    clock = _Clock()
+    agent = Agent("follower", s, Saturated(), _SlowStage(clock, {}), max_steps=5, clock=clock,
+                  sleep=clock.sleep, sensor_to_stage=rot)
+    assert agent.run(start_at_monotonic=100.0) == EXIT_FORCE and agent.reason == "guard: saturated"

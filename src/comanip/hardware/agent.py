@@ -104,9 +104,10 @@ def timing_report(starts: list[float], scheduled: list[float], works: list[float
         out["rate_hz"] = 0.0
     if n:
         lag = 1e3 * (np.asarray(starts) - np.asarray(scheduled))
-        w = 1e3 * np.asarray(works)
         out["jitter_ms"] = {"mean": round(float(lag.mean()), 4), "p99": round(float(np.percentile(lag, 99)), 4),
                             "max": round(float(lag.max()), 4)}
+    if works:     # a cycle cut short by an error has a start and no work time
+        w = 1e3 * np.asarray(works)
         out["work_ms"] = {"mean": round(float(w.mean()), 4), "p99": round(float(np.percentile(w, 99)), 4),
                           "max": round(float(w.max()), 4)}
     return out
@@ -134,7 +135,7 @@ class Agent:
                  max_steps: int = 10_000, done_cycles: int = 1, sensor_timeout_s: float = 0.1,
                  move_timeout_s: float = 1.0, log_path: str | Path | None = None, method: str = "proposed",
                  params=None, guard: bool = True, move_phase: float = 0.3, held_cycles: int | None = 50,
-                 catch_up: float = 0.5, clock=time.monotonic, sleep=time.sleep, sensor_to_stage=None,
+                 catch_up: float = 0.25, clock=time.monotonic, sleep=time.sleep, sensor_to_stage=None,
                  average: bool = False):
         if role not in ROLES:
             raise ValueError(f"role must be leader or follower, got {role!r}")
@@ -155,6 +156,7 @@ class Agent:
             raise ValueError(f"move_phase: expected a fraction of the period in [0, 1), got {move_phase!r}")
         self._clock, self._sleep = clock, sleep      # the scheduler's time (s): injectable for tests
         self.average = bool(average)                 # plan from the mean of the cycle's records
+        self._movw = True                            # until the stage says it does not know MOVW
         self.sensor_to_stage = None
         if sensor_to_stage is not None:
             m = np.asarray(sensor_to_stage, dtype=float)
@@ -164,8 +166,10 @@ class Agent:
                                  f"got {np.array2string(m, precision=3, separator=',')}")
             self.sensor_to_stage = m
         self.catch_up = float(catch_up)
-        if not 0.0 <= self.catch_up < 1.0:
-            raise ValueError(f"catch_up: expected a fraction of the period in [0, 1), got {catch_up!r}")
+        if not 0.0 <= self.catch_up <= self.move_phase:
+            raise ValueError(f"catch_up: expected a fraction of the period from 0 to move_phase "
+                             f"({self.move_phase:g}), got {catch_up!r}: a later start would read after "
+                             "the other arm's move")
         self.log_path = Path(log_path) if log_path is not None else None
         self.stop_requested: int | None = None   # a signal number once asked to stop
         self.reason = ""
@@ -179,6 +183,30 @@ class Agent:
             self.stage.stop()
         except Exception as e:  # the stage may be gone; nothing else to do
             print(f"comanip agent {self.role}: STOP failed: {e}", file=sys.stderr)
+
+    def _saturated(self, reading) -> bool:
+        """Whether a channel of the raw reading is at the guard's saturation level."""
+        g = self.guard
+        if g is None or g.saturation_mN <= 0:
+            return False
+        f = np.asarray(reading.force_mN, float)
+        return bool(np.any(np.abs(f[np.isfinite(f)]) >= g.saturation_mN - 1e-9))
+
+    def _move(self, target: np.ndarray) -> np.ndarray | None:
+        """Move to ``target`` (um) and wait until the stage stops: ``MOVW`` (one round trip; the
+        position it answers with is returned) where the stage has it, else ``MOVA`` and ``MOV?``
+        polls (None: the position is read at the next cycle). A controller that answers
+        ``MOVW`` with an unknown-command error gets ``MOVA`` from then on."""
+        if self._movw and hasattr(self.stage, "move_to_and_wait"):
+            try:
+                return self.stage.move_to_and_wait(target, self.move_timeout_s)
+            except StageError as e:
+                if "unknown command" not in str(e):
+                    raise
+                self._movw = False
+        self.stage.move_to(target)
+        self.stage.wait_move(self.move_timeout_s)
+        return None
 
     def _step(self, reading, position) -> tuple[np.ndarray, np.ndarray]:
         """(planned, safe) increments (um) for one reading."""
@@ -246,7 +274,9 @@ class Agent:
                 except SensorTimeout as e:
                     self.reason, code = f"sensor_timeout: {e}", EXIT_SENSOR
                     break
-                if self.sensor_to_stage is not None:      # into the stage's axes, as the pull on the gripper
+                if self.sensor_to_stage is not None and not self._saturated(reading):
+                    # into the stage's axes, as the pull on the gripper (a saturated reading is
+                    # left as the sensor gave it: the guard judges saturation per sensor channel)
                     f_stage = self.sensor_to_stage @ reading.force_mN
                     f_stage.setflags(write=False)
                     reading = dataclasses.replace(reading, force_mN=f_stage)
@@ -262,11 +292,7 @@ class Agent:
                     wait = next_t + self.move_phase * period - self._clock()
                     if wait > 0:
                         self._sleep(wait)
-                    if hasattr(self.stage, "move_to_and_wait"):    # one round trip: move, wait, read back
-                        known_position = self.stage.move_to_and_wait(position + step)
-                    else:
-                        self.stage.move_to(position + step)
-                        self.stage.wait_move(self.move_timeout_s)
+                    known_position = self._move(position + step)
                     try:   # records sampled before the move ended are stale now
                         self.sensor.read(0)
                     except SensorTimeout:
@@ -374,9 +400,10 @@ def add_arguments(p) -> None:
                         "(a number, time.time() s) from a line on stdin: the operator's common 'go'")
     p.add_argument("--move-phase", type=float, default=0.3,
                    help="command the move this fraction of a period after the tick's read (default: %(default)s)")
-    p.add_argument("--catch-up", type=float, default=0.5,
+    p.add_argument("--catch-up", type=float, default=0.25,
                    help="a cycle that overran its tick by less than this fraction of a period starts at once; "
-                        "later than that it waits for the next tick (the missed ticks are counted) "
+                        "later than that it waits for the next tick (the missed ticks are counted); at most "
+                        "--move-phase, so that the late read still comes before the other arm's move "
                         "(default: %(default)s)")
     p.add_argument("--log", default=None, help="step log (JSON Lines, appended)")
     p.add_argument("--timing-file", default=None, help="also write the timing JSON to this file")

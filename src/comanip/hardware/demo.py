@@ -44,7 +44,7 @@ def add_arguments(p) -> None:
     p.add_argument("--done-cycles", type=int, default=1, help="agents exit after this many done cycles in a row")
     p.add_argument("--move-phase", type=float, default=0.3,
                    help="agents command their move this fraction of a period after the tick (default: %(default)s)")
-    p.add_argument("--catch-up", type=float, default=0.5,
+    p.add_argument("--catch-up", type=float, default=0.25,
                    help="agents start an overrun cycle at once if its tick is less than this fraction of a "
                         "period past (default: %(default)s)")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the agents (default: %(default)s)")
@@ -142,7 +142,8 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
     sim = run_episode(scenario, method, seed=seed).metrics
     # the same episode with each arm behind the agents' guard: the bench's own reference
     from comanip.hardware.agent import RESERVE_FRACTION
-    sim_g = run_episode(scenario, method, seed=seed, guard={"reserve_mN": RESERVE_FRACTION * scenario.max_force_mN}).metrics
+    sim_g = run_episode(scenario, method, seed=seed, guard={"reserve_mN": RESERVE_FRACTION * scenario.max_force_mN,
+                                                          "max_held_steps": 50}).metrics
     read_peak = max((_read_peak(r) for r in (agent_rows or {}).values()), default=float("nan"))
     out = {
         "scenario": scenario.name,
@@ -187,8 +188,11 @@ def kill_outcome(scenario, bench_rows: list[dict], agent_rows: dict[str, list[di
     other = "follower" if killed == "leader" else "leader"
     rows = agent_rows.get(other, [])
     steps = [r for r in rows if r.get("event") == "step"]
-    # the stage's read-back is the truth of motion (a step below the stage's resolution moves nothing)
-    moves = [b["t_wall"] for a, b in zip(steps, steps[1:]) if a["position"] != b["position"]]
+    # A move happens in the cycle that commands it: a step line whose executed step is nonzero
+    # and (for all but the last) whose next read-back differs (a step below the stage's
+    # resolution moves nothing).
+    moves = [a["t_wall"] for a, b in zip(steps, steps[1:] + [None])
+             if np.any(np.asarray(a.get("step", [0.0] * 3)) != 0) and (b is None or a["position"] != b["position"])]
     end = next((r for r in reversed(rows) if r.get("event") == "end"), None)
     peak = _bench_peak(bench_rows)
     out = {
@@ -202,7 +206,8 @@ def kill_outcome(scenario, bench_rows: list[dict], agent_rows: dict[str, list[di
         "max_force_mN": float(scenario.max_force_mN),
     }
     out["criteria"] = {
-        "survivor_stopped_by_itself": end is not None and codes.get(other) in (0, 4),
+        "survivor_stopped_by_itself": end is not None and (
+            codes.get(other) == 4 or (codes.get(other) == 0 and end.get("reason") == "done")),
         "peak_below_max_force": float(peak) <= scenario.max_force_mN,
     }
     out["criteria"]["all"] = all(out["criteria"].values())

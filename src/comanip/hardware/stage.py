@@ -354,15 +354,22 @@ class LineStageDriver:
 
     # -- one exchange
 
-    def _exchange(self, request: str) -> str:
+    def _exchange(self, request: str, timeout_s: float | None = None) -> str:
         if self._closed:
             raise StageError("LineStageDriver is closed")
         data = (request + "\n").encode("ascii")
+        wait = self.timeout_s if timeout_s is None else max(float(timeout_s), self.timeout_s)
         with self._lock:
             try:
                 self._port.reset_input_buffer()  # a late reply to an earlier request is stale
                 self._port.write(data)
-                raw = self._port.read_until(b"\n", MAX_LINE_BYTES)
+                if wait != self.timeout_s:       # a request that waits for motion (MOVW)
+                    self._port.timeout = wait
+                try:
+                    raw = self._port.read_until(b"\n", MAX_LINE_BYTES)
+                finally:
+                    if wait != self.timeout_s:
+                        self._port.timeout = self.timeout_s
             except StageError:
                 raise
             except Exception as e:
@@ -370,7 +377,7 @@ class LineStageDriver:
         if not raw.endswith(b"\n"):
             if len(raw) >= MAX_LINE_BYTES:
                 raise StageProtocolError(f"reply to {request!r} longer than {MAX_LINE_BYTES} bytes")
-            raise StageTimeout(f"no reply to {request!r} from {self._url} within {self.timeout_s:g} s")
+            raise StageTimeout(f"no reply to {request!r} from {self._url} within {wait:g} s")
         try:
             reply = raw.decode("ascii").strip()
         except UnicodeDecodeError:
@@ -382,15 +389,15 @@ class LineStageDriver:
             raise StageError(f"stage refused {request!r}: {reason or 'no reason given'}")
         return reply
 
-    def _expect(self, request: str, keyword: str, n: int) -> list[str]:
-        reply = self._exchange(request)
+    def _expect(self, request: str, keyword: str, n: int, timeout_s: float | None = None) -> list[str]:
+        reply = self._exchange(request, timeout_s)
         words = reply.split()
         if not words or words[0] != keyword or len(words) != n + 1:
             raise StageProtocolError(f"reply to {request!r} should be '{keyword}' and {n} values, got {reply[:60]!r}")
         return words[1:]
 
-    def _numbers(self, request: str, keyword: str, n: int) -> np.ndarray:
-        words = self._expect(request, keyword, n)
+    def _numbers(self, request: str, keyword: str, n: int, timeout_s: float | None = None) -> np.ndarray:
+        words = self._expect(request, keyword, n, timeout_s)
         try:
             return _parse_numbers(words, n, keyword)
         except ValueError as e:
@@ -424,11 +431,13 @@ class LineStageDriver:
         target = check_travel(target_um, self._travel)
         self._ok("MOVA " + " ".join(_fmt(x) for x in target))
 
-    def move_to_and_wait(self, target_um) -> np.ndarray:
+    def move_to_and_wait(self, target_um, timeout_s: float | None = None) -> np.ndarray:
         """``MOVW``: move to ``target_um`` (3,) (um), checked against the travel range first, and
-        return the (3,) position (um) the controller reports once the motion is over."""
+        return the (3,) position (um) the controller reports once the motion is over, waiting
+        up to ``timeout_s`` (s; default the driver's) for that reply. While it waits, the
+        connection carries nothing else: a ``STOP`` sent from another thread waits too."""
         target = check_travel(target_um, self._travel)
-        return self._numbers("MOVW " + " ".join(_fmt(x) for x in target), "POS", 3)
+        return self._numbers("MOVW " + " ".join(_fmt(x) for x in target), "POS", 3, timeout_s)
 
     def move_by(self, delta_um) -> None:
         """``MOVR``: move by ``delta_um`` (3,) (um); the target is checked before sending."""

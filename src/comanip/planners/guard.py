@@ -182,6 +182,7 @@ class SafetyGuard:
             self._reason = fault
             self.holds += 1
             self._faults_in_row += 1
+            self._held_in_row = 0
             if fault in _LATCHING or self._faults_in_row >= self.max_fault_steps:
                 self._stopped = True
             return np.zeros(3)
@@ -192,6 +193,7 @@ class SafetyGuard:
             s = None
         if s is None or s.shape != (3,) or not np.isfinite(s).all():
             self._reason = "bad_step"
+            self._held_in_row = 0
             self.holds += 1
             return np.zeros(3)
         self._reason = ""
