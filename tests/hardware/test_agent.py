@@ -255,10 +255,10 @@ def test_average_plans_from_the_mean_of_the_cycles_records():
     assert sensor.means == 4                        # one mean a cycle, for the plan
 
 
-def test_the_catch_up_window_ends_before_the_other_arms_move():
+def test_the_catch_up_window_is_a_fraction_of_the_period():
     from comanip.scenarios import load_scenario
-    with pytest.raises(ValueError, match="catch_up: expected a fraction of the period from 0 to move_phase"):
-        Agent("leader", load_scenario("paper"), _Sensor(), _SlowStage(_Clock(), {}), move_phase=0.3, catch_up=0.5)
+    with pytest.raises(ValueError, match=r"catch_up: expected a fraction of the period in \[0, 1\)"):
+        Agent("leader", load_scenario("paper"), _Sensor(), _SlowStage(_Clock(), {}), catch_up=1.0)
 
 
 class _OldStage(_SlowStage):

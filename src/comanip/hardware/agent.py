@@ -7,7 +7,9 @@ and drives only its own stage endpoint (:class:`~comanip.hardware.stage.LineStag
 Each cycle, on a deadline scheduler at ``--rate`` Hz (``time.monotonic``; it sleeps until the
 next tick; after a cycle that overran, the next one starts at once if its tick is less than
 ``--catch-up`` periods past, else on the next tick to come, the missed ticks counted; never a
-burst):
+burst. A cycle on time reads before either arm moves, as in the in-process episode; a
+caught-up one that starts later than ``--move-phase`` reads after the other arm's move of
+that period, a fresher reading):
 
 1. read the newest sensor record (:class:`~comanip.hardware.netft.SensorTimeout` after
    ``--sensor-timeout`` s stops the stage and ends the run);
@@ -135,7 +137,7 @@ class Agent:
                  max_steps: int = 10_000, done_cycles: int = 1, sensor_timeout_s: float = 0.1,
                  move_timeout_s: float = 1.0, log_path: str | Path | None = None, method: str = "proposed",
                  params=None, guard: bool = True, move_phase: float = 0.3, held_cycles: int | None = 50,
-                 catch_up: float = 0.25, clock=time.monotonic, sleep=time.sleep, sensor_to_stage=None,
+                 catch_up: float = 0.5, clock=time.monotonic, sleep=time.sleep, sensor_to_stage=None,
                  average: bool = False):
         if role not in ROLES:
             raise ValueError(f"role must be leader or follower, got {role!r}")
@@ -166,10 +168,8 @@ class Agent:
                                  f"got {np.array2string(m, precision=3, separator=',')}")
             self.sensor_to_stage = m
         self.catch_up = float(catch_up)
-        if not 0.0 <= self.catch_up <= self.move_phase:
-            raise ValueError(f"catch_up: expected a fraction of the period from 0 to move_phase "
-                             f"({self.move_phase:g}), got {catch_up!r}: a later start would read after "
-                             "the other arm's move")
+        if not 0.0 <= self.catch_up < 1.0:
+            raise ValueError(f"catch_up: expected a fraction of the period in [0, 1), got {catch_up!r}")
         self.log_path = Path(log_path) if log_path is not None else None
         self.stop_requested: int | None = None   # a signal number once asked to stop
         self.reason = ""
@@ -400,11 +400,10 @@ def add_arguments(p) -> None:
                         "(a number, time.time() s) from a line on stdin: the operator's common 'go'")
     p.add_argument("--move-phase", type=float, default=0.3,
                    help="command the move this fraction of a period after the tick's read (default: %(default)s)")
-    p.add_argument("--catch-up", type=float, default=0.25,
-                   help="a cycle that overran its tick by less than this fraction of a period starts at once; "
-                        "later than that it waits for the next tick (the missed ticks are counted); at most "
-                        "--move-phase, so that the late read still comes before the other arm's move "
-                        "(default: %(default)s)")
+    p.add_argument("--catch-up", type=float, default=0.5,
+                   help="a cycle that overran its tick by less than this fraction of a period starts at once "
+                        "(beyond --move-phase its read comes after the other arm's move); later than that it "
+                        "waits for the next tick (the missed ticks are counted) (default: %(default)s)")
     p.add_argument("--log", default=None, help="step log (JSON Lines, appended)")
     p.add_argument("--timing-file", default=None, help="also write the timing JSON to this file")
 

@@ -44,7 +44,7 @@ def add_arguments(p) -> None:
     p.add_argument("--done-cycles", type=int, default=1, help="agents exit after this many done cycles in a row")
     p.add_argument("--move-phase", type=float, default=0.3,
                    help="agents command their move this fraction of a period after the tick (default: %(default)s)")
-    p.add_argument("--catch-up", type=float, default=0.25,
+    p.add_argument("--catch-up", type=float, default=0.5,
                    help="agents start an overrun cycle at once if its tick is less than this fraction of a "
                         "period past (default: %(default)s)")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the agents (default: %(default)s)")
