@@ -28,8 +28,9 @@ from comanip.planners import CompensationFollower, FollowerPlanner, LeaderPlanne
 from comanip.planners.params import PlannerParams, load_params
 from comanip.scenarios import Scenario, load_scenario
 
-__all__ = ["EpisodeResult", "run_episode", "METHODS", "make_planners", "make_leader", "make_follower",
-           "make_guard", "make_guards", "compute_metrics"]
+__all__ = ["EpisodeResult", "run_episode", "episode_loop", "ExternalFollower", "METHODS", "METHOD_ALIASES",
+           "canonical_method", "make_planners", "make_leader", "make_follower", "make_guard", "make_guards",
+           "compute_metrics"]
 
 #: Method name -> (leader method, follower class, follower method).
 METHODS = {
