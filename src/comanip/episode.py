@@ -8,6 +8,9 @@ that the CLI, the figures and the evaluations all use.
 Timeline of step k: the bench's true state gives ``F_b(k)``; each sensor reads
 it; each planner plans ``Δx(k)`` from its own reading and position; both stages
 execute; the next step reads the new state.
+
+:func:`run_episode` drives :func:`episode_loop`, a generator; with an external follower
+the same loop hands the follower's seat to a caller (a learned policy: :mod:`comanip.envs`).
 """
 
 from __future__ import annotations
