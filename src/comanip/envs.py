@@ -76,7 +76,6 @@ class FollowerEnv(gym.Env):
         self._follower: ExternalFollower | None = None
         self._seen = None
         self._settled = 0
-        self._first = True
         self.result: EpisodeResult | None = None
 
     def _observation(self, seen: dict) -> np.ndarray:
@@ -86,14 +85,13 @@ class FollowerEnv(gym.Env):
                                [1.0 if valid else 0.0]]).astype(np.float64)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
-        if seed is None and self._first:
+        if seed is None and self._follower is None:     # the first episode
             seed = self.scenario.seed           # everything random comes from the scenario
         super().reset(seed=seed)                # seeds np_random when a seed is given
         if self._loop is not None:
             self._loop.close()
         if seed is None:
             seed = int(self.np_random.integers(2**31 - 1))
-        self._first = False
         self._settled = 0
         self.result = None
         self._follower = ExternalFollower()

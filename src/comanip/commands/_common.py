@@ -29,6 +29,14 @@ def add_scenario_arguments(p: argparse.ArgumentParser, default: str = "paper") -
     p.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's)")
 
 
+def add_method_argument(p: argparse.ArgumentParser, what: str = "the method",
+                        note: str = "") -> None:
+    """``--method``: one of :data:`comanip.episode.METHODS` or an alias of one."""
+    from comanip.episode import METHOD_ALIASES, METHODS
+    p.add_argument("--method", default="proposed", choices=sorted((*METHODS, *METHOD_ALIASES)),
+                   help=f"{what}: proposed (also: paper), comparative or robust{note} (default: %(default)s)")
+
+
 def parse_value(text: str):
     import tomllib
     try:

@@ -40,7 +40,7 @@ def plot_run(directory=None, *, leader=None, follower=None, bench=None, scenario
     if scenario is None and run.scenario:
         try:
             scenario = load_scenario(run.scenario)
-        except Exception:      # a scenario file that is not here: draw without references
+        except ValueError:     # a scenario file that is not here (ConfigError): draw without references
             scenario = None
     fig = bench_run_figure(run, scenario)
     path = Path(out) if out else (Path(directory) if directory else Path(".")) / "run.png"

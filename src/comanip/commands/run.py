@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from comanip.commands._common import add_scenario_arguments, metrics_table, scenario_from_args
-from comanip.episode import METHOD_ALIASES, METHODS, run_episode
+from comanip.commands._common import add_method_argument, add_scenario_arguments, metrics_table, scenario_from_args
+from comanip.episode import run_episode
 
 
 def add_arguments(p) -> None:
     add_scenario_arguments(p)
-    p.add_argument("--method", default="proposed", choices=sorted((*METHODS, *METHOD_ALIASES)),
-                   help="proposed (also: paper), comparative or robust (default: %(default)s)")
+    add_method_argument(p)
     p.add_argument("--out", default=None, help="folder for <scenario>-<method>.csv/.json")
 
 

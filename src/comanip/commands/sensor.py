@@ -28,13 +28,8 @@ def add_arguments(p) -> None:
     p.add_argument("--seconds", type=float, default=2.0, help="how long to read (default: %(default)s)")
     p.add_argument("--rate", type=float, default=100.0, help="readings per second (default: %(default)s)")
     p.add_argument("--bias", action="store_true", help="tare the sensor first (with the wire slack)")
-    p.add_argument("--calibration", default=None, metavar="HOST[:PORT]|FILE",
-                   help="scale by the box's own calibration page ('box': --host), as `comanip agent`")
-    p.add_argument("--counts-per-force", type=float, default=1e6, help="counts per force unit (default: %(default)g)")
-    p.add_argument("--force-unit", default="N", help="the box's force unit (default: %(default)s)")
-    p.add_argument("--sensor-rotation", type=float, nargs=3, default=None, metavar=("RX", "RY", "RZ"),
-                   help="the sensor's mounting, as `comanip agent` (deg about x, y, z)")
-    p.add_argument("--invert-force", action="store_true", help="take minus the sensor's force, as `comanip agent`")
+    from comanip.hardware.agent import add_sensor_arguments
+    add_sensor_arguments(p)
     p.add_argument("--sensor-timeout", type=float, default=0.5, help="seconds without a record before giving up")
     p.add_argument("--json", action="store_true", help="print the result as one JSON line only")
 

@@ -76,9 +76,18 @@ def make_planner(role: str, scenario: Scenario, method: str = "proposed", params
 
 #: The share of ``max_force`` an agent's guard holds in reserve (the simulated episode: 5 %).
 RESERVE_FRACTION = 0.2
+#: Cycles an agent's guard may hold its arm at the force limit before it latches.
+HELD_CYCLES = 50
 
 
-def make_guard(role: str, scenario: Scenario, held_cycles: int | None = 50):
+def guard_options(scenario: Scenario, held_cycles: int | None = HELD_CYCLES) -> dict:
+    """The :class:`SafetyGuard` keywords an agent adds to :func:`comanip.episode.make_guard`'s
+    defaults: the reserve (mN) and ``max_held_steps``; ``run_episode(guard=...)`` takes the
+    same dict, for an in-process episode behind the agents' guards."""
+    return {"reserve_mN": RESERVE_FRACTION * scenario.max_force_mN, "max_held_steps": held_cycles}
+
+
+def make_guard(role: str, scenario: Scenario, held_cycles: int | None = HELD_CYCLES):
     """The arm's :class:`SafetyGuard`: :func:`comanip.episode.make_guard` with 20 % of
     ``max_force`` in reserve (the simulated episode holds 5 %): on a real bench the two arms
     do not move at the same instant, and the other arm's step lands before the next reading.
@@ -88,7 +97,7 @@ def make_guard(role: str, scenario: Scenario, held_cycles: int | None = 50):
     against the limit and the other end does not yield (its program died, or an obstacle).
     ``None`` never latches on it."""
     from comanip.episode import make_guard as episode_guard
-    return episode_guard(role, scenario, {"max_held_steps": held_cycles}, reserve_fraction=RESERVE_FRACTION)
+    return episode_guard(role, scenario, guard_options(scenario, held_cycles))
 
 
 def timing_report(starts: list[float], scheduled: list[float], works: list[float], late: int,
@@ -136,7 +145,7 @@ class Agent:
     def __init__(self, role: str, scenario: Scenario, sensor, stage, *, rate_hz: float = 100.0,
                  max_steps: int = 10_000, done_cycles: int = 1, sensor_timeout_s: float = 0.1,
                  move_timeout_s: float = 1.0, log_path: str | Path | None = None, method: str = "proposed",
-                 params=None, guard: bool = True, move_phase: float = 0.3, held_cycles: int | None = 50,
+                 params=None, guard: bool = True, move_phase: float = 0.3, held_cycles: int | None = HELD_CYCLES,
                  catch_up: float = 0.5, clock=time.monotonic, sleep=time.sleep, sensor_to_stage=None,
                  average: bool = False):
         if role not in ROLES:
@@ -183,14 +192,6 @@ class Agent:
             self.stage.stop()
         except Exception as e:  # the stage may be gone; nothing else to do
             print(f"comanip agent {self.role}: STOP failed: {e}", file=sys.stderr)
-
-    def _saturated(self, reading) -> bool:
-        """Whether a channel of the raw reading is at the guard's saturation level."""
-        g = self.guard
-        if g is None or g.saturation_mN <= 0:
-            return False
-        f = np.asarray(reading.force_mN, float)
-        return bool(np.any(np.abs(f[np.isfinite(f)]) >= g.saturation_mN - 1e-9))
 
     def _move(self, target: np.ndarray) -> np.ndarray | None:
         """Move to ``target`` (um) and wait until the stage stops: ``MOVW`` (one round trip; the
@@ -274,7 +275,8 @@ class Agent:
                 except SensorTimeout as e:
                     self.reason, code = f"sensor_timeout: {e}", EXIT_SENSOR
                     break
-                if self.sensor_to_stage is not None and not self._saturated(reading):
+                if self.sensor_to_stage is not None and not (
+                        self.guard is not None and self.guard.saturated(reading.force_mN)):
                     # into the stage's axes, as the pull on the gripper (a saturated reading is
                     # left as the sensor gave it: the guard judges saturation per sensor channel)
                     f_stage = self.sensor_to_stage @ reading.force_mN
@@ -351,17 +353,9 @@ class Agent:
 
 # --------------------------------------------------------------------------- CLI
 
-def add_arguments(p) -> None:
-    from comanip.commands._common import add_scenario_arguments
-    p.add_argument("role", choices=ROLES, help="which arm this program drives")
-    add_scenario_arguments(p)
-    p.add_argument("--host", default="127.0.0.1", help="host of this arm's sensor and stage (default: %(default)s)")
-    p.add_argument("--sensor-port", type=int, default=None, help="this arm's Net F/T (RDT, UDP) port")
-    p.add_argument("--stage-port", type=int, default=None, help="this arm's stage (line protocol, TCP) port")
-    p.add_argument("--stage-url", default=None, help="a pyserial URL of the stage instead (e.g. /dev/ttyUSB0)")
-    p.add_argument("--baud", type=int, default=115200, help="serial baud rate of --stage-url (default: %(default)s)")
-    p.add_argument("--ports-file", default=None,
-                   help="read this arm's ports from the file `comanip bench --ports-file` wrote")
+def add_sensor_arguments(p) -> None:
+    """The sensor's options, shared by ``comanip agent`` and ``comanip sensor``: its scale
+    (:func:`make_sensor`) and its mounting (:func:`sensor_to_stage`)."""
     p.add_argument("--calibration", default=None, metavar="HOST[:PORT]|FILE",
                    help="scale the sensor's counts by the Net F/T box's own calibration: its web server "
                         "(http://HOST/netftapi2.xml; 'box' for --host) or a saved copy of that page; "
@@ -374,6 +368,20 @@ def add_arguments(p) -> None:
                         "(deg, about the stage's x, y, z in that order)")
     p.add_argument("--invert-force", action="store_true",
                    help="the sensor reads the gripper's pull on the wire: take minus its force")
+
+
+def add_arguments(p) -> None:
+    from comanip.commands._common import add_method_argument, add_scenario_arguments
+    p.add_argument("role", choices=ROLES, help="which arm this program drives")
+    add_scenario_arguments(p)
+    p.add_argument("--host", default="127.0.0.1", help="host of this arm's sensor and stage (default: %(default)s)")
+    p.add_argument("--sensor-port", type=int, default=None, help="this arm's Net F/T (RDT, UDP) port")
+    p.add_argument("--stage-port", type=int, default=None, help="this arm's stage (line protocol, TCP) port")
+    p.add_argument("--stage-url", default=None, help="a pyserial URL of the stage instead (e.g. /dev/ttyUSB0)")
+    p.add_argument("--baud", type=int, default=115200, help="serial baud rate of --stage-url (default: %(default)s)")
+    p.add_argument("--ports-file", default=None,
+                   help="read this arm's ports from the file `comanip bench --ports-file` wrote")
+    add_sensor_arguments(p)
     p.add_argument("--average", action="store_true",
                    help="plan from the mean of the records that arrived since the last move, not the "
                         "newest (the noise falls by the square root of their number)")
@@ -383,14 +391,12 @@ def add_arguments(p) -> None:
                    help="exit once the planner has been done this many cycles in a row (default: %(default)s)")
     p.add_argument("--sensor-timeout", type=float, default=0.1, help="seconds without a record before stopping")
     p.add_argument("--startup-timeout", type=float, default=5.0, help="seconds to wait for the first record")
-    from comanip.episode import METHOD_ALIASES, METHODS
-    p.add_argument("--method", default="proposed", choices=sorted((*METHODS, *METHOD_ALIASES)),
-                   help="proposed (also: paper), comparative or robust; on a sensor with 1/128 N counts "
-                        "(an ATI Nano-43) use robust (docs/robust.md) (default: %(default)s)")
+    add_method_argument(p, "planner method",
+                        "; on a sensor with 1/128 N counts (an ATI Nano-43) use robust (docs/robust.md)")
     p.add_argument("--realtime", action="store_true",
                    help="ask for SCHED_FIFO scheduling (best effort; needs the privilege)")
     p.add_argument("--no-guard", action="store_true", help="run without the safety guard (own checks only)")
-    p.add_argument("--held-cycles", type=int, default=50,
+    p.add_argument("--held-cycles", type=int, default=HELD_CYCLES,
                    help="stop once the guard has held the arm at the force limit this many cycles in a row: "
                         "the other end of the wire is not yielding (0: never; default: %(default)s)")
     p.add_argument("--start-at", type=float, default=None,
@@ -439,16 +445,16 @@ def make_sensor(args, host: str, port: int) -> NetFTClient:
     ``--counts-per-force`` and ``--force-unit``). One-line ValueError on a bad calibration."""
     from comanip.hardware.netft import fetch_calibration, force_unit_scale_mN, read_calibration
     cal = getattr(args, "calibration", None)
+    cpf = cpt = args.counts_per_force
+    force_unit = args.force_unit
     if cal:
         if Path(cal).is_file():
             text = Path(cal).read_text(encoding="utf-8", errors="replace")
         else:
             text = fetch_calibration(host if cal == "box" else cal, timeout_s=2.0)
         cpf, cpt, force_unit, _ = read_calibration(text)
-        return NetFTClient(host, port, counts_per_force=cpf, counts_per_torque=cpt,
-                           force_unit_mN=force_unit_scale_mN(force_unit), timeout_s=args.sensor_timeout)
-    return NetFTClient(host, port, counts_per_force=args.counts_per_force, counts_per_torque=args.counts_per_force,
-                       force_unit_mN=force_unit_scale_mN(args.force_unit), timeout_s=args.sensor_timeout)
+    return NetFTClient(host, port, counts_per_force=cpf, counts_per_torque=cpt,
+                       force_unit_mN=force_unit_scale_mN(force_unit), timeout_s=args.sensor_timeout)
 
 
 def set_realtime(priority: int = 10) -> str:

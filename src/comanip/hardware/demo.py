@@ -33,10 +33,8 @@ def add_arguments(p) -> None:
     add_scenario_arguments(p)
     p.add_argument("--processes", action="store_true", default=True,
                    help="run the bench and each arm as a separate OS process (the only mode; default)")
-    from comanip.episode import METHOD_ALIASES, METHODS
-    p.add_argument("--method", default="proposed", choices=sorted((*METHODS, *METHOD_ALIASES)),
-                   help="both agents' planner method: proposed (also: paper), comparative or robust "
-                        "(default: %(default)s)")
+    from comanip.commands._common import add_method_argument
+    add_method_argument(p, "both agents' planner method")
     p.add_argument("--rate", type=float, default=100.0, help="agents' planning rate in Hz (default: %(default)s)")
     p.add_argument("--bench-rate", type=float, default=200.0, help="bench physics/log rate in Hz")
     p.add_argument("--sensor-rate", type=float, default=1000.0, help="simulated Net F/T records per second")
@@ -141,9 +139,8 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
     peak = _bench_peak(bench_rows)
     sim = run_episode(scenario, method, seed=seed).metrics
     # the same episode with each arm behind the agents' guard: the bench's own reference
-    from comanip.hardware.agent import RESERVE_FRACTION
-    sim_g = run_episode(scenario, method, seed=seed, guard={"reserve_mN": RESERVE_FRACTION * scenario.max_force_mN,
-                                                          "max_held_steps": 50}).metrics
+    from comanip.hardware.agent import guard_options
+    sim_g = run_episode(scenario, method, seed=seed, guard=guard_options(scenario)).metrics
     read_peak = max((_read_peak(r) for r in (agent_rows or {}).values()), default=float("nan"))
     out = {
         "scenario": scenario.name,
@@ -182,9 +179,9 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
 def kill_outcome(scenario, bench_rows: list[dict], agent_rows: dict[str, list[dict]], killed: str,
                  killed_at_wall: float, codes: dict) -> dict:
     """How the surviving arm stopped after ``killed``'s program was killed at ``killed_at_wall``
-    (``time.time()``, s): its exit reason and code, the seconds from the kill to its last
-    stage motion (the read-back position last changed) and to its exit, and the bench's
-    peak force (any instant) over the whole run."""
+    (``time.time()``, s): its exit reason and code, the seconds from the kill to the end of
+    its last cycle that moved its stage and to its exit, and the bench's peak force (any
+    instant) over the whole run."""
     other = "follower" if killed == "leader" else "leader"
     rows = agent_rows.get(other, [])
     steps = [r for r in rows if r.get("event") == "step"]
@@ -214,6 +211,10 @@ def kill_outcome(scenario, bench_rows: list[dict], agent_rows: dict[str, list[di
     return out
 
 
+def _criteria_line(o: dict) -> str:
+    return "  criteria: " + ", ".join(f"{k}={'yes' if v else 'NO'}" for k, v in o["criteria"].items())
+
+
 def _print_human(o: dict) -> None:
     print(f"scenario {o['scenario']}: three processes over loopback")
     print(f"  leader's final error to goal   {o['leader_position_error_um']:.3f} um")
@@ -232,7 +233,7 @@ def _print_human(o: dict) -> None:
         print(f"  {role:<8} exit {a['code']} ({a['reason']}), {a['steps']} cycles at {a['rate_hz']} Hz, "
               f"late {a['late_cycles']} ({a['late_pct']} %), skipped ticks {a.get('skipped_ticks')}, "
               f"start lateness p99 {jit.get('p99', float('nan')):.2f} ms")
-    print("  criteria: " + ", ".join(f"{k}={'yes' if v else 'NO'}" for k, v in o["criteria"].items()))
+    print(_criteria_line(o))
     print(f"  logs in {o['out_dir']}" + (f", figure {o['figure']}" if o.get("figure") else "")
           + " (--json: this outcome as one JSON line)", flush=True)
 
@@ -320,7 +321,7 @@ def run(args) -> int:
             print(f"  {o['survivor']} exit {o['survivor_code']} ({o['survivor_reason']}): last move "
                   f"{o['last_move_after_kill_s']:.3f} s and exit {o['stopped_after_kill_s']:.3f} s after the kill")
             print(f"  peak force, bench, any instant {o['peak_force_mN']:.1f} mN (limit {o['max_force_mN']:g} mN)")
-            print("  criteria: " + ", ".join(f"{k}={'yes' if v else 'NO'}" for k, v in o["criteria"].items()))
+            print(_criteria_line(o))
         return 0 if o["criteria"]["all"] and codes.get("bench") == 0 else 1
     o = outcome(scenario, bench_rows, timings, codes, seed=args.seed, agent_rows=agent_rows, method=args.method)
     o["out_dir"] = str(out_dir)

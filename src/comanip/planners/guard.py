@@ -60,6 +60,21 @@ def _nonneg(value, name: str, unit: str) -> float:
     return x
 
 
+def _fraction(value, name: str) -> float:
+    """A number in (0, 1]."""
+    x = _nonneg(value, name, "")
+    if not 0 < x <= 1:
+        raise PlannerInputError(f"{name} must be in (0, 1], got {value!r}")
+    return x
+
+
+def _whole(value, name: str) -> int:
+    """A whole number >= 1."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise PlannerInputError(f"{name} must be a whole number >= 1, got {value!r}")
+    return int(value)
+
+
 class SafetyGuard:
     """Keeps one arm's increments within the force limit and stops it on a sensor fault."""
 
@@ -76,21 +91,10 @@ class SafetyGuard:
         self.margin_sigmas = _nonneg(margin_sigmas, "margin_sigmas", "")
         self.saturation_mN = _nonneg(saturation_mN, "saturation_mN", "mN")
         self.max_step_um = None if max_step_um is None else positive(max_step_um, "max_step_um", "um")
-        if isinstance(max_fault_steps, bool) or not isinstance(max_fault_steps, (int, np.integer)) \
-                or max_fault_steps < 1:
-            raise PlannerInputError(f"max_fault_steps must be a whole number >= 1, got {max_fault_steps!r}")
-        self.max_fault_steps = int(max_fault_steps)
-        if max_held_steps is not None and (isinstance(max_held_steps, bool)
-                                           or not isinstance(max_held_steps, (int, np.integer))
-                                           or max_held_steps < 1):
-            raise PlannerInputError(f"max_held_steps must be None or a whole number >= 1, got {max_held_steps!r}")
-        self.max_held_steps = None if max_held_steps is None else int(max_held_steps)
-        self.held_fraction = _nonneg(held_fraction, "held_fraction", "")
-        if not 0 < self.held_fraction <= 1:
-            raise PlannerInputError(f"held_fraction must be in (0, 1], got {held_fraction!r}")
-        self.share = _nonneg(share, "share", "")
-        if not 0 < self.share <= 1:
-            raise PlannerInputError(f"share must be in (0, 1], got {share!r}")
+        self.max_fault_steps = _whole(max_fault_steps, "max_fault_steps")
+        self.max_held_steps = None if max_held_steps is None else _whole(max_held_steps, "max_held_steps")
+        self.held_fraction = _fraction(held_fraction, "held_fraction")
+        self.share = _fraction(share, "share")
         self.error_mN = self.margin_sigmas * math.sqrt(3) * self.noise_mN
         self.limit_mN = self.max_force - self.reserve_mN
         if self.limit_mN <= 0:
@@ -117,6 +121,14 @@ class SafetyGuard:
         return self._stopped
 
     # -- the check ------------------------------------------------------------------------
+    def saturated(self, force_mN) -> bool:
+        """Whether a channel of ``force_mN`` (mN, the sensor's own axes) is at the saturation
+        level (never, when ``saturation_mN`` is 0). Non-finite channels are not judged here."""
+        if self.saturation_mN <= 0:
+            return False
+        f = np.asarray(force_mN, dtype=float)
+        return bool(np.any(np.abs(f[np.isfinite(f)]) >= self.saturation_mN - 1e-9))
+
     def check_reading(self, force_mN, sequence: int | None = None) -> str:
         """The fault this reading would be held for (one of :data:`FAULT_REASONS`), or ``""``.
 
@@ -145,7 +157,7 @@ class SafetyGuard:
                 return "stale_reading", f
             if update:
                 self._last_seq = sequence
-        if self.saturation_mN > 0 and np.any(np.abs(f) >= self.saturation_mN - 1e-9):
+        if self.saturated(f):
             return "saturated", f
         if not float(np.abs(f).max()) <= self.max_force:      # cheap first: no overflow in the norm
             return "over_limit", f
