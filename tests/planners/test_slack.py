@@ -62,3 +62,16 @@ def test_paper_seed_218_recovers_from_its_slack_wire():
     from comanip.episode import run_episode
     m = run_episode("paper", seed=218).metrics
     assert m["success"] == 1.0 and m["final_force_error_mN"] < 10.0
+
+
+def test_no_step_on_a_slack_wire_exceeds_max_step():
+    """The slack rules' repeat length is capped by the follower's own step limit."""
+    f = FollowerPlanner([70, 50, 30], 69.3, 3200, 500, 0.5)
+    assert np.linalg.norm(f.step([0, 0, 0], [0, 0, 0])) <= 0.5 + 1e-12      # a slack start: retreat
+    assert np.linalg.norm(f.step([0, 0, 0], [0, 0, 0])) <= 0.5 + 1e-12      # its repeat
+    g = FollowerPlanner([80, 0, 0], 69.3, 3200, 500, 10, slack_repeat_step=50.0)
+    for _ in range(3):
+        assert np.linalg.norm(g.step([0, 0, 0], [0, 0, 0])) <= 10 + 1e-12
+    h, x_b, _ = tracked([-3.0, 0, 0])                     # taut, then slack: eq. 30, then its repeats
+    for _ in range(3):
+        assert np.linalg.norm(h.step([0, 0, 0], x_b)) <= h.max_step + 1e-12

@@ -286,20 +286,21 @@ class FollowerPlanner:
     def _slack_step(self, executed: np.ndarray) -> np.ndarray:
         p = self.params
         rule = "repeat"
+        repeat = min(p.slack_repeat_step, self.max_step)      # no step on a slack wire exceeds max_step
         if self._slack is None:
             if self._force_prev is None:
                 # Slack before any taut reading: nothing to reason from; back away slowly
                 # along the desired force's opposite (away from where the leader should be).
                 direction = -self.desired_force / self._desired_norm
-                self._slack = (direction, p.slack_repeat_step)
-                step = direction * p.slack_repeat_step
+                self._slack = (direction, repeat)
+                step = direction * repeat
                 rule = "retreat"
             else:
                 d = self._wire_prev                      # the wire vector at the last taut reading
                 # A retreat has no geometry behind it: it gets the short repeat length.
                 rec = recovery_step(d, self._follow_prev, self.natural_length, self.max_step)  # eqs. 28-31
                 if rec.rule == "retreat":
-                    rec = recovery_step(d, self._follow_prev, self.natural_length, p.slack_repeat_step)
+                    rec = recovery_step(d, self._follow_prev, self.natural_length, repeat)
                 step = rec.step
                 n = norm3(step)
                 away = -d / norm3(d)
@@ -310,7 +311,7 @@ class FollowerPlanner:
                 # ever. Then the repeats back away along the wire (docs/readings.md).
                 if rec.rule == "eq31" or float(direction @ away) < p.slack_min_away:
                     direction = away
-                self._slack = (direction, min(max(n, 1e-3), p.slack_repeat_step))
+                self._slack = (direction, min(max(n, 1e-3), repeat))
                 rule = rec.rule
             self._confidence = max(self._confidence * p.slack_confidence, p.min_confidence)
             self._estimator.reset()
