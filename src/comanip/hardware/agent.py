@@ -468,6 +468,8 @@ def set_realtime(priority: int = 10) -> str:
 
 def run(args) -> int:
     from comanip.commands._common import scenario_from_args
+    from comanip.hardware.lifeline import from_environment
+    from_environment()       # started by `comanip demo`: SIGTERM (stop the stage, exit) once it is gone
     scenario = scenario_from_args(args)
     sched = set_realtime() if args.realtime else "normal"
     host, sensor_port, url = _endpoints(args)
@@ -531,7 +533,10 @@ def run(args) -> int:
     text = json.dumps(report)
     if args.timing_file:
         Path(args.timing_file).write_text(text + "\n")
-    print(text, flush=True)
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:      # whoever read our stdout (the demo) is gone; the code still tells
+        pass
     return code
 
 

@@ -112,12 +112,27 @@ class _SharedPositions:
         self._a = None
         self._shm.close()
         if unlink:
-            self._shm.unlink()
+            try:
+                self._shm.unlink()
+            except FileNotFoundError:     # the other sensor process unlinked it first
+                pass
 
 
 def _sensor_process(conn, shm_name: str, wire: Wire, sensor: ForceSensor, sign: float, host: str, port: int,
-                    rate_hz: float) -> None:
-    """One arm's simulated Net F/T box in a process of its own (its own interpreter lock)."""
+                    rate_hz: float, parent_pid: int) -> None:
+    """One arm's simulated Net F/T box in a process of its own (its own interpreter lock).
+
+    It ends on a message or EOF from the bench, on SIGTERM or SIGINT, and when the bench
+    process is gone (:func:`~comanip.hardware.lifeline.die_with_parent`); in that last case
+    the bench cannot unlink the shared positions, so this process does."""
+    from comanip.hardware.lifeline import die_with_parent
+
+    def on_signal(signum, _frame):
+        raise SystemExit(128 + signum)
+
+    for sig in (signal.SIGINT, signal.SIGTERM):     # not the bench's handlers, inherited at the fork
+        signal.signal(sig, on_signal)
+    die_with_parent(parent_pid)
     shared = _SharedPositions(shm_name)
     server = None
     try:
@@ -126,13 +141,19 @@ def _sensor_process(conn, shm_name: str, wire: Wire, sensor: ForceSensor, sign: 
             return sensor.read(sign * wire.force_on_follower(xa, xb))
         server = NetFTServer(host, port, source=source, rate_hz=rate_hz).start()
         conn.send(tuple(server.address))
-        conn.recv()                      # anything, or EOF: stop
-    except (EOFError, KeyboardInterrupt):
+        while not conn.poll(0.1):
+            if os.getppid() != parent_pid:
+                break
+        else:
+            conn.recv()                  # anything, or EOF: stop
+    except (EOFError, KeyboardInterrupt, BrokenPipeError):
         pass
     finally:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
         if server is not None:
             server.close()
-        shared.close()
+        shared.close(unlink=os.getppid() != parent_pid)     # the bench is gone: nobody else will
         conn.close()
 
 
@@ -144,7 +165,7 @@ class _ProcessBox:
         ctx = mp.get_context("fork")
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(target=_sensor_process, name="comanip-bench-sensor", daemon=True,
-                                 args=(child, shared.name, wire, sensor, sign, host, port, rate_hz))
+                                 args=(child, shared.name, wire, sensor, sign, host, port, rate_hz, os.getpid()))
         self._proc.start()
         child.close()
         if not self._conn.poll(10.0):
@@ -419,6 +440,8 @@ def run(args) -> int:
         bench = Bench(scenario, args.seed, host=args.host, rate_hz=args.rate, sensor_rate_hz=args.sensor_rate,
                       log_path=args.log, sensor_processes=not args.sensor_threads).start()
         try:
+            from comanip.hardware.lifeline import from_environment
+            from_environment()        # started by `comanip demo`: end with it (after the fork of the sensors)
             addresses = bench.addresses
             line = json.dumps({"pid": os.getpid(), **addresses})
             if args.ports_file:

@@ -8,7 +8,8 @@ bench with SIGTERM and prints the outcome, from the bench's true-state log and t
 timing reports: the leader's final error to its goal (um), the final force against the
 desired one (mN), the peak force (mN), each agent's achieved rate and late cycles, and the
 same scenario's in-process simulation (``run_episode``) for comparison. Every process it
-started is stopped before it returns, whatever happens.
+started is stopped before it returns, whatever happens, and ends by itself if the demo is
+killed (:mod:`comanip.hardware.lifeline`).
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from comanip.hardware.benchd import read_log
+from comanip.hardware.lifeline import child_environment
 
 __all__ = ["add_arguments", "run", "outcome"]
 
@@ -261,7 +263,7 @@ def run(args) -> int:
         procs["bench"] = subprocess.Popen(
             _cmd("bench", *common, "--ports-file", str(ports_file), "--log", str(bench_log),
                  "--rate", str(args.bench_rate), "--sensor-rate", str(args.sensor_rate), *rt),
-            stdout=subprocess.DEVNULL)
+            stdout=subprocess.DEVNULL, env=child_environment())
         _wait_file(ports_file, procs["bench"], 20.0)
         for role in ("leader", "follower"):
             (out_dir / f"{role}.jsonl").unlink(missing_ok=True)
@@ -272,7 +274,7 @@ def run(args) -> int:
                      "--move-phase", str(args.move_phase), "--catch-up", str(args.catch_up),
                      "--method", args.method,
                      "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json")),
-                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+                stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=child_environment())
         for role in ("leader", "follower"):
             _wait_ready(procs[role], role, 30.0)
         start_at = time.time() + 0.1      # the operator's "go": one start time, told to each arm
