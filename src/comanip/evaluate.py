@@ -10,9 +10,13 @@ Nano-43 counts (``--quantum``, 7.8125 mN). The column ``reading_noise_mN`` gives
 the resulting error of a reading, rounding included.
 
 Results are appended to ``<out>/episodes.jsonl`` one line per episode as they
-finish; ``--resume`` skips the episodes already there. The summary table (one row
-per method and noise level) is printed and written to ``summary.csv`` and
-``summary.json``.
+finish (flushed line by line, never rewritten during a run), so a killed run keeps
+every episode it finished; ``--resume`` skips the episodes already there, dropping a
+last line cut by the kill (the log is then compacted through a temporary file and a
+rename). A run without ``--resume`` refuses a folder that holds results, unless
+``--overwrite``. The summary table (one row per method and noise level) is printed
+and written to ``summary.csv``, ``summary.json`` and ``summary.png``; every file but
+the log is written whole (:mod:`comanip.files`).
 """
 
 from __future__ import annotations
@@ -21,11 +25,15 @@ import argparse
 import csv
 import json
 import math
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["random_scenario", "run_one", "evaluate", "summarise", "add_arguments", "run"]
+from comanip.files import atomic_path, save_figure, write_text
+
+__all__ = ["random_scenario", "run_one", "evaluate", "read_episodes", "summarise", "add_arguments", "run"]
 
 SAMPLE_RATE_HZ = 1000.0
 PLANNING_RATE_HZ = 20.0
@@ -110,57 +118,126 @@ def _key(rec) -> tuple:
     return (int(rec["index"]), rec["method"], float(rec["noise_mN"]))
 
 
+def read_episodes(path: str | Path) -> tuple[list[dict], int]:
+    """The whole records of an episodes log, in order, and how many lines were dropped.
+
+    A line that is not a JSON record of an episode (the last one, cut by a kill; NUL
+    bytes left by a crash) is dropped, never raised; so is a repeat of an episode
+    already read. A missing file is an empty log.
+    """
+    try:
+        data = Path(path).read_bytes()
+    except FileNotFoundError:
+        return [], 0
+    records, seen, dropped = [], set(), 0
+    for line in data.split(b"\n"):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            key = _key(rec)
+        except (ValueError, TypeError, KeyError):   # JSONDecodeError and UnicodeDecodeError are ValueErrors
+            dropped += 1
+            continue
+        if key in seen:
+            dropped += 1
+            continue
+        seen.add(key)
+        records.append(rec)
+    return records, dropped
+
+
+def _ends_with_newline(path: Path) -> bool:
+    with path.open("rb") as fh:
+        fh.seek(-1, os.SEEK_END)
+        return fh.read(1) == b"\n"
+
+
+def _prepare_out(out: Path) -> None:
+    """Make ``out`` and check that files can be created in it, before any episode runs."""
+    from comanip.config import ConfigError
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".write-test.", dir=out)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
+
+
+def _read_config(path: Path) -> dict | None:
+    """The options of the evaluation in ``path`` (``config.json``), or None if there is none."""
+    from comanip.config import ConfigError
+    try:
+        before = json.loads(path.read_bytes())
+    except FileNotFoundError:
+        return None
+    except ValueError:
+        before = None
+    if not isinstance(before, dict):
+        raise ConfigError(f"--resume: {path} is damaged (not a JSON object); delete it to resume with "
+                          "these options, or use another --out")
+    return before
+
+
 def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "robust", "comparative"),
              seed: int = 0, guard: bool = False, params=None, out: str | Path = "evaluation",
              faults: str = "none", quantum: float = NANO43_QUANTUM_MN, workers: int | None = None,
-             scheduler: str | None = None, resume: bool = False, progress: bool = True) -> list[dict]:
-    """Run (or resume) an evaluation; return the summary rows (also written to ``out``)."""
+             scheduler: str | None = None, resume: bool = False, progress: bool = True,
+             overwrite: bool = False) -> list[dict]:
+    """Run (or resume) an evaluation; return the summary rows (also written to ``out``).
+
+    ``out`` must not hold results already unless ``resume`` (continue them: the same
+    options are required) or ``overwrite`` (start again, deleting them).
+    """
+    from comanip.config import ConfigError, record_to_dict
     from comanip.executors import get_executor
     from comanip.planners.params import load_params
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     log = out / "episodes.jsonl"
     for m in methods:
         if m not in METHOD_ALIASES:
             raise ValueError(f"unknown method {m!r} (known: paper, robust, comparative)")
     p = load_params(params) if params is not None else None
+    _prepare_out(out)
     # What the episodes depend on besides (index, method, noise): a resume must match it.
-    from comanip.config import ConfigError, record_to_dict
-    config = {"seed": int(seed), "guard": bool(guard), "faults": faults, "quantum_mN": float(quantum),
-              "params": record_to_dict(load_params(p))}
+    config = json.loads(json.dumps({"seed": int(seed), "guard": bool(guard), "faults": faults,
+                                    "quantum_mN": float(quantum), "params": record_to_dict(load_params(p))}))
     config_path = out / "config.json"
-    if resume and log.exists() and config_path.exists():
-        before = json.loads(config_path.read_text())
-        if before != json.loads(json.dumps(config)):
-            changed = sorted(k for k in config if before.get(k) != json.loads(json.dumps(config))[k])
-            raise ConfigError(f"--resume: {out} holds an evaluation with other {', '.join(changed)}; "
-                             "use another --out or the same options")
-    config_path.write_text(json.dumps(config, indent=2))
     done: dict[tuple, dict] = {}
-    if resume and log.exists():
-        for line in log.read_text().splitlines():
-            try:
-                rec = json.loads(line)
-            except json.JSONDecodeError:
-                continue        # a line cut by a kill
-            done[_key(rec)] = rec
-        # keep only whole records, so that appending after a cut line stays valid JSONL
-        log.write_text("".join(json.dumps(r) + "\n" for r in done.values()))
-    elif log.exists():
-        log.unlink()
+    if resume:
+        before = _read_config(config_path) if log.exists() else None
+        if before is not None and before != config:
+            changed = sorted(k for k in config if before.get(k) != config[k])
+            raise ConfigError(f"--resume: {out} holds an evaluation with other {', '.join(changed)}; "
+                              "use another --out or the same options")
+        records, dropped = read_episodes(log)
+        done = {_key(r): r for r in records}
+        if dropped or (records and not _ends_with_newline(log)):
+            # whole records only, so that appending stays valid JSONL; a kill here leaves the old log
+            write_text(log, "".join(json.dumps(r) + "\n" for r in records))
+    elif log.exists() and log.stat().st_size and not overwrite:
+        raise ConfigError(f"--out {out} already holds results ({log.name}): pass --resume to continue them, "
+                          "--overwrite to replace them, or choose another --out")
     jobs = [{"index": i, "method": m, "noise": float(n), "seed": int(seed), "guard": bool(guard),
              "params": p, "faults": faults, "quantum": float(quantum)}
             for i in range(episodes) for n in noise for m in methods]
     todo = [j for j in jobs if (j["index"], j["method"], j["noise"]) not in done]
-    if todo:
-        ex = get_executor(scheduler, workers)
-        try:
-            with log.open("a") as fh:
+    ex = get_executor(scheduler, workers) if todo else None      # a bad --scheduler fails before any write
+    try:
+        write_text(config_path, json.dumps(config, indent=2))
+        if not resume:
+            write_text(log, "")                                  # --overwrite: a new, empty log
+        if todo:
+            with log.open("a") as fh:          # append-only: a kill loses at most the episodes running
                 for _, rec in ex.map(run_one, todo, desc="episodes", progress=progress):
                     fh.write(json.dumps(rec) + "\n")
                     fh.flush()
                     done[_key(rec)] = rec
-        finally:
+    finally:
+        if ex is not None:
             ex.close()
     wanted = {(j["index"], j["method"], j["noise"]) for j in jobs}
     rows = summarise([r for k, r in done.items() if k in wanted], methods, noise)
@@ -180,7 +257,7 @@ def _draw_summary(rows: list[dict], out: Path, title: str) -> None:
     from comanip.figures import evaluation_figure
     from comanip.scenarios import load_scenario
     fig = evaluation_figure(rows, max_force_mN=load_scenario("paper").max_force_mN, title=title)
-    fig.savefig(out / "summary.png", dpi=100)
+    save_figure(fig, out / "summary.png", dpi=100)
     plt.close(fig)
 
 
@@ -219,11 +296,11 @@ def summarise(records: list[dict], methods, noise) -> list[dict]:
 def _write_summary(rows: list[dict], out: Path) -> None:
     if not rows:
         return
-    with (out / "summary.csv").open("w", newline="") as fh:
+    with atomic_path(out / "summary.csv") as tmp, tmp.open("w", newline="") as fh:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    (out / "summary.json").write_text(json.dumps(rows, indent=2))
+    write_text(out / "summary.json", json.dumps(rows, indent=2))
 
 
 def format_table(rows: list[dict]) -> str:
@@ -263,6 +340,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
     parser.add_argument("--scheduler", default=None, help="a Dask scheduler address")
     parser.add_argument("--resume", action="store_true", help="skip the episodes already in --out")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="delete the results already in --out and start again")
 
 
 def run(args) -> int:
@@ -271,6 +350,12 @@ def run(args) -> int:
         raise ConfigError("--episodes must be >= 1")
     if not (math.isfinite(args.quantum) and args.quantum >= 0):
         raise ConfigError("--quantum must be finite and >= 0 mN")
+    if args.seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
+    if args.workers is not None and args.workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if args.resume and args.overwrite:
+        raise ConfigError("--resume and --overwrite: choose one")
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     for m in methods:
         if m not in METHOD_ALIASES:
@@ -278,7 +363,7 @@ def run(args) -> int:
     rows = evaluate(episodes=args.episodes, noise=tuple(args.noise), methods=methods, seed=args.seed,
                     guard=args.guard, params=args.params, out=args.out, faults=args.faults,
                     quantum=args.quantum, workers=args.workers, scheduler=args.scheduler,
-                    resume=args.resume)
+                    resume=args.resume, overwrite=args.overwrite)
     print(format_table(rows))
     print(f"\nwritten: {Path(args.out) / 'episodes.jsonl'}, summary.csv, summary.json, summary.png")
     return 0
