@@ -9,14 +9,20 @@ and shows a progress bar, so a caller can write results as they come and resume.
 
 from __future__ import annotations
 
+import ctypes
 import os
+import signal
 import sys
+import threading
+import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Callable, Iterable, Iterator
 
 from tqdm.auto import tqdm
 
-__all__ = ["LocalExecutor", "DaskExecutor", "SerialExecutor", "get_executor", "progress_bar"]
+from comanip.config import ConfigError
+
+__all__ = ["LocalExecutor", "DaskExecutor", "SerialExecutor", "get_executor", "progress_bar", "die_with_parent"]
 
 
 def progress_bar(iterable=None, *, total: int | None = None, desc: str = "", progress: bool = True,
@@ -26,6 +32,47 @@ def progress_bar(iterable=None, *, total: int | None = None, desc: str = "", pro
     tty = hasattr(sys.stderr, "isatty") and sys.stderr.isatty()
     return tqdm(iterable, total=total, desc=desc, disable=not progress, initial=initial,
                 mininterval=0.1 if tty else 30.0, maxinterval=10.0 if tty else 60.0)
+
+
+_PR_SET_PDEATHSIG = 1        # <linux/prctl.h>
+
+
+def _watch_parent(parent: int, period_s: float) -> None:
+    while os.getppid() == parent:
+        time.sleep(period_s)
+    os._exit(1)
+
+
+def die_with_parent(owner: int | None = None, use_prctl: bool = True, period_s: float = 0.2) -> None:
+    """Make this process (a pool worker) end when its parent does, even by ``kill -9``.
+
+    A worker of a killed pool otherwise waits for jobs for ever. On Linux the kernel
+    sends it SIGKILL (``prctl(PR_SET_PDEATHSIG)``; strictly, when the *thread* that
+    started it ends: the pool's processes start in the thread that first maps). Everywhere,
+    a daemon thread also polls ``os.getppid()`` every ``period_s`` and exits when the
+    parent has changed. ``owner``: the pid of the process that made the pool; if it is
+    gone already, exit now.
+    """
+    parent = os.getppid()
+    if use_prctl and sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+        except (OSError, AttributeError):     # no libc symbol: the thread alone
+            pass
+    threading.Thread(target=_watch_parent, args=(parent, period_s), daemon=True,
+                     name="comanip-die-with-parent").start()
+    if os.getppid() != parent or (owner is not None and not _alive(owner)):
+        os._exit(1)                  # the owner died before the signal was armed
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        pass
+    return True
 
 
 class SerialExecutor:
@@ -47,11 +94,13 @@ class SerialExecutor:
 
 
 class LocalExecutor(SerialExecutor):
-    """A pool of ``workers`` local processes (default: every core)."""
+    """A pool of ``workers`` local processes (default: every core), which end with this one
+    (:func:`die_with_parent`)."""
 
     def __init__(self, workers: int | None = None):
         self.workers = workers or os.cpu_count() or 1
-        self._pool = ProcessPoolExecutor(max_workers=self.workers)
+        self._pool = ProcessPoolExecutor(max_workers=self.workers, initializer=die_with_parent,
+                                         initargs=(os.getpid(),))
 
     def map(self, fn, items, desc="", progress=True):
         items = list(items)
@@ -71,9 +120,13 @@ class DaskExecutor(SerialExecutor):
     def __init__(self, address: str, timeout_s: float = 10.0):
         try:
             from dask.distributed import Client
-        except ImportError:  # pragma: no cover - depends on the install
-            raise RuntimeError("a Dask scheduler needs `pip install comanip[dask]`") from None
-        self._client = Client(address, timeout=timeout_s)
+        except ImportError:
+            raise ImportError("--scheduler: a Dask scheduler needs `pip install 'comanip[dask]'`") from None
+        try:
+            self._client = Client(address, timeout=timeout_s)
+        except (OSError, ValueError) as exc:       # no scheduler there, or not an address
+            reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+            raise ConfigError(f"--scheduler {address}: {reason}") from None
 
     @property
     def workers(self) -> int:
@@ -105,6 +158,8 @@ class DaskExecutor(SerialExecutor):
 
 def get_executor(scheduler: str | None = None, workers: int | None = None):
     """A Dask executor for a scheduler address, else a local pool (serial for ``workers=1``)."""
+    if workers is not None and workers < 1:
+        raise ConfigError(f"--workers must be >= 1, got {workers}")
     if scheduler:
         return DaskExecutor(scheduler)
     if workers == 1:
