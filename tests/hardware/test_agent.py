@@ -307,3 +307,74 @@ def test_a_saturated_channel_stops_the_arm_even_through_a_sensor_rotation():
     agent = Agent("follower", s, Saturated(), _SlowStage(clock, {}), max_steps=5, clock=clock,
                   sleep=clock.sleep, sensor_to_stage=rot)
     assert agent.run(start_at_monotonic=100.0) == EXIT_FORCE and agent.reason == "guard: saturated"
+
+
+class _StoppableStage(_SlowStage):
+    """A slow stage that counts STOPs; ``jump`` (um) is added to the read-back of move ``at``."""
+
+    def __init__(self, clock, delays_s, jump=None, at=None):
+        super().__init__(clock, delays_s)
+        self.stops, self.jump, self.at = 0, jump, at
+
+    def move_to_and_wait(self, target, timeout_s=None):
+        pos = super().move_to_and_wait(target, timeout_s)
+        if self.jump is not None and self.moves - 1 == self.at:
+            self.pos = pos + np.asarray(self.jump, float)
+            return self.pos.copy()
+        return pos
+
+    def stop(self):
+        self.stops += 1
+
+
+@pytest.mark.parametrize("stage_kw, reason", [
+    (dict(delays_s={3: 0.9}), "stage_slow: the move took 0.900 s"),             # MOVW answered 0.9 s late
+    (dict(delays_s={}, jump=[40_000.0, 0.0, 0.0], at=3), "stage_jump: the stage reports 40000.0 um"),
+])
+def test_a_slow_or_jumping_stage_is_stopped_and_ends_the_run(stage_kw, reason):
+    from comanip.hardware.agent import EXIT_STAGE
+    from comanip.scenarios import load_scenario
+    clock = _Clock()
+    stage = _StoppableStage(clock, **stage_kw)
+    agent = Agent("leader", load_scenario("paper"), _Sensor(), stage, max_steps=50, clock=clock, sleep=clock.sleep)
+    assert agent.run(start_at_monotonic=100.0) == EXIT_STAGE
+    assert agent.reason.startswith(reason), agent.reason
+    assert agent.steps == 4 and stage.moves == 4 and stage.stops == 1
+
+
+def test_a_position_read_back_off_the_last_one_ends_the_run():
+    """No move in a cycle (a zero step), then POS? reads 40 mm away: flagged before planning."""
+    from comanip.hardware.agent import EXIT_STAGE
+    from comanip.scenarios import load_scenario
+
+    class Drifting(_StoppableStage):
+        reads = 0
+
+        def get_position(self):
+            self.reads += 1
+            return self.pos + (np.array([40_000.0, 0.0, 0.0]) if self.reads > 1 else 0.0)
+
+        def move_to_and_wait(self, target, timeout_s=None):
+            raise AssertionError("no move expected")
+
+    class Held(_Sensor):                   # a faulty reading: the guard holds, the arm does not move
+        def read(self, timeout):
+            import dataclasses
+            return dataclasses.replace(super().read(timeout), status=1)
+
+    clock = _Clock()
+    stage = Drifting(clock, {})
+    agent = Agent("leader", load_scenario("paper"), Held(), stage, max_steps=5, clock=clock, sleep=clock.sleep)
+    assert agent.run(start_at_monotonic=100.0) == EXIT_STAGE
+    assert agent.reason.startswith("stage_jump") and agent.steps == 1 and stage.stops == 1
+
+
+def test_agent_refuses_a_start_that_is_not_a_time_and_no_cycle_limit():
+    from comanip.scenarios import load_scenario
+    clock = _Clock()
+    agent = Agent("leader", load_scenario("paper"), _Sensor(), _SlowStage(clock, {}), clock=clock, sleep=clock.sleep)
+    for bad in (float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="start_at_monotonic: expected a finite time"):
+            agent.run(start_at_monotonic=bad)
+    with pytest.raises(ValueError, match="max_steps: expected at least 1"):
+        Agent("leader", load_scenario("paper"), _Sensor(), _SlowStage(clock, {}), max_steps=-5)

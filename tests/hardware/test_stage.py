@@ -279,6 +279,37 @@ def test_server_refuses_clients_beyond_max_clients():
             assert ask(first, reader, b"POS?\n") == ["POS 0.0 0.0 0.0"]
 
 
+def test_idle_connections_do_not_lock_a_new_client_out():
+    """Four connections that send nothing fill the server; a driver still gets in, in place of
+    the longest idle (after it has been idle a second), and that one is told why it was closed."""
+    import time
+    with StageServer(SimulatedStage()) as server:
+        idle = [socket.create_connection(server.address, timeout=1.0) for _ in range(4)]
+        try:
+            deadline = time.monotonic() + 5.0
+            driver = None
+            while driver is None and time.monotonic() < deadline:
+                try:
+                    driver = LineStageDriver(server.url, timeout_s=1.0)
+                except StageError:          # ERR busy, and the server hangs up
+                    time.sleep(0.05)
+            assert driver is not None, "locked out by four idle connections"
+            with driver:
+                np.testing.assert_allclose(driver.get_position(), [0.0, 0.0, 0.0])
+            assert idle[0].makefile("rb").readline().startswith(b"ERR idle")
+        finally:
+            for sock in idle:
+                sock.close()
+
+
+def test_a_connection_idle_past_the_idle_timeout_is_closed():
+    with StageServer(SimulatedStage(), idle_timeout_s=0.1) as server:
+        with socket.create_connection(server.address, timeout=5.0) as sock:
+            reader = sock.makefile("rb")
+            assert reader.readline() == b"ERR idle timeout\n"
+            assert reader.readline() == b""             # and closed
+
+
 # --------------------------------------------------------------------------- reply parsing
 
 class ScriptedPort:

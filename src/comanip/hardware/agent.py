@@ -35,8 +35,14 @@ reason and the timing. The timing is printed on stdout as one JSON line at the e
 against the schedule: mean, p99, max), ``work_ms`` mean/max, ``late_cycles`` (work overran
 the period) and ``late_pct``.
 
+The stage is watched too: a move that takes longer than ``--move-timeout`` (``stage_slow``)
+and a read-back more than the arm's step limit from where the stage was told to be
+(``stage_jump``: it lost its position, or something else moved it) stop the stage and end the
+run as a stage error.
+
 Exit codes: 0 done or ``--max-steps`` reached, 3 sensor timeout, 4 force limit or guard
-stop, 5 stage error, 130 SIGINT, 143 SIGTERM.
+stop, 5 stage error (``stage_error``, ``stage_slow``, ``stage_jump``), 130 SIGINT, 143 SIGTERM.
+Any exit but 0 also prints its reason as one line on stderr.
 """
 
 from __future__ import annotations
@@ -78,6 +84,9 @@ def make_planner(role: str, scenario: Scenario, method: str = "proposed", params
 RESERVE_FRACTION = 0.2
 #: Cycles an agent's guard may hold its arm at the force limit before it latches.
 HELD_CYCLES = 50
+#: Seconds a move (``MOVW``'s round trip, or ``MOVA`` and the wait) may take before the agent
+#: stops: ten periods at 100 Hz; the simulated bench answers in under a millisecond.
+MOVE_TIMEOUT_S = 0.1
 
 
 def guard_options(scenario: Scenario, held_cycles: int | None = HELD_CYCLES) -> dict:
@@ -144,10 +153,10 @@ class Agent:
 
     def __init__(self, role: str, scenario: Scenario, sensor, stage, *, rate_hz: float = 100.0,
                  max_steps: int = 10_000, done_cycles: int = 1, sensor_timeout_s: float = 0.1,
-                 move_timeout_s: float = 1.0, log_path: str | Path | None = None, method: str = "proposed",
+                 move_timeout_s: float = MOVE_TIMEOUT_S, log_path: str | Path | None = None, method: str = "proposed",
                  params=None, guard: bool = True, move_phase: float = 0.3, held_cycles: int | None = HELD_CYCLES,
                  catch_up: float = 0.5, clock=time.monotonic, sleep=time.sleep, sensor_to_stage=None,
-                 average: bool = False):
+                 average: bool = False, max_jump_um: float | None = None):
         if role not in ROLES:
             raise ValueError(f"role must be leader or follower, got {role!r}")
         self.role, self.scenario = role, scenario
@@ -156,9 +165,23 @@ class Agent:
         if not (math.isfinite(self.rate_hz) and self.rate_hz > 0):
             raise ValueError(f"rate_hz: expected a positive number, got {rate_hz!r}")
         self.max_steps = int(max_steps)
-        self.done_cycles = max(int(done_cycles), 1)
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps: expected at least 1, got {max_steps!r}")
+        self.done_cycles = int(done_cycles)
+        if self.done_cycles < 1:
+            raise ValueError(f"done_cycles: expected at least 1, got {done_cycles!r}")
         self.sensor_timeout_s = float(sensor_timeout_s)
+        if not (math.isfinite(self.sensor_timeout_s) and self.sensor_timeout_s > 0):
+            raise ValueError(f"sensor_timeout_s: expected a positive number of seconds, got {sensor_timeout_s!r}")
         self.move_timeout_s = float(move_timeout_s)
+        if not (math.isfinite(self.move_timeout_s) and self.move_timeout_s > 0):
+            raise ValueError(f"move_timeout_s: expected a positive number of seconds, got {move_timeout_s!r}")
+        # A read-back this far (um) from where the stage was told to be is no step of ours: by
+        # default the arm's step limit (a stage that lost its position, or another program's move).
+        arm = scenario.leader if role == "leader" else scenario.follower
+        self.max_jump_um = float(arm.max_step_um if max_jump_um is None else max_jump_um)
+        if not (math.isfinite(self.max_jump_um) and self.max_jump_um > 0):
+            raise ValueError(f"max_jump_um: expected a positive number of um, got {max_jump_um!r}")
         self.planner = make_planner(role, scenario, method, params)
         self.guard = make_guard(role, scenario, held_cycles) if guard else None
         self.max_force = float(scenario.max_force_mN)
@@ -209,6 +232,20 @@ class Agent:
         self.stage.wait_move(self.move_timeout_s)
         return None
 
+    def _stage_fault(self, position, expected) -> str:
+        """Why a read-back ``position`` (um) cannot be where the stage is, or ``""``: not finite,
+        or more than :attr:`max_jump_um` from ``expected`` (um; None: nothing to compare)."""
+        p = np.asarray(position, float)
+        if p.shape != (3,) or not np.isfinite(p).all():
+            return f"stage_jump: the stage reports {np.array2string(p, precision=3)} um"
+        if expected is None:
+            return ""
+        jump = float(np.linalg.norm(p - expected))
+        if jump > self.max_jump_um:
+            return (f"stage_jump: the stage reports {jump:.1f} um from where it was told to be "
+                    f"(more than the step limit, {self.max_jump_um:g} um)")
+        return ""
+
     def _step(self, reading, position) -> tuple[np.ndarray, np.ndarray]:
         """(planned, safe) increments (um) for one reading."""
         force = np.asarray(reading.force_mN, float)
@@ -256,7 +293,10 @@ class Agent:
         log({"event": "start", "t_wall": time.time(), "scenario": self.scenario.name, "rate_hz": self.rate_hz,
              "guard": self.guard is not None, "max_steps": self.max_steps})
         next_t = self._clock() if start_at_monotonic is None else float(start_at_monotonic)
+        if not math.isfinite(next_t):
+            raise ValueError(f"start_at_monotonic: expected a finite time (s), got {start_at_monotonic!r}")
         known_position = None
+        expected = None                  # where the stage should be (um): the last target or read-back
         try:
             for k in range(self.max_steps):
                 if self.stop_requested is not None:
@@ -286,15 +326,28 @@ class Agent:
                 # when there is none (the start, or a cycle without a move).
                 position = known_position if known_position is not None else self.stage.get_position()
                 known_position = None
+                fault = self._stage_fault(position, expected)
+                if fault:
+                    self.reason, code = fault, EXIT_STAGE
+                    break
                 planned, step = self._step(reading, position)
                 force_norm = float(np.linalg.norm(reading.force_mN)) if reading.ok else float("nan")
                 if force_norm > self.max_force:
                     step = np.zeros(3)
+                expected, fault = position, ""
                 if np.any(step != 0):
                     wait = next_t + self.move_phase * period - self._clock()
                     if wait > 0:
                         self._sleep(wait)
-                    known_position = self._move(position + step)
+                    t_move = self._clock()
+                    expected = position + step
+                    known_position = self._move(expected)
+                    move_s = self._clock() - t_move
+                    if move_s > self.move_timeout_s:
+                        fault = (f"stage_slow: the move took {move_s:.3f} s "
+                                 f"(--move-timeout {self.move_timeout_s:g} s)")
+                    elif known_position is not None:
+                        fault = self._stage_fault(known_position, expected)
                     try:   # records sampled before the move ended are stale now
                         self.sensor.read(0)
                     except SensorTimeout:
@@ -312,6 +365,9 @@ class Agent:
                      "guard": self.guard.reason if self.guard is not None else "",
                      "mode": getattr(diag, "mode", ""), "work_ms": round(1e3 * work, 4), "late": bool(is_late)})
                 self.steps = k + 1
+                if fault:
+                    self.reason, code = fault, EXIT_STAGE
+                    break
                 if self.guard is not None and self.guard.stopped:
                     self.reason, code = f"guard: {self.guard.reason}", EXIT_FORCE
                     break
@@ -390,6 +446,9 @@ def add_arguments(p) -> None:
     p.add_argument("--done-cycles", type=int, default=1,
                    help="exit once the planner has been done this many cycles in a row (default: %(default)s)")
     p.add_argument("--sensor-timeout", type=float, default=0.1, help="seconds without a record before stopping")
+    p.add_argument("--move-timeout", type=float, default=MOVE_TIMEOUT_S,
+                   help="seconds a move may take (MOVW's reply, or MOVA and the wait) before stopping "
+                        "(default: %(default)s)")
     p.add_argument("--startup-timeout", type=float, default=5.0, help="seconds to wait for the first record")
     add_method_argument(p, "planner method",
                         "; on a sensor with 1/128 N counts (an ATI Nano-43) use robust (docs/robust.md)")
@@ -491,7 +550,8 @@ def run(args) -> int:
                       done_cycles=args.done_cycles, sensor_timeout_s=args.sensor_timeout, log_path=args.log,
                       method=args.method, params=args.params, guard=not args.no_guard,
                       move_phase=args.move_phase, held_cycles=args.held_cycles or None,
-                      catch_up=args.catch_up, sensor_to_stage=sensor_to_stage(args), average=args.average)
+                      catch_up=args.catch_up, sensor_to_stage=sensor_to_stage(args), average=args.average,
+                      move_timeout_s=args.move_timeout)
 
         def on_signal(signum, _frame):
             agent.stop_requested = signum
@@ -537,6 +597,8 @@ def run(args) -> int:
         print(text, flush=True)
     except BrokenPipeError:      # whoever read our stdout (the demo) is gone; the code still tells
         pass
+    if code != EXIT_OK:
+        print(f"comanip agent {args.role}: {agent.reason or 'error'}", file=sys.stderr)
     return code
 
 

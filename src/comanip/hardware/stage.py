@@ -11,8 +11,11 @@ ASCII over a serial line or a TCP socket, one request per line, one reply line p
 request, every line ending in ``\\n`` (a ``\\r`` before it is ignored). Commands are
 upper case, words are separated by spaces. Numbers are decimal (``12``, ``-0.05``,
 ``2.5e3``); ``nan``, ``inf``, ``0x10``, ``1_0`` and anything else are refused. A request
-line is at most 256 bytes including its ``\\n``. A server with all its connections in
-use answers a new one ``ERR busy`` and closes it.
+line is at most 256 bytes including its ``\\n``. A server closes a connection idle for
+longer than its idle timeout (60 s by default); with all its connections in use, it closes
+the one idle the longest if that has been idle for a second or more (``ERR idle`` on it)
+and serves the new one, else it answers the new one ``ERR busy`` and closes it: idle
+connections never lock a controller's program out for longer than a second.
 
 =====================  =====================================  ==============================
 request                meaning                                reply
@@ -509,11 +512,24 @@ class StageServer:
     :attr:`address`); serves up to ``max_clients`` connections at once, one request
     at a time across all of them. Garbage, lines over 256 bytes, non-ASCII bytes and
     non-finite numbers are answered ``ERR ...`` and never reach the stage.
+
+    A connection that sends nothing for ``idle_timeout_s`` (s) is closed. When all
+    ``max_clients`` are in use, a new connection takes the place of the one idle the
+    longest, if that one has been idle ``evict_idle_s`` (s) or more; otherwise it is
+    answered ``ERR busy``.
     """
 
-    def __init__(self, stage: Stage, host: str = "127.0.0.1", port: int = 0, *, max_clients: int = 4):
+    def __init__(self, stage: Stage, host: str = "127.0.0.1", port: int = 0, *, max_clients: int = 4,
+                 idle_timeout_s: float = 60.0, evict_idle_s: float = 1.0):
         self.stage = stage
         self.max_clients = int(max_clients)
+        self.idle_timeout_s = float(idle_timeout_s)
+        self.evict_idle_s = float(evict_idle_s)
+        for name, v in (("idle_timeout_s", self.idle_timeout_s), ("evict_idle_s", self.evict_idle_s)):
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: expected a finite number of seconds >= 0, got {v!r}")
+        self._active: dict[socket.socket, float] = {}     # connection -> when it last sent (monotonic s)
+        self._clients_lock = threading.Lock()
         self._stage_lock = threading.Lock()
         self._stats_lock = threading.Lock()
         self._stop = threading.Event()
@@ -561,7 +577,7 @@ class StageServer:
                 continue
             except (OSError, ValueError):
                 return
-            if self._stop.is_set() or len(self._clients) >= self.max_clients:
+            if self._stop.is_set() or not self._make_room():
                 try:
                     conn.sendall(b"ERR busy\n")
                 except OSError:
@@ -569,11 +585,39 @@ class StageServer:
                 conn.close()
                 continue
             self._count(connections=1)
-            self._clients.add(conn)
+            with self._clients_lock:
+                self._clients.add(conn)
+                self._active[conn] = time.monotonic()
             t = threading.Thread(target=self._serve, args=(conn,), daemon=True,
                                  name=f"StageServer:{self.address[1]}:client")
             self._threads = [th for th in self._threads if th.is_alive()] + [t]
             t.start()
+
+    def _make_room(self) -> bool:
+        """Whether a new connection can be served: a free place, or the longest-idle one's,
+        when it has been idle ``evict_idle_s`` or more (it is shut down)."""
+        with self._clients_lock:
+            if len(self._clients) < self.max_clients:
+                return True
+            now = time.monotonic()
+            oldest = min(self._clients, key=lambda c: self._active.get(c, 0.0), default=None)
+            if oldest is None or now - self._active.get(oldest, 0.0) < self.evict_idle_s:
+                return False
+            self._clients.discard(oldest)
+            self._active.pop(oldest, None)
+        self._hang_up(oldest, b"ERR idle: closed for a new connection\n")
+        return True
+
+    @staticmethod
+    def _hang_up(conn: socket.socket, message: bytes) -> None:
+        try:
+            conn.sendall(message)
+        except OSError:
+            pass
+        try:
+            conn.shutdown(socket.SHUT_RDWR)     # its thread sees the end and closes it
+        except OSError:
+            pass
 
     def _reply(self, line: bytes) -> bytes:
         self._count(lines=1)
@@ -607,11 +651,19 @@ class StageServer:
                 try:
                     chunk = conn.recv(4096)
                 except socket.timeout:
+                    with self._clients_lock:
+                        last = self._active.get(conn)
+                    if last is not None and time.monotonic() - last > self.idle_timeout_s:
+                        self._hang_up(conn, b"ERR idle timeout\n")
+                        return
                     continue
                 except OSError:
                     return
                 if not chunk:
                     return
+                with self._clients_lock:
+                    if conn in self._active:
+                        self._active[conn] = time.monotonic()
                 buffer += chunk
                 out = []
                 while True:
@@ -639,7 +691,9 @@ class StageServer:
                     except OSError:
                         return
         finally:
-            self._clients.discard(conn)
+            with self._clients_lock:
+                self._clients.discard(conn)
+                self._active.pop(conn, None)
             conn.close()
 
     def close(self) -> None:
@@ -651,7 +705,9 @@ class StageServer:
         for th in list(self._threads):
             th.join(timeout=2.0)
         self._listener.close()
-        for conn in list(self._clients):
+        with self._clients_lock:
+            clients = list(self._clients)
+        for conn in clients:
             conn.close()
 
     def __enter__(self) -> "StageServer":
