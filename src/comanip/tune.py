@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,6 +39,7 @@ import numpy as np
 
 from comanip.batch import BATCH_METHODS, random_scenario, run_batch
 from comanip.config import ConfigError, record_to_dict
+from comanip.files import atomic_path
 from comanip.planners.params import PlannerParams, default_params, load_params, params_to_toml, replace
 from comanip.scenarios import Scenario, load_scenario, scenario_from_dict
 
@@ -164,7 +167,8 @@ class TuneResult:
     out: Path | None
 
     def report(self) -> str:
-        lines = [f"study {self.study_name!r} ({self.storage}): {self.n_trials} complete trials",
+        where = "in memory, not kept" if self.storage == "memory" else self.storage
+        lines = [f"study {self.study_name!r} ({where}): {self.n_trials} complete trials",
                  f"default  J = {self.default_value:.4f}  {_parts(self.default_parts)}",
                  f"best     J = {self.best_value:.4f}  {_parts(self.best_parts)}  (trial {self.best_trial})"]
         if self.best_value < self.default_value:
@@ -198,6 +202,21 @@ def _recover_stale(study) -> int:
     return len(stale)
 
 
+def _open_study(optuna, storage: str | None, **kw):
+    """``optuna.create_study`` with one-line errors; the folder of a SQLite file is made first."""
+    from sqlalchemy.engine import make_url
+    from sqlalchemy.exc import SQLAlchemyError
+    try:
+        url = make_url(storage) if isinstance(storage, str) else None
+        if url is not None and url.get_backend_name() == "sqlite" and url.database not in (None, "", ":memory:") \
+                and not url.database.startswith("file:"):
+            Path(url.database).parent.mkdir(parents=True, exist_ok=True)
+        return optuna.create_study(storage=storage, **kw)
+    except (SQLAlchemyError, OSError) as exc:
+        reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
+        raise ConfigError(f"--storage {storage}: cannot open it ({reason})") from None
+
+
 def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", study_name: str = "comanip",
          n_random: int = 20, seed: int = 0, method: str = "proposed", max_steps: int | None = None,
          seeds_per_scenario: int = 1, scheduler: str | None = None, workers: int | None = None,
@@ -225,8 +244,8 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
     space = search_space(method)
     sampler = optuna.samplers.TPESampler(seed=sampler_seed if sampler_seed is not None else seed,
                                          n_startup_trials=min(20, max(trials // 5, 5)))
-    study = optuna.create_study(study_name=study_name, storage=storage, direction="minimize",
-                                sampler=sampler, load_if_exists=True)
+    study = _open_study(optuna, storage, study_name=study_name, direction="minimize", sampler=sampler,
+                        load_if_exists=True)
     config = {"n_random": n_random, "seed": seed, "method": method, "max_steps": max_steps,
               "seeds_per_scenario": seeds_per_scenario}
     if "config" in study.user_attrs and study.user_attrs["config"] != config:
@@ -289,9 +308,11 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
         text = params_to_toml(best_params, header)
         text += (f"\n[meta]\nstudy = \"{study_name}\"\nbest_trial = {best.number}\nobjective = {best.value!r}\n"
                  f"default_objective = {dv!r}\ntrials = {len(done)}\n")
-        path.write_text(text)
-        load_params(path)        # what we wrote must read back
-    return TuneResult(study_name=study_name, storage=str(storage), n_trials=len(done), best_params=best_params,
+        with atomic_path(path) as tmp:     # a kill, or a file that does not read back, keeps the old one
+            tmp.write_text(text)
+            load_params(tmp)
+    shown = "memory" if storage is None else str(storage)
+    return TuneResult(study_name=study_name, storage=shown, n_trials=len(done), best_params=best_params,
                       best_value=best.value, best_parts=dict(best.user_attrs), default_value=dv,
                       default_parts=dp, best_trial=best.number, out=path)
 
@@ -313,9 +334,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
+def _check_writable(path: Path) -> None:
+    """Fail now, not after the trials, if the parameter file cannot be written at ``path``
+    (its folder is made if need be)."""
+    if path.is_dir():
+        raise ConfigError(f"--out {path}: is a folder, not a file")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ConfigError(f"--out {path}: cannot write there ({exc.strerror or exc})") from None
+
+
 def run(args: argparse.Namespace) -> int:
+    for name, value, least in (("--trials", args.trials, 1), ("--seed", args.seed, 0),
+                               ("--scenarios", args.scenarios, 0), ("--seeds-per-scenario", args.seeds_per_scenario, 1),
+                               ("--max-steps", args.max_steps, 1), ("--workers", args.workers, 1)):
+        if value is not None and value < least:
+            raise ConfigError(f"{name} must be >= {least}, got {value}")
     storage = None if args.storage in ("memory", "") else args.storage
     out = args.out or f"tuned-{args.study}.toml"
+    _check_writable(Path(out))
     res = tune(trials=args.trials, storage=storage, study_name=args.study, n_random=args.scenarios,
                seed=args.seed, method=args.method, max_steps=args.max_steps,
                seeds_per_scenario=args.seeds_per_scenario, scheduler=args.scheduler, workers=args.workers,

@@ -7,11 +7,16 @@ metrics table with the comparative/proposed ratios (``metrics.json``).
 
 from __future__ import annotations
 
+import contextlib
 import json
+import shutil
+import tempfile
 from pathlib import Path
 
 from comanip.commands._common import add_scenario_arguments, metrics_table, scenario_from_args
+from comanip.config import ConfigError
 from comanip.episode import run_episode
+from comanip.files import atomic_path, write_text
 
 
 def add_arguments(p) -> None:
@@ -39,14 +44,26 @@ def run_paper(scenario, params=None, seed=None, out=None, figures=True) -> dict:
     if out is not None:
         out = Path(out)
         out.mkdir(parents=True, exist_ok=True)
-        for name, res in results.items():
-            res.save(out, stem=name)
-        (out / "metrics.json").write_text(json.dumps(summary, indent=2))
-        if figures:
-            from comanip.figures import save_paper_figures
-            save_paper_figures(results["proposed"], results["comparative"], out)
+        with _staged(out) as stage:
+            for name, res in results.items():
+                res.save(stage, stem=name)
+            if figures:
+                from comanip.figures import save_paper_figures
+                save_paper_figures(results["proposed"], results["comparative"], stage)
+        write_text(out / "metrics.json", json.dumps(summary, indent=2))
     summary["_results"] = results
     return summary
+
+
+@contextlib.contextmanager
+def _staged(out: Path):
+    """A temporary folder inside ``out`` to write into; each file it holds at the end is
+    moved into ``out`` atomically, and none if the block fails (the old files stay whole)."""
+    with tempfile.TemporaryDirectory(prefix=".paper-", dir=out) as stage:
+        yield Path(stage)
+        for src in sorted(Path(stage).iterdir()):
+            with atomic_path(out / src.name) as tmp:
+                shutil.copyfile(src, tmp)
 
 
 def seed_table(scenario, params, n: int) -> tuple[str, bool]:
@@ -66,8 +83,25 @@ def seed_table(scenario, params, n: int) -> tuple[str, bool]:
     return "\n".join(lines), all_ok
 
 
+def _check_out(out: Path) -> None:
+    """Fail now, before the episodes run, if ``out`` is not a folder that files can be made in."""
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file, not a folder")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=out):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
+
+
 def run(args) -> int:
+    if args.seeds < 1:
+        raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
+    if args.seed is not None and args.seed < 0:
+        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
     scenario = scenario_from_args(args)
+    _check_out(Path(args.out))
     summary = run_paper(scenario, params=args.params, seed=args.seed, out=args.out,
                         figures=not args.no_figures)
     print(f"scenario {scenario.name!r}, seed {summary['seed']}")
@@ -75,7 +109,7 @@ def run(args) -> int:
     r = summary["ratios_comparative_over_proposed"]
     print(f"comparative / proposed: peak force x{r['peak_force']:.2f}, RMS force error x{r['rms_force_error']:.2f}")
     figs = "" if args.no_figures else "fig7.png fig8.png fig9.png, "
-    print(f"wrote {args.out}/ ({figs}proposed.csv comparative.csv, metrics.json)")
+    print(f"wrote {args.out}/ ({figs}proposed.csv comparative.csv, proposed.json comparative.json, metrics.json)")
     if args.seeds > 1:
         table, all_ok = seed_table(scenario, args.params, args.seeds)
         print(f"\nseeds 0-{args.seeds - 1} (peak, errors in mN and um; 'x': comparative / proposed)")
