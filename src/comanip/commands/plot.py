@@ -33,6 +33,7 @@ def plot_run(directory=None, *, leader=None, follower=None, bench=None, scenario
     import matplotlib.pyplot as plt
 
     from comanip.figures import bench_run_figure
+    from comanip.files import save_figure
     from comanip.hardware.runlog import load_run
     from comanip.scenarios import load_scenario
 
@@ -45,8 +46,10 @@ def plot_run(directory=None, *, leader=None, follower=None, bench=None, scenario
     fig = bench_run_figure(run, scenario)
     path = Path(out) if out else (Path(directory) if directory else Path(".")) / "run.png"
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    try:
+        save_figure(fig, path, dpi=100)
+    finally:
+        plt.close(fig)
     return path
 
 
