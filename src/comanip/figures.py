@@ -432,8 +432,8 @@ def bench_run_figure(run, scenario=None, rate_hz: float | None = None):
 
 def evaluation_figure(rows: list[dict], max_force_mN: float | None = None, title: str = ""):
     """The summary of ``comanip evaluate`` (:func:`comanip.evaluate.summarise` rows): (a) the
-    success rate (each bar labelled with its value, so a 0 % bar shows as "0 %" and a
-    mark on the axis) and (b) the peak force (bar: p50; whisker: p95; dot: max), per method
+    success rate (each bar labelled with its value; a bar under 1 %, a 0 % one too, also
+    shows as a mark of its colour on the axis) and (b) the peak force (bar: p50; whisker: p95; dot: max), per method
     at each noise level. ``max_force_mN`` draws the limit on (b)."""
     methods = list(dict.fromkeys(r["method"] for r in rows))
     noise = sorted({float(r["noise_mN"]) for r in rows})
@@ -451,7 +451,7 @@ def evaluation_figure(rows: list[dict], max_force_mN: float | None = None, title
             if np.isfinite(r):
                 a.text(xi, r + 1.5, f"{r:.0f} %" if r in (0.0, 100.0) else f"{r:.1f} %",
                        ha="center", va="bottom", fontsize=8)
-                if r == 0.0:                # a bar of no height: a mark of its colour on the axis
+                if r < 1.0:                 # a bar too low to see (0 %): a mark of its colour on the axis
                     a.plot([xi - 0.4 * width, xi + 0.4 * width], [0.0, 0.0], color=color, lw=4,
                            solid_capstyle="butt", clip_on=False, zorder=3)
         p50, p95, pmax = get("peak_p50_mN"), get("peak_p95_mN"), get("peak_max_mN")
