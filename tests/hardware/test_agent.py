@@ -378,3 +378,20 @@ def test_agent_refuses_a_start_that_is_not_a_time_and_no_cycle_limit():
             agent.run(start_at_monotonic=bad)
     with pytest.raises(ValueError, match="max_steps: expected at least 1"):
         Agent("leader", load_scenario("paper"), _Sensor(), _SlowStage(clock, {}), max_steps=-5)
+
+
+def test_the_timing_file_is_replaced_whole_not_rewritten_in_place(tmp_path, capsys):
+    """Written through comanip.files (a temporary file, then a rename): the old file's inode is
+    left as it was, so a reader never sees half a report."""
+    from comanip.cli import main
+    timing = tmp_path / "timing.json"
+    timing.write_text("old\n")
+    before = timing.stat().st_ino
+    with Bench("paper") as bench:
+        addr = bench.addresses["leader"]
+        assert main(["agent", "leader", "--sensor-port", str(addr["sensor"][1]), "--stage-port",
+                     str(addr["stage"][1]), "--max-steps", "3", "--timing-file", str(timing)]) == 0
+    report = json.loads(timing.read_text())
+    assert report["reason"] == "max_steps" and report["steps"] == 3
+    assert timing.stat().st_ino != before
+    assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == report

@@ -40,3 +40,5 @@ def test_killing_the_follower_makes_the_leader_stop_by_itself(tmp_path):
     assert o["stopped_after_kill_s"] <= 3.0
     assert o["last_move_after_kill_s"] <= o["stopped_after_kill_s"]
     assert o["peak_force_mN"] <= o["max_force_mN"] == 500.0
+    assert o["figure"] == str(tmp_path / "run.png")          # a killed run is drawn too
+    assert (tmp_path / "run.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -66,16 +66,25 @@ def measure(sensor, seconds: float = 2.0, rate_hz: float = 100.0, rotation=None)
 def run(args) -> int:
     from pathlib import Path
 
-    from comanip.hardware.agent import make_sensor, sensor_to_stage
+    from comanip.config import ConfigError
+    from comanip.hardware import options
+    from comanip.hardware.agent import check_sensor_options, make_sensor, sensor_to_stage
     from comanip.hardware.netft import RDT_PORT, SensorTimeout
+    options.number("--seconds", args.seconds, 0, 86_400, low_open=True, unit="s")
+    options.number("--rate", args.rate, 0, 10_000, low_open=True, unit="Hz")
+    options.port("--port", args.port)
+    check_sensor_options(args)
     host, port = args.host, args.port
     if args.ports_file:
-        info = json.loads(Path(args.ports_file).read_text())[args.role]["sensor"]
-        host, port = info[0], port or info[1]
+        try:
+            info = json.loads(Path(args.ports_file).read_text())[args.role]["sensor"]
+            host, port = info[0], port or int(info[1])
+        except OSError as e:
+            raise ConfigError(f"--ports-file {args.ports_file}: {e.strerror or e}") from None
+        except (ValueError, KeyError, IndexError, TypeError) as e:
+            raise ConfigError(f"--ports-file {args.ports_file}: not a bench's ports file "
+                              f"({e.__class__.__name__}: {e})") from None
     port = RDT_PORT if port is None else port
-    if not (args.seconds > 0 and args.rate > 0):
-        print("comanip sensor: --seconds and --rate must be positive", file=sys.stderr)
-        return 2
     try:
         sensor = make_sensor(args, host, port)
     except (ValueError, OSError) as e:

@@ -85,8 +85,9 @@ RESERVE_FRACTION = 0.2
 #: Cycles an agent's guard may hold its arm at the force limit before it latches.
 HELD_CYCLES = 50
 #: Seconds a move (``MOVW``'s round trip, or ``MOVA`` and the wait) may take before the agent
-#: stops: ten periods at 100 Hz; the simulated bench answers in under a millisecond.
-MOVE_TIMEOUT_S = 0.1
+#: stops. The simulated bench answers in under a millisecond, but a busy machine stalls a
+#: process for 100-200 ms now and then (docs/hardware.md); 0.5 s is past any of those.
+MOVE_TIMEOUT_S = 0.5
 
 
 def guard_options(scenario: Scenario, held_cycles: int | None = HELD_CYCLES) -> dict:
@@ -473,14 +474,71 @@ def add_arguments(p) -> None:
     p.add_argument("--timing-file", default=None, help="also write the timing JSON to this file")
 
 
+#: How far (s) from now a ``--start-at`` (or a start time read by ``--wait-start``) may lie.
+MAX_START_OFFSET_S = 3600.0
+
+
+def check_sensor_options(args) -> None:
+    """The sensor's options (:func:`add_sensor_arguments`): one-line ConfigError for a bad one."""
+    from comanip.hardware import options
+    options.number("--counts-per-force", args.counts_per_force, 0, low_open=True)
+    if args.sensor_rotation is not None:
+        for axis, angle in zip("XYZ", args.sensor_rotation):
+            options.number(f"--sensor-rotation R{axis}", angle, -360, 360, unit="deg")
+    options.number("--sensor-timeout", args.sensor_timeout, 0, 3600, low_open=True, unit="s")
+
+
+def check_start(flag: str, start_at) -> float:
+    """A start time (``time.time()`` s) within :data:`MAX_START_OFFSET_S` of now."""
+    from comanip.config import ConfigError
+    try:
+        t = float(start_at)
+    except (TypeError, ValueError):
+        t = math.nan
+    now = time.time()
+    if not (math.isfinite(t) and abs(t - now) <= MAX_START_OFFSET_S):
+        raise ConfigError(f"{flag}: expected a wall-clock time (time.time(), s) within {MAX_START_OFFSET_S:g} s "
+                          f"of now ({now:.1f}), got {start_at!r}")
+    return t
+
+
+def check_arguments(args) -> None:
+    """Every option of ``comanip agent``: one-line ConfigError for a bad one, before anything
+    connects or moves."""
+    from comanip.hardware import options
+    check_sensor_options(args)
+    options.port("--sensor-port", args.sensor_port)
+    options.port("--stage-port", args.stage_port)
+    options.integer("--baud", args.baud, 1)
+    options.number("--rate", args.rate, 0, 10_000, low_open=True, unit="Hz")
+    options.integer("--max-steps", args.max_steps, 1)
+    options.integer("--done-cycles", args.done_cycles, 1)
+    options.integer("--held-cycles", args.held_cycles, 0)
+    options.number("--startup-timeout", args.startup_timeout, 0, 3600, low_open=True, unit="s")
+    options.number("--move-timeout", args.move_timeout, 0, 3600, low_open=True, unit="s")
+    options.number("--move-phase", args.move_phase, 0, 1, high_open=True, unit="(a fraction of the period)")
+    options.number("--catch-up", args.catch_up, 0, 1, high_open=True, unit="(a fraction of the period)")
+    if args.start_at is not None:
+        check_start("--start-at", args.start_at)
+    options.output_file("--timing-file", args.timing_file)
+    options.append_file("--log", args.log)
+
+
 def _endpoints(args) -> tuple[str, int, str]:
+    from comanip.config import ConfigError
     host, sensor_port, stage_port = args.host, args.sensor_port, args.stage_port
     if args.ports_file:
-        info = json.loads(Path(args.ports_file).read_text())[args.role]
-        host = info["sensor"][0]
-        sensor_port = sensor_port or info["sensor"][1]
-        stage_port = stage_port or info["stage"][1]
-        stage_host = info["stage"][0]
+        try:
+            info = json.loads(Path(args.ports_file).read_text())[args.role]
+            host = info["sensor"][0]
+            sensor_port = sensor_port or int(info["sensor"][1])
+            stage_port = stage_port or int(info["stage"][1])
+            stage_host = info["stage"][0]
+        except OSError as e:
+            raise ConfigError(f"--ports-file {args.ports_file}: {e.strerror or e}") from None
+        except (ValueError, KeyError, IndexError, TypeError) as e:
+            raise ConfigError(f"--ports-file {args.ports_file}: not a bench's ports file "
+                              f"({e.__class__.__name__}: {e})") from None
     else:
         stage_host = host
     if sensor_port is None or (stage_port is None and args.stage_url is None):
@@ -529,6 +587,7 @@ def run(args) -> int:
     from comanip.commands._common import scenario_from_args
     from comanip.hardware.lifeline import from_environment
     from_environment()       # started by `comanip demo`: SIGTERM (stop the stage, exit) once it is gone
+    check_arguments(args)
     scenario = scenario_from_args(args)
     sched = set_realtime() if args.realtime else "normal"
     host, sensor_port, url = _endpoints(args)
@@ -574,7 +633,7 @@ def run(args) -> int:
                 if not line:
                     print(f"comanip agent {args.role}: no start time on stdin", file=sys.stderr)
                     return EXIT_SENSOR
-                start_at = float(line)
+                start_at = check_start("the start time on stdin", line)
             start_mono = None
             if start_at is not None:
                 start_mono = time.monotonic() + (start_at - time.time())
@@ -592,7 +651,8 @@ def run(args) -> int:
               "guard": agent.guard is not None, "scheduling": sched, **agent.timing}
     text = json.dumps(report)
     if args.timing_file:
-        Path(args.timing_file).write_text(text + "\n")
+        from comanip.files import write_text
+        write_text(args.timing_file, text + "\n")
     try:
         print(text, flush=True)
     except BrokenPipeError:      # whoever read our stdout (the demo) is gone; the code still tells

@@ -424,8 +424,20 @@ def add_arguments(p) -> None:
                    help="stream the sensors from threads of this process, not from processes of their own")
 
 
+def check_arguments(args) -> None:
+    """One-line :class:`~comanip.config.ConfigError` for a bad option, before anything starts."""
+    from comanip.hardware import options
+    options.number("--rate", args.rate, 0, 10_000, low_open=True, unit="Hz")
+    options.number("--sensor-rate", args.sensor_rate, 0, 100_000, low_open=True, unit="Hz")
+    options.number("--duration", args.duration, 0, unit="s")
+    options.output_file("--ports-file", args.ports_file)
+    options.append_file("--log", args.log)
+
+
 def run(args) -> int:
     from comanip.commands._common import scenario_from_args
+    from comanip.files import write_text
+    check_arguments(args)
     scenario = scenario_from_args(args)
     if args.realtime:
         from comanip.hardware.agent import set_realtime
@@ -445,9 +457,11 @@ def run(args) -> int:
             addresses = bench.addresses
             line = json.dumps({"pid": os.getpid(), **addresses})
             if args.ports_file:
-                tmp = Path(str(args.ports_file) + ".tmp")
-                tmp.write_text(line + "\n")
-                os.replace(tmp, args.ports_file)   # readers never see half a file
+                try:
+                    write_text(args.ports_file, line + "\n")   # readers never see half a file
+                except OSError as e:
+                    from comanip.config import ConfigError
+                    raise ConfigError(f"--ports-file {args.ports_file}: {e.strerror or e}") from None
             print(line, flush=True)
             deadline = None if args.duration is None else time.monotonic() + args.duration
             while not stop.is_set():

@@ -240,11 +240,45 @@ def _print_human(o: dict) -> None:
           + " (--json: this outcome as one JSON line)", flush=True)
 
 
+def check_arguments(args) -> None:
+    """One-line :class:`~comanip.config.ConfigError` for a bad option, before anything starts."""
+    from comanip.hardware import options
+    options.number("--rate", args.rate, 0, 10_000, low_open=True, unit="Hz")
+    options.number("--bench-rate", args.bench_rate, 0, 10_000, low_open=True, unit="Hz")
+    options.number("--sensor-rate", args.sensor_rate, 0, 100_000, low_open=True, unit="Hz")
+    options.integer("--max-steps", args.max_steps, 1)
+    options.integer("--done-cycles", args.done_cycles, 1)
+    options.number("--move-phase", args.move_phase, 0, 1, high_open=True, unit="(a fraction of the period)")
+    options.number("--catch-up", args.catch_up, 0, 1, high_open=True, unit="(a fraction of the period)")
+    options.number("--timeout", args.timeout, 0, 86_400, low_open=True, unit="s")
+    options.number("--kill-after", args.kill_after, 0, 3600, unit="s")
+    if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
+        from comanip.config import ConfigError
+        raise ConfigError(f"--out {args.out}: not a directory")
+
+
+def _draw(o: dict, args, out_dir: Path, scenario) -> None:
+    """Draw the run into ``OUT/run.png`` (``comanip plot``) unless ``--no-figure``; its path goes
+    into the outcome as ``figure``."""
+    if args.no_figure:
+        return
+    from comanip.commands.plot import plot_run
+    try:
+        o["figure"] = str(plot_run(out_dir, scenario=scenario))
+    except (ValueError, OSError, KeyError) as e:      # a figure is a bonus: the outcome stands without it
+        print(f"comanip demo: no figure: {e}", file=sys.stderr)
+
+
 def run(args) -> int:
     from comanip.commands._common import scenario_from_args
+    from comanip.config import ConfigError
+    check_arguments(args)
     scenario = scenario_from_args(args)
     out_dir = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="comanip-demo-"))
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise ConfigError(f"--out {out_dir}: {e.strerror or e}") from None
     ports_file, bench_log = out_dir / "ports.json", out_dir / "bench.jsonl"
     for stale in (ports_file, bench_log):
         stale.unlink(missing_ok=True)
@@ -316,6 +350,7 @@ def run(args) -> int:
     if args.kill:
         o = kill_outcome(scenario, bench_rows, agent_rows, args.kill, killed_at, codes)
         o["out_dir"] = str(out_dir)
+        _draw(o, args, out_dir, scenario)
         if args.json:
             print(json.dumps(o), flush=True)
         else:
@@ -324,15 +359,11 @@ def run(args) -> int:
                   f"{o['last_move_after_kill_s']:.3f} s and exit {o['stopped_after_kill_s']:.3f} s after the kill")
             print(f"  peak force, bench, any instant {o['peak_force_mN']:.1f} mN (limit {o['max_force_mN']:g} mN)")
             print(_criteria_line(o))
+            print(f"  logs in {o['out_dir']}" + (f", figure {o['figure']}" if o.get("figure") else ""), flush=True)
         return 0 if o["criteria"]["all"] and codes.get("bench") == 0 else 1
     o = outcome(scenario, bench_rows, timings, codes, seed=args.seed, agent_rows=agent_rows, method=args.method)
     o["out_dir"] = str(out_dir)
-    if not args.no_figure:
-        from comanip.commands.plot import plot_run
-        try:
-            o["figure"] = str(plot_run(out_dir, scenario=scenario))
-        except (ValueError, OSError) as e:      # a figure is a bonus: the outcome stands without it
-            print(f"comanip demo: no figure: {e}", file=sys.stderr)
+    _draw(o, args, out_dir, scenario)
     o["load_avg"] = os.getloadavg()
     if args.json:
         print(json.dumps(o), flush=True)
