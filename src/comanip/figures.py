@@ -122,7 +122,7 @@ def _covered(bbox, lines, obstacles):
     return worst
 
 
-def _place_legends(fig, tol=0.01, worst=0.03):
+def _place_legends(fig, tol=0.002, worst=0.03):
     """Move each axes legend of ``fig`` to the corner or side where it covers the least of
     any line (:func:`_covered`). When none covers at most ``tol``, raise the panel's upper
     y-limit to make room at its top; failing that, take the best place found if it covers
