@@ -395,3 +395,28 @@ def test_the_timing_file_is_replaced_whole_not_rewritten_in_place(tmp_path, caps
     assert report["reason"] == "max_steps" and report["steps"] == 3
     assert timing.stat().st_ino != before
     assert json.loads(capsys.readouterr().out.strip().splitlines()[-1]) == report
+
+
+def test_a_stream_the_box_restarted_does_not_hold_the_guard():
+    """A stray START renumbers the box's stream from 1 (the client counts a resync): the guard's
+    staleness check still sees each new record as newer, and the arm keeps planning."""
+    import dataclasses
+    from comanip.scenarios import load_scenario
+
+    class Restarted(_Sensor):
+        stats = dataclasses.make_dataclass("Stats", [("resyncs", int), ("out_of_order", int),
+                                                     ("malformed", int)])(0, 0, 0)
+
+        def read(self, timeout):
+            r = super().read(timeout)
+            if self.seq == 4:                       # the box restarts its numbering here
+                self.stats = dataclasses.replace(self.stats, resyncs=1)
+            seq = self.seq if self.seq < 4 else self.seq - 3
+            return dataclasses.replace(r, rdt_sequence=seq)
+
+    clock = _Clock()
+    stage = _StoppableStage(clock, {})
+    agent = Agent("follower", load_scenario("paper"), Restarted(), stage, max_steps=8, clock=clock,
+                  sleep=clock.sleep)
+    assert agent.run(start_at_monotonic=100.0) == 0, agent.reason
+    assert agent.guard.holds == 0 and stage.moves == 8

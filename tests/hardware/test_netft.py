@@ -229,6 +229,19 @@ def test_a_jump_back_beyond_the_reorder_window_is_a_restarted_stream(box):
     assert client.stats.resyncs == 1 and client.stats.out_of_order == 0
 
 
+def test_a_stream_restarted_by_someone_elses_start_is_taken_at_once(box):
+    """A START the client did not send (from another socket, or repeated) makes the box number
+    its stream from 1 again, within the reorder window: its sample counter (ft_sequence) says
+    those records are newer, so they are taken at once; a late record of the old stream is not."""
+    sock, client = box
+    for rdt, ft in ((40, 140), (41, 141), (1, 142), (40, 139), (2, 143)):
+        sock.sendto(encode_record(rdt, ft, 0, [0] * 6), client.local_address)
+    r = read_until(client, lambda r: r.rdt_sequence == 2)
+    assert r.ft_sequence == 143
+    s = client.stats
+    assert (s.accepted, s.resyncs, s.out_of_order) == (4, 1, 1)      # 40, 41, 1, 2; the late 40 dropped
+
+
 def test_start_forgets_the_previous_stream(box):
     sock, client = box
     send_records(sock, client, [40, 41])

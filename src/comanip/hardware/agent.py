@@ -210,6 +210,9 @@ class Agent:
         self.steps = 0
         self.skipped = 0
         self.schedule: list[float] = []
+        self._last_raw_seq: int | None = None     # see _guard_sequence
+        self._resyncs = 0
+        self._seq_offset = 0
 
     def _stop_stage(self) -> None:
         try:
@@ -233,6 +236,14 @@ class Agent:
         self.stage.wait_move(self.move_timeout_s)
         return None
 
+    def _sensor_note(self) -> str:
+        """What the client saw, for a timeout's reason: records dropped as out of order (the box
+        restarted its numbering?) or from elsewhere, when there were any."""
+        st = getattr(self.sensor, "stats", None)
+        if st is None or not (getattr(st, "out_of_order", 0) or getattr(st, "malformed", 0)):
+            return ""
+        return f" ({st.out_of_order} records out of order, {st.malformed} foreign or malformed datagrams so far)"
+
     def _stage_fault(self, position, expected) -> str:
         """Why a read-back ``position`` (um) cannot be where the stage is, or ``""``: not finite,
         or more than :attr:`max_jump_um` from ``expected`` (um; None: nothing to compare)."""
@@ -247,6 +258,22 @@ class Agent:
                     f"(more than the step limit, {self.max_jump_um:g} um)")
         return ""
 
+    def _guard_sequence(self, reading) -> int:
+        """The reading's ``rdt_sequence`` for the guard's staleness check, kept increasing
+        across a stream the box restarted (the client's ``stats.resyncs`` went up: a START from
+        anyone numbers the stream from 1 again) and across the 32-bit wrap."""
+        seq = int(reading.rdt_sequence)
+        stats = getattr(self.sensor, "stats", None)
+        resyncs = getattr(stats, "resyncs", 0)
+        last = self._last_raw_seq
+        if last is not None:
+            if resyncs != self._resyncs:             # continue from the last one, as one stream
+                self._seq_offset += last + 1 - seq
+            elif seq < last and last - seq > (1 << 31):
+                self._seq_offset += 1 << 32
+        self._resyncs, self._last_raw_seq = resyncs, seq
+        return seq + self._seq_offset
+
     def _step(self, reading, position) -> tuple[np.ndarray, np.ndarray]:
         """(planned, safe) increments (um) for one reading."""
         force = np.asarray(reading.force_mN, float)
@@ -257,12 +284,13 @@ class Agent:
             return planned, planned
         if g.stopped:
             return np.zeros(3), np.zeros(3)
+        seq = self._guard_sequence(reading)
         if bad:   # a faulty reading never reaches the planner
-            return np.zeros(3), g.filter(np.zeros(3), np.full(3, np.nan), reading.rdt_sequence)
-        if g.check_reading(force, reading.rdt_sequence):      # nor one the guard will hold
-            return np.zeros(3), g.filter(np.zeros(3), force, reading.rdt_sequence)
+            return np.zeros(3), g.filter(np.zeros(3), np.full(3, np.nan), seq)
+        if g.check_reading(force, seq):      # nor one the guard will hold
+            return np.zeros(3), g.filter(np.zeros(3), force, seq)
         planned = self.planner.step(force, position)
-        return planned, g.filter(planned, force, reading.rdt_sequence)
+        return planned, g.filter(planned, force, seq)
 
     def run(self, start_at_monotonic: float | None = None) -> int:
         """Run until done, ``max_steps``, a stop request or a fault; returns the exit code.
@@ -314,7 +342,7 @@ class Agent:
                     reading = (self.sensor.read_mean(self.sensor_timeout_s) if self.average
                                else self.sensor.read(self.sensor_timeout_s))
                 except SensorTimeout as e:
-                    self.reason, code = f"sensor_timeout: {e}", EXIT_SENSOR
+                    self.reason, code = f"sensor_timeout: {e}{self._sensor_note()}", EXIT_SENSOR
                     break
                 if self.sensor_to_stage is not None and not (
                         self.guard is not None and self.guard.saturated(reading.force_mN)):

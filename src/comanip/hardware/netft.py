@@ -247,8 +247,8 @@ class NetFTStats:
     - ``out_of_order``: records dropped because their ``rdt_sequence`` was not newer;
       a late record therefore counts once in ``lost`` (its gap) and once here;
     - ``malformed``: datagrams of the wrong size or from another address, dropped;
-    - ``resyncs``: times the sequence jumped back by more than the reorder window and
-      the client took it as a restarted stream;
+    - ``resyncs``: times the sequence jumped back, by more than the reorder window or with
+      a newer ``ft_sequence``, and the client took it as a restarted stream;
     - ``rate_hz``: records received per second over the last second (0.0 until measured).
     """
 
@@ -282,8 +282,11 @@ class NetFTClient:
     Every datagram is treated as hostile: anything that is not 36 bytes from the
     box's own address is counted in ``stats.malformed`` and dropped. Records whose
     ``rdt_sequence`` is not newer than the last accepted one are dropped and counted
-    as ``out_of_order``; a jump back by more than ``reorder_window`` records is taken
-    as a restarted stream instead. Not thread-safe: one thread owns a client.
+    as ``out_of_order``; a jump back by more than ``reorder_window`` records, or one
+    whose ``ft_sequence`` (the box's sample counter) is newer than the last accepted
+    record's, is taken as a restarted stream instead (``stats.resyncs``: the box numbers
+    each stream from 1, and anyone may send it a START). Not thread-safe: one thread owns
+    a client.
     """
 
     def __init__(self, host: str = "127.0.0.1", port: int = RDT_PORT,
@@ -315,6 +318,7 @@ class NetFTClient:
         self._closed = False
         self._streaming = False
         self._last_seq: int | None = None
+        self._last_ft = 0
         self._received = 0
         self._accepted = 0
         self._lost = 0
@@ -424,17 +428,24 @@ class NetFTClient:
         self._received += 1
         if self._last_seq is not None:
             ahead = (rec.rdt_sequence - self._last_seq) % _U32
-            if ahead == 0:
+            # The box's own sample counter tells a late datagram (sampled a little earlier than
+            # the last one) from a stream the box restarted (numbered back, but sampled later:
+            # a START from anyone numbers the stream from 1 again).
+            ft_ahead = (rec.ft_sequence - self._last_ft) % _U32
+            later_sample = 0 < ft_ahead < (1 << 31)
+            late_sample = ft_ahead >= (1 << 31) and _U32 - ft_ahead <= self.reorder_window
+            if late_sample or (ahead == 0 and not later_sample):
                 self._out_of_order += 1
                 return None
-            if ahead < (1 << 31):
+            if 0 < ahead < (1 << 31):
                 self._lost += ahead - 1
-            elif _U32 - ahead <= self.reorder_window:
+            elif later_sample or _U32 - ahead > self.reorder_window:
+                self._resyncs += 1
+            else:
                 self._out_of_order += 1
                 return None
-            else:
-                self._resyncs += 1
         self._last_seq = rec.rdt_sequence
+        self._last_ft = rec.ft_sequence
         self._accepted += 1
         return rec
 
