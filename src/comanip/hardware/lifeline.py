@@ -53,7 +53,7 @@ def die_with_parent(parent_pid: int | None = None, signum: int = signal.SIGTERM,
     process at once (``os._exit(1)``)."""
     parent = os.getppid() if parent_pid is None else int(parent_pid)
     _set_pdeathsig(signum)
-    if os.getppid() != parent:          # the parent died before the kernel was told: nothing began yet
+    if os.getppid() != parent:          # the parent died before the kernel was told: end now
         os._exit(1)
 
     def watch() -> None:
