@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
+import sqlite3
 import signal
 import subprocess
 import sys
@@ -21,6 +23,18 @@ optuna.logging.set_verbosity(optuna.logging.WARNING)
 def _complete(storage, name):
     study = optuna.load_study(study_name=name, storage=storage)
     return {t.number: t.value for t in study.get_trials(states=(TrialState.COMPLETE,))}
+
+
+def _complete_count(db, name) -> int:
+    """Complete trials of study ``name`` in the SQLite file ``db``, read-only: it never creates
+    the schema (``optuna.load_study`` would, racing the process that is creating it); 0 while
+    the file, its tables or the study are not there yet, or while it is locked."""
+    try:
+        with contextlib.closing(sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=0.1)) as con:
+            return con.execute("SELECT COUNT(*) FROM trials JOIN studies USING (study_id) "
+                               "WHERE studies.study_name = ? AND trials.state = 'COMPLETE'", (name,)).fetchone()[0]
+    except sqlite3.Error:
+        return 0
 
 
 def test_a_sqlite_study_runs_and_writes_a_parameter_file(tmp_path):
@@ -70,18 +84,10 @@ def test_killed_tune_resumes_to_the_target_without_losing_trials(tmp_path):
            "--out", str(tmp_path / "k.toml"), "--no-progress"]
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, env=env)
-    before = {}
     try:
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline and proc.poll() is None:
-            time.sleep(0.05)
-            if db.exists():
-                try:
-                    before = _complete(storage, "k")
-                except Exception:          # the study is being created
-                    continue
-                if len(before) >= 3:
-                    break
+        while time.monotonic() < deadline and proc.poll() is None and _complete_count(db, "k") < 3:
+            time.sleep(0.02)
         assert proc.poll() is None, "tune finished before it could be killed: " + proc.stdout.read().decode()[-2000:]
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
