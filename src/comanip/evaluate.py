@@ -134,7 +134,7 @@ def read_episodes(path: str | Path) -> tuple[list[dict], int]:
         if not line.strip():
             continue
         try:
-            rec = json.loads(line)
+            rec = json.loads(line.decode("utf-8"))   # not json's guess of UTF-16/32 from NUL bytes
             key = _key(rec)
         except (ValueError, TypeError, KeyError):   # JSONDecodeError and UnicodeDecodeError are ValueErrors
             dropped += 1
