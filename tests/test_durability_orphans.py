@@ -28,16 +28,18 @@ def _wait_gone(pids, within_s: float) -> list[int]:
         time.sleep(0.02)
 
 
-def _kill_main_and_check_children(cmd, n_children: int) -> None:
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+def _kill_main_and_check_children(cmd, n_children: int, log) -> None:
+    with open(log, "w") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
     children: list[psutil.Process] = []
     try:
         main = psutil.Process(proc.pid)
-        deadline = time.monotonic() + 60
-        while proc.poll() is None and len(children) < n_children and time.monotonic() < deadline:
+        start = time.monotonic()
+        while proc.poll() is None and len(children) < n_children and time.monotonic() < start + 60:
             time.sleep(0.02)
             children = main.children(recursive=True)
-        assert len(children) >= n_children, f"no pool seen (rc {proc.poll()})"
+        assert len(children) >= n_children, \
+            f"no pool seen after {time.monotonic() - start:.1f} s (rc {proc.poll()}): {log.read_text()[-2000:]}"
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
         left = _wait_gone([c.pid for c in children], within_s=2.0)
@@ -56,14 +58,14 @@ def _kill_main_and_check_children(cmd, n_children: int) -> None:
 def test_workers_of_a_killed_evaluate_end(tmp_path):
     _kill_main_and_check_children(
         [sys.executable, "-m", "comanip.cli", "evaluate", "--episodes", "200", "--noise", "0.5",
-         "--methods", "comparative", "--workers", "2", "--out", str(tmp_path / "ev")], 2)
+         "--methods", "comparative", "--workers", "2", "--out", str(tmp_path / "ev")], 2, tmp_path / "err.txt")
 
 
 def test_workers_of_a_killed_tune_end(tmp_path):
     _kill_main_and_check_children(
         [sys.executable, "-m", "comanip.cli", "tune", "--trials", "200", "--storage", f"sqlite:///{tmp_path / 't.db'}",
          "--scenarios", "1", "--max-steps", "100", "--workers", "2", "--out", str(tmp_path / "t.toml"),
-         "--no-progress"], 2)
+         "--no-progress"], 2, tmp_path / "err.txt")
 
 
 @pytest.mark.skipif(sys.platform == "win32", reason="no SIGKILL")

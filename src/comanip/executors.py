@@ -10,6 +10,7 @@ and shows a progress bar, so a caller can write results as they come and resume.
 from __future__ import annotations
 
 import ctypes
+import multiprocessing
 import os
 import signal
 import sys
@@ -50,29 +51,20 @@ def die_with_parent(owner: int | None = None, use_prctl: bool = True, period_s: 
     sends it SIGKILL (``prctl(PR_SET_PDEATHSIG)``; strictly, when the *thread* that
     started it ends: the pool's processes start in the thread that first maps). Everywhere,
     a daemon thread also polls ``os.getppid()`` every ``period_s`` and exits when the
-    parent has changed. ``owner``: the pid of the process that made the pool; if it is
-    gone already, exit now.
+    parent has changed. ``owner``: the pid of the process that started this one (None
+    for a fork server's child); if this process's parent is another already, the owner
+    died before the signal was armed: exit now.
     """
-    parent = os.getppid()
+    parent = os.getppid() if owner is None else int(owner)
     if use_prctl and sys.platform.startswith("linux"):
         try:
             ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
         except (OSError, AttributeError):     # no libc symbol: the thread alone
             pass
+    if os.getppid() != parent:
+        os._exit(1)
     threading.Thread(target=_watch_parent, args=(parent, period_s), daemon=True,
                      name="comanip-die-with-parent").start()
-    if os.getppid() != parent or (owner is not None and not _alive(owner)):
-        os._exit(1)                  # the owner died before the signal was armed
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        pass
-    return True
 
 
 class SerialExecutor:
@@ -99,8 +91,11 @@ class LocalExecutor(SerialExecutor):
 
     def __init__(self, workers: int | None = None):
         self.workers = workers or os.cpu_count() or 1
-        self._pool = ProcessPoolExecutor(max_workers=self.workers, initializer=die_with_parent,
-                                         initargs=(os.getpid(),))
+        context = multiprocessing.get_context()
+        # fork and spawn: the workers' parent is this process; forkserver: the server
+        owner = os.getpid() if context.get_start_method() in ("fork", "spawn") else None
+        self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=context,
+                                         initializer=die_with_parent, initargs=(owner,))
 
     def map(self, fn, items, desc="", progress=True):
         items = list(items)
