@@ -26,6 +26,14 @@ def _defaults() -> dict:
 
 _DEFAULTS = _defaults()
 
+#: Upper bounds of the parameters that size something (a planner's memory, or a loop):
+#: eq. 14's window keeps n1 (n1 + 1) / 2 weights, eq. 25's window n2 + 1 errors.
+WINDOW_MAX = 1_000
+DONE_WINDOW_MAX = 10_000
+RAMP_STEPS_MAX = 200_000
+#: The largest argument of an exponential the parameters may make (exp(709) is the largest float).
+EXP_ARGUMENT_MAX = 700.0
+
 
 def _d(section: str, name: str):
     try:
@@ -55,10 +63,15 @@ class LeaderParams:
                                      doc="upper bound of ξ_a in eq. 27")
     approach_gain_min: float = field(_d("leader", "approach_gain_min"), check="unit",
                                      doc="lower bound of ξ_a in eq. 27")
-    ramp_steps: int = field(_d("leader", "ramp_steps"), check="int_nonneg",
-                            doc="robust method: steps over which the first step ramps up")
+    ramp_steps: int = field(_d("leader", "ramp_steps"), check="int_nonneg", high=RAMP_STEPS_MAX,
+                            doc="robust method: steps over which the first step ramps up; at most 200,000 "
+                                "(the longest episode)")
 
     def __post_init__(self):
+        # eq. 3's exponential is at most exp(reference_force / k_F); beyond exp(700) a float overflows
+        if self.reference_force > EXP_ARGUMENT_MAX * self.k_F:
+            raise ValueError(f"reference_force / k_F must be at most {EXP_ARGUMENT_MAX:g} (eq. 3's exponential "
+                             f"overflows), got {self.reference_force:g} / {self.k_F:g}")
         if self.xi_min > self.xi_max:
             raise ValueError(f"xi_min ({self.xi_min}) must not exceed xi_max ({self.xi_max})")
         if self.approach_gain_min > self.approach_gain_max:
@@ -77,7 +90,8 @@ class FollowerParams:
                                   doc="Δθ_m of eq. 7")
     k_p2: float = field(_d("follower", "k_p2"), check="nonneg", doc="eq. 10")
     k_i2: float = field(_d("follower", "k_i2"), check="nonneg", doc="eq. 10")
-    window: int = field(_d("follower", "window"), check="int_positive", doc="n1 of eq. 14")
+    window: int = field(_d("follower", "window"), check="int_positive", high=WINDOW_MAX,
+                        doc="n1 of eq. 14; at most 1,000 (the estimator keeps n1 (n1 + 1) / 2 weights: 4 MB)")
     gamma1: float = field(_d("follower", "gamma1"), check="positive", doc="γ1 of eq. 14")
     initial_confidence: float = field(_d("follower", "initial_confidence"), check="unit_positive",
                                       doc="C(0); 0 would last for ever (eq. 18 is multiplicative)")
@@ -94,7 +108,8 @@ class FollowerParams:
                                 doc="form of eq. 15")
     done_tolerance: float = field(_d("follower", "done_tolerance"), check="positive", unit="mN",
                                   doc="ε_b of eq. 25")
-    done_window: int = field(_d("follower", "done_window"), check="int_nonneg", doc="n2 of eq. 25")
+    done_window: int = field(_d("follower", "done_window"), check="int_nonneg", high=DONE_WINDOW_MAX,
+                             doc="n2 of eq. 25; at most 10,000 (each step looks at the last n2 + 1 errors)")
     leader_still: float = field(_d("follower", "leader_still"), check="positive", unit="um",
                                 doc="largest estimated leader step that counts as stopped")
     slack_force: float = field(_d("follower", "slack_force"), check="nonneg", unit="mN",
@@ -123,6 +138,10 @@ class FollowerParams:
                                 doc="robust: a reading below this many noise norms is slack too")
 
     def __post_init__(self):
+        # eq. 19's factor is at most exp(k_xi1 eps); beyond exp(700) a float overflows
+        if self.k_xi1 * self.eps_confidence > EXP_ARGUMENT_MAX:
+            raise ValueError(f"k_xi1 * eps_confidence must be at most {EXP_ARGUMENT_MAX:g} (eq. 19's exponential "
+                             f"overflows), got {self.k_xi1:g} * {self.eps_confidence:g}")
         if self.gamma1 > 1:
             raise ValueError(f"gamma1 must be in (0, 1], got {self.gamma1}")
 
