@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import tempfile
+from pathlib import Path
 
-from comanip.config import ConfigError
+from comanip.config import ConfigError, check_seed, parse_toml_value
 from comanip.scenarios import Scenario, load_scenario
 
 METRIC_LABELS = {
@@ -19,6 +21,9 @@ METRIC_LABELS = {
     "over_limit_steps": "steps above max_force",
     "success": "success (1 = yes)",
 }
+#: Metrics that count (steps, events, yes/no): printed as whole numbers.
+COUNT_METRICS = {"settle_step", "done_step", "steps", "slack_events", "over_limit_steps", "success",
+                 "guard_held_steps", "guard_scaled_steps", "guard_stopped"}
 
 
 def add_scenario_arguments(p: argparse.ArgumentParser, default: str = "paper") -> None:
@@ -26,7 +31,8 @@ def add_scenario_arguments(p: argparse.ArgumentParser, default: str = "paper") -
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario entry, e.g. --set sensor.noise_mN=0.5 (repeatable)")
     p.add_argument("--params", default=None, help="a parameter file (as written by `comanip tune`)")
-    p.add_argument("--seed", type=int, default=None, help="seed (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=None,
+                   help="seed, 0..2**63-1 (default: the scenario's)")
 
 
 def add_method_argument(p: argparse.ArgumentParser, what: str = "the method",
@@ -37,25 +43,60 @@ def add_method_argument(p: argparse.ArgumentParser, what: str = "the method",
                    help=f"{what}: proposed (also: paper), comparative or robust{note} (default: %(default)s)")
 
 
-def parse_value(text: str):
-    import tomllib
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
+def parse_value(text: str, where: str = "--set"):
+    """A ``--set`` value: a TOML value (``2``, ``[1, 2, 3]``, ``"s"``), else the text itself."""
+    return parse_toml_value(text, where)
 
 
 def scenario_from_args(args) -> Scenario:
+    """The scenario of ``--scenario`` with ``--set`` applied; ``--seed`` (if any) checked too."""
+    seed = getattr(args, "seed", None)
+    if seed is not None:
+        check_seed("--seed", seed)
     scenario = load_scenario(args.scenario)
     if args.overrides:
         pairs = {}
         for item in args.overrides:
             key, sep, value = item.partition("=")
-            if not sep:
+            if not sep or not key.strip():
                 raise ConfigError(f"--set {item}: expected KEY=VALUE")
-            pairs[key.strip()] = parse_value(value.strip())
+            pairs[key.strip()] = parse_value(value.strip(), f"--set {key.strip()}")
         scenario = scenario.with_overrides(**pairs)
     return scenario
+
+
+def writable_folder(path: str | Path, option: str = "--out") -> Path:
+    """``path`` as a folder this process can write into, made if missing; else a one-line
+    :class:`ConfigError`. Called before any work, so that nothing runs whose result is lost."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise ConfigError(f"{option} {path}: is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{option} {path}: cannot write there ({exc.strerror or exc})") from None
+    return path
+
+
+def failed_criteria(metrics: dict, scenario: Scenario) -> list[str]:
+    """Which of an episode's success criteria failed, one phrase each (empty if it succeeded).
+
+    The criteria are those of :func:`comanip.episode.compute_metrics`: both planners done,
+    final force error within 10 mN, the leader within 1 um of its goal, the peak force
+    within ``max_force_mN``.
+    """
+    out = []
+    if math.isnan(metrics.get("done_step", math.nan)):
+        out.append(f"the planners were not both done within {metrics.get('steps', math.nan):.0f} steps")
+    if not metrics["final_force_error_mN"] <= 10.0:
+        out.append(f"final force error {metrics['final_force_error_mN']:.2f} mN > 10 mN")
+    if not metrics["final_position_error_um"] <= 1.0:
+        out.append(f"leader {metrics['final_position_error_um']:.2f} um from its goal > 1 um")
+    if not metrics["peak_force_mN"] <= scenario.max_force_mN:
+        out.append(f"peak force {metrics['peak_force_mN']:.2f} mN > max_force_mN {scenario.max_force_mN:g}")
+    return out
 
 
 def metrics_table(columns: dict[str, dict]) -> str:
@@ -67,6 +108,14 @@ def metrics_table(columns: dict[str, dict]) -> str:
         cells = []
         for n in names:
             v = columns[n].get(key, float("nan"))
-            cells.append(f"{'never':>12}" if isinstance(v, float) and math.isnan(v) else f"{v:>12.2f}")
+            cells.append(_cell(key, v))
         lines.append(f"{label:<{width}}  " + "  ".join(cells))
     return "\n".join(lines)
+
+
+def _cell(key: str, v) -> str:
+    if isinstance(v, float) and math.isnan(v):
+        return f"{'never':>12}"
+    if key in COUNT_METRICS and float(v).is_integer():
+        return f"{int(v):>12d}"
+    return f"{v:>12.2f}"

@@ -1,8 +1,15 @@
-"""``comanip run``: one episode of any scenario and method; prints its metrics, saves its log."""
+"""``comanip run``: one episode of any scenario and method; prints its metrics, saves its log.
+
+Exit status: 0 if the episode succeeded, 1 if not (one line on stderr says which criterion
+failed), 2 for a bad scenario, option or ``--out`` (checked before the episode runs).
+"""
 
 from __future__ import annotations
 
-from comanip.commands._common import add_method_argument, add_scenario_arguments, metrics_table, scenario_from_args
+import sys
+
+from comanip.commands._common import (add_method_argument, add_scenario_arguments, failed_criteria, metrics_table,
+                                      scenario_from_args, writable_folder)
 from comanip.episode import run_episode
 
 
@@ -14,9 +21,15 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     scenario = scenario_from_args(args)
+    if args.out:
+        writable_folder(args.out)
     result = run_episode(scenario, args.method, params=args.params, seed=args.seed)
     print(metrics_table({args.method: result.metrics}))
     if args.out:
         paths = result.save(args.out)
         print(f"wrote {paths['log']} and {paths['metrics']}")
-    return 0 if result.metrics["success"] else 1
+    if result.metrics["success"]:
+        return 0
+    why = "; ".join(failed_criteria(result.metrics, scenario)) or "success is 0"
+    print(f"comanip: the episode did not succeed: {why}", file=sys.stderr)
+    return 1

@@ -1,0 +1,101 @@
+"""The command line: a bad scenario file, ``--set``, ``--seed`` or ``--out`` is one line on stderr
+and exit 2 before anything runs; a failed episode says which criterion failed; counts print as
+whole numbers."""
+
+import pytest
+
+import comanip.commands.run as run_command
+from comanip.cli import main
+from comanip.commands._common import metrics_table
+
+DEEP = "x = " + "[" * 5000 + "1" + "]" * 5000 + "\n"
+
+
+def one_line_error(capsys) -> str:
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err.startswith("comanip: ") and err.endswith("\n") and err.count("\n") == 1, err
+    assert "Traceback" not in err
+    return err
+
+
+@pytest.fixture
+def no_episode(monkeypatch):
+    """Fail the test if ``comanip run`` starts an episode."""
+    def refuse(*args, **kwargs):
+        raise AssertionError("the episode ran")
+    monkeypatch.setattr(run_command, "run_episode", refuse)
+
+
+@pytest.mark.parametrize("name, content, message", [
+    ("binary.toml", b"\xff\xfe\x00\x01binary", "not a text file"),
+    ("latin1.toml", "description = 'caf\xe9'\n".encode("latin-1"), "not UTF-8"),
+    ("deep.toml", DEEP.encode(), "nested too deeply"),
+    ("folder.toml", None, "is a folder"),
+])
+def test_unreadable_scenario_files_are_one_line(tmp_path, capsys, no_episode, name, content, message):
+    path = tmp_path / name
+    if content is None:
+        path.mkdir()
+    else:
+        path.write_bytes(content)
+    for argv in (["run", "--scenario", str(path)], ["scenarios", str(path)]):
+        assert main(argv) == 2
+        assert message in one_line_error(capsys)
+
+
+@pytest.mark.parametrize("value, message", [
+    ("sensor.bias_mN=" + "[" * 5000, "--set sensor.bias_mN: nested too deeply"),
+    ("wire.stiffness=1e-200", "wire.stiffness: must be at least"),
+    ("wire.stiffness=10" + "0" * 400, "wire.stiffness: must be at most"),
+    ("leader.goal_um=[1e300, 0, 0]", "leader.goal_um[0]: must be at most"),
+    ("seed=99999999999999999999999", "seed: must be at most"),
+    ("=3", "--set =3: expected KEY=VALUE"),
+])
+def test_bad_set_values_are_one_line(capsys, no_episode, value, message):
+    assert main(["run", "--set", value]) == 2
+    assert message in one_line_error(capsys)
+
+
+@pytest.mark.parametrize("seed", ["-1", str(2**63)])
+def test_bad_seed_is_one_line_before_the_episode(capsys, no_episode, seed):
+    assert main(["run", "--seed", seed]) == 2
+    assert "--seed: a seed must be within 0..9223372036854775807" in one_line_error(capsys)
+
+
+def test_out_that_is_a_file_is_refused_before_the_episode(tmp_path, capsys, no_episode):
+    a_file = tmp_path / "taken"
+    a_file.write_text("not a folder")
+    assert main(["run", "--out", str(a_file)]) == 2
+    assert "is a file, not a folder" in one_line_error(capsys)
+    assert main(["run", "--out", str(a_file / "sub")]) == 2      # a folder under a file: unwritable
+    assert "cannot write there" in one_line_error(capsys)
+    assert a_file.read_text() == "not a folder"
+
+
+def test_a_failed_episode_says_which_criterion_failed(capsys):
+    assert main(["run", "--set", "max_steps=60"]) == 1
+    out, err = capsys.readouterr()
+    assert "success (1 = yes)" in out
+    assert err.count("\n") == 1 and err.startswith("comanip: the episode did not succeed: ")
+    assert "not both done within 60 steps" in err and "um from its goal > 1 um" in err
+
+
+def test_counts_print_as_whole_numbers(capsys, tmp_path):
+    assert main(["run", "--out", str(tmp_path / "new" / "folder")]) == 0
+    out, err = capsys.readouterr()
+    assert err == ""
+    rows = {line[:45].strip(): line[45:].split() for line in out.splitlines()[1:10]}
+    assert rows["peak force (mN)"] == ["248.09"]                   # measurements keep two decimals
+    assert rows["slack events"] == ["2"] and rows["success (1 = yes)"] == ["1"]
+    assert rows["steps until both done"] == ["273"] and rows["steps above max_force"] == ["0"]
+    assert (tmp_path / "new" / "folder" / "paper-proposed.csv").is_file()
+
+
+def test_metrics_table_counts_and_measurements():
+    table = metrics_table({"a": {"slack_events": 3.0, "success": 0.0, "done_step": float("nan"),
+                                 "peak_force_mN": 12.0, "settle_step": 2.5}})
+    lines = {line[:45].strip(): line[45:].strip() for line in table.splitlines()[1:]}
+    assert lines["slack events"] == "3" and lines["success (1 = yes)"] == "0"
+    assert lines["steps until both done"] == "never" and lines["peak force (mN)"] == "12.00"
+    assert lines["steps until |F - F_d| stays within 10 %"] == "2.50"      # not a whole number: as is
