@@ -67,3 +67,37 @@ def test_overrides_are_validated():
         load_scenario("paper").with_overrides(**{"sensor.noise_mN": -1})
     with pytest.raises(ConfigError, match="unknown key"):
         load_scenario("paper").with_overrides(**{"sensor.nois_mN": 1})
+
+
+@pytest.mark.parametrize("name, content, message", [
+    ("binary.toml", b"\x00\x9f\x92\x96\xff", "not a text file (not UTF-8 at byte 1)"),
+    ("latin1.toml", "name = 'caf\xe9'\n".encode("latin-1"), "not a text file"),
+    ("deep.toml", ("x = " + "[" * 5000 + "]" * 5000).encode(), "nested too deeply to read"),
+    ("deep-table.toml", ("x = " + "{a = " * 3000 + "1" + "}" * 3000).encode(), "nested too deeply to read"),
+    ("folder.toml", None, "is a folder, not a TOML file"),
+])
+def test_unreadable_files_are_one_line(tmp_path, name, content, message):
+    path = tmp_path / name
+    if content is None:
+        path.mkdir()
+    else:
+        path.write_bytes(content)
+    with pytest.raises(ConfigError) as exc:
+        load_scenario(path)
+    assert message in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_an_empty_file_names_what_is_missing(tmp_path):
+    path = tmp_path / "s.toml"
+    path.write_text("")
+    with pytest.raises(ConfigError) as exc:
+        load_scenario(path)
+    assert "wire" in str(exc.value) and "\n" not in str(exc.value)
+
+
+@pytest.mark.parametrize("data", [[1, 2, 3], {"name": "t", "wire": {"stiffness": [[[[1]]]] * 1000}}])
+def test_odd_mappings_are_one_line(data):
+    from comanip.scenarios import scenario_from_dict
+    with pytest.raises(ConfigError) as exc:
+        scenario_from_dict(data, where="t")
+    assert "\n" not in str(exc.value) and len(str(exc.value)) < 400
