@@ -889,7 +889,7 @@ class BatchResult:
 
 #: Bench features the batched bench does not model (scenario key -> value that switches it off).
 _UNSUPPORTED = {"sensor.drift_mN": 0.0, "sensor.spike_rate": 0.0, "sensor.dropout_rate": 0.0,
-                "sensor.saturation_mN": 0.0}
+                "sensor.saturation_mN": 0.0, "belief.stiffness": 0.0, "belief.natural_length": 0.0}
 
 
 #: Faults that run_batch applies (bench.faults.FaultInjector.command for the leader).
@@ -914,7 +914,7 @@ def check_supported(scenario: Scenario) -> None:
         if d.get(sec, {}).get(name, off) != off:
             raise NotImplementedError(f"{scenario.name}: {key} is not modelled by run_batch")
     for name, value in d.get("faults", {}).items():
-        if value and name not in _FAULTS_MODELLED:
+        if value and name not in _FAULTS_MODELLED and name != "tare_arm":    # tare_arm: see tare_step
             raise NotImplementedError(f"{scenario.name}: faults.{name} is not modelled by run_batch")
 
 

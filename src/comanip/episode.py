@@ -139,20 +139,21 @@ def _fmt(v) -> str:
 
 
 def make_leader(scenario: Scenario, method: str = "proposed", params: PlannerParams | None = None):
-    """The leader of ``method`` for ``scenario``: its goal, the wire's stiffness, ``max_force``
-    and its step limit, nothing else."""
+    """The leader of ``method`` for ``scenario``: its goal, the wire's stiffness (as the scenario's
+    ``[belief]`` says it), ``max_force`` and its step limit, nothing else."""
     method = canonical_method(method)
     from dataclasses import replace
     s = scenario
     lp = replace(load_params(params).leader, method=METHODS[method][0])
-    return LeaderPlanner(goal=s.leader.goal_um, stiffness=s.wire.stiffness, max_force=s.max_force_mN,
+    return LeaderPlanner(goal=s.leader.goal_um, stiffness=s.believed_stiffness, max_force=s.max_force_mN,
                          max_step=s.leader.max_step_um, params=lp)
 
 
 def make_follower(scenario: Scenario, method: str = "proposed", params: PlannerParams | None = None,
                   true_noise: bool = True):
     """The follower of ``method`` for ``scenario``: the desired force, the wire's stiffness and
-    natural length, ``max_force`` and its step limit, nothing else.
+    natural length (as the scenario's ``[belief]`` says them), ``max_force`` and its step limit,
+    nothing else.
 
     With ``true_noise`` the robust follower's ``force_noise`` is the scenario's true reading
     error (mN per axis, after averaging and rounding, spikes included: :func:`reading_error_mN`),
@@ -165,8 +166,8 @@ def make_follower(scenario: Scenario, method: str = "proposed", params: PlannerP
     if follower_method == "robust" and true_noise:
         fp = replace(fp, force_noise=max(reading_error_mN(scenario), 0.01))
     s = scenario
-    return follower_cls(desired_force=s.follower.desired_force_mN, stiffness=s.wire.stiffness,
-                        natural_length=s.wire.natural_length, max_force=s.max_force_mN,
+    return follower_cls(desired_force=s.follower.desired_force_mN, stiffness=s.believed_stiffness,
+                        natural_length=s.believed_natural_length, max_force=s.max_force_mN,
                         max_step=s.follower.max_step_um, params=fp)
 
 
@@ -211,25 +212,32 @@ def reading_error_mN(scenario: Scenario) -> float:
     return float(noise)
 
 
+#: Steps a guard may hold its arm pressed near the force limit before it latches
+#: (``held_at_limit``): the simulated episode's and the agents' guards alike.
+HELD_STEPS = 50
+
+
 def make_guard(role: str, scenario: Scenario, guard: bool | dict = True,
                reserve_fraction: float = 0.05) -> SafetyGuard:
     """The :class:`SafetyGuard` of one arm (``role`` is ``"leader"`` or ``"follower"``).
 
     Defaults: the reading noise of the scenario's sensor (with its bias), a reserve of
     ``reserve_fraction`` of ``max_force``, half the room below the limit for each arm, the
-    sensor's saturation level, the arm's step limit. ``guard`` may be a dict of
-    SafetyGuard keywords that override these.
+    sensor's saturation level, the arm's step limit, a latch after :data:`HELD_STEPS` steps
+    held near the limit. It is told the ``[belief]`` stiffness and natural length and
+    predicts for a wire up to 1.5 times as stiff. ``guard`` may be a dict of SafetyGuard
+    keywords that override these.
     """
     if role not in ("leader", "follower"):
         raise ValueError(f"role must be leader or follower, got {role!r}")
     s = scenario
     noise = reading_error_mN(s) + np.linalg.norm(s.sensor.bias_mN) / (3.0 * np.sqrt(3.0))
     kw = dict(noise_mN=noise, reserve_mN=reserve_fraction * s.max_force_mN,
-              saturation_mN=s.sensor.saturation_mN)
+              saturation_mN=s.sensor.saturation_mN, max_held_steps=HELD_STEPS)
     if isinstance(guard, dict):
         kw.update(guard)
     step = s.leader.max_step_um if role == "leader" else s.follower.max_step_um
-    return SafetyGuard(s.wire.stiffness, s.wire.natural_length, s.max_force_mN, max_step_um=step, **kw)
+    return SafetyGuard(s.believed_stiffness, s.believed_natural_length, s.max_force_mN, max_step_um=step, **kw)
 
 
 def make_guards(scenario: Scenario, guard: bool | dict) -> tuple[SafetyGuard, SafetyGuard]:
@@ -313,7 +321,7 @@ def episode_loop(scenario: Scenario | str = "paper", method: str = "proposed",
     for k in range(max_steps):
         xa, xb = stage_a.true_position, stage_b.true_position
         f_b = wire.force_on_follower(xa, xb)
-        faults.before_read(k, sensor_b)
+        faults.before_read(k, sensor_b, sensor_a, f_b)
         f_b_meas = faults.reading(k, sensor_b.read(f_b))
         f_a_meas = sensor_a.read(-f_b)
         hold_a = hold_b = False
@@ -400,8 +408,8 @@ def _guarded(guard: SafetyGuard, planner, force, position, sequence) -> np.ndarr
     if guard.stopped:
         return np.zeros(3)
     if guard.check_reading(force, sequence):                 # held: the guard records why
-        return guard.filter(np.zeros(3), force, sequence)
-    return guard.filter(planner.step(force, position), force, sequence)
+        return guard.filter(np.zeros(3), force, sequence, position)
+    return guard.filter(planner.step(force, position), force, sequence, position)
 
 
 def _reasons(guard_a: SafetyGuard | None, guard_b: SafetyGuard | None) -> str:

@@ -136,3 +136,68 @@ def test_held_count_restarts_when_a_step_passes():
     assert not g.stopped
     g.filter(away, near)
     assert g.stopped and g.reason == "held_at_limit"
+
+
+# -- a sensor tared under load, a stiffness known only roughly ------------------------------------
+
+def _true_after(force, step, stiffness):
+    """The force (mN) a wire of ``stiffness`` that pulls with ``force`` has after this arm's ``step``."""
+    return np.linalg.norm(tension(wire_vector(force, stiffness, L0) - step, stiffness, L0))
+
+
+@pytest.mark.parametrize("factor", [0.7, 1.0, 1.3, 1.5])
+def test_both_arms_pulling_stay_within_the_limit_on_a_wire_up_to_half_as_stiff_again(factor):
+    """Each arm's guard is told K; the wire is ``factor`` K. Both pull at once, away from each other."""
+    f = 300.0 * F / np.linalg.norm(F)
+    u = f / np.linalg.norm(f)                                    # the follower's pull: towards the leader
+    step_b = guard().filter(-10.0 * u, f)                        # the follower backs away
+    step_a = guard().filter(10.0 * u, -f)                        # so does the leader, the other way
+    d = wire_vector(f, K * factor, L0) + step_a - step_b         # leader minus follower, after both moves
+    assert np.linalg.norm(tension(d, K * factor, L0)) < FM
+    assert min(np.linalg.norm(step_a), np.linalg.norm(step_b)) > 0.5         # cut, not stopped
+
+
+def test_a_reading_that_falls_to_zero_keeps_the_force_it_had():
+    """A stray tare: the sensor reads about zero while the wire still pulls with 300 mN."""
+    f = 300.0 * F / np.linalg.norm(F)
+    u = f / np.linalg.norm(f)
+    g = guard()
+    g.filter(np.zeros(3), f, position_um=np.zeros(3))
+    safe = g.filter(-10.0 * u, np.array([0.2, -0.1, 0.0]), position_um=np.zeros(3))
+    assert np.linalg.norm(g.offset_mN) >= 299.0
+    assert _true_after(f, safe, 1.5 * K) < FM                    # the true force stays below the limit
+    assert np.linalg.norm(safe) < 10.0
+
+
+def test_a_reading_against_the_pull_is_an_offset_not_a_push():
+    f = 300.0 * F / np.linalg.norm(F)
+    g = guard()
+    g.filter(np.zeros(3), f, position_um=np.zeros(3))
+    g.filter(np.zeros(3), -0.2 * f, position_um=np.zeros(3))     # a wire never pushes
+    assert np.linalg.norm(g.offset_mN) > 300.0
+
+
+def test_a_wire_that_stays_slack_while_this_arm_pulls_clears_the_suspicion():
+    """A real slack wire: this arm backs away along the last pull and the reading stays at zero."""
+    f = 90.0 * F / np.linalg.norm(F)
+    u = f / np.linalg.norm(f)
+    g = guard(noise_mN=0.05)
+    x = np.zeros(3)
+    g.filter(np.zeros(3), f, position_um=x)
+    for _ in range(8):
+        x = x - 1.0 * u                                           # 1 um a step away from the other arm
+        g.filter(-1.0 * u, np.array([0.01, -0.02, 0.0]), position_um=x)
+    assert not np.any(g.offset_mN)
+
+
+def test_a_taut_tared_wire_keeps_the_suspicion_while_this_arm_pulls():
+    f = 90.0 * F / np.linalg.norm(F)
+    u = f / np.linalg.norm(f)
+    g = guard(noise_mN=0.05)
+    x = np.zeros(3)
+    g.filter(np.zeros(3), f, position_um=x)
+    g.filter(np.zeros(3), np.zeros(3), position_um=x)             # tared: reads zero, still pulls 90 mN
+    for k in range(1, 5):
+        x = x - 1.0 * u
+        g.filter(-1.0 * u, K * k * u, position_um=x)              # the reading rises as a taut wire's does
+    assert np.linalg.norm(g.offset_mN) >= 89.0

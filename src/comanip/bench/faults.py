@@ -4,7 +4,9 @@
 * the leader reversing: its stage moves opposite to its commands for a while;
 * missed stage steps: each arm's stage drops a command with some probability;
 * a stale follower sensor: it repeats its last reading (same sequence number);
-* a follower sensor dropout: no reading at all (NaN) for a while.
+* a follower sensor dropout: no reading at all (NaN) for a while;
+* a stray tare: a sensor zeroes itself under load (what a Net F/T box does on a ``BIAS``
+  command from any host), and from then on reads the force less the force it had then.
 
 Spikes, random sample dropouts, drift and saturation are properties of the sensor
 itself (:class:`~comanip.bench.sensor.ForceSensor`, the scenario's ``[sensor]``).
@@ -34,11 +36,19 @@ class FaultInjector:
     def any(self) -> bool:
         s = self.spec
         return bool(s.block_steps or s.reverse_steps or s.missed_step_rate or s.freeze_steps
-                    or s.dropout_steps)
+                    or s.dropout_steps or s.tare_step)
 
-    def before_read(self, k: int, sensor_b) -> None:
-        """Set the follower's sensor state for step ``k`` (stale readings)."""
+    def before_read(self, k: int, sensor_b, sensor_a=None, force_b_mN=None) -> None:
+        """Set the sensors' state for step ``k``: stale readings (the follower's), a stray tare
+        just before this step's readings (``force_b_mN``: the true force on the follower, mN)."""
         sensor_b.freeze = _active(k, self.spec.freeze_start, self.spec.freeze_steps)
+        if self.spec.tare_step and k == self.spec.tare_step and force_b_mN is not None:
+            arm = self.spec.tare_arm
+            f = np.asarray(force_b_mN, float)
+            for name, sensor, force in (("leader", sensor_a, -f), ("follower", sensor_b, f)):
+                if sensor is not None and arm in (name, "both"):
+                    sensor.tare(force)
+                    self.events.append((k, f"{name}_tared"))
 
     def reading(self, k: int, reading_mN: np.ndarray) -> np.ndarray:
         """The follower's reading at step ``k`` after a dropout burst (NaN while it lasts)."""

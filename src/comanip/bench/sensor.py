@@ -101,6 +101,11 @@ class ForceSensor:
         r = np.asarray(reading_mN, float)
         return bool(np.any(np.abs(r) >= self.saturation_mN - 1e-9))
 
+    def tare(self, true_force_mN) -> None:
+        """Zero the sensor under ``true_force_mN`` (mN), as a Net F/T box's ``BIAS`` does with
+        its latest sample: later readings are the force less this one (its bias gone too)."""
+        self._bias = -np.asarray(true_force_mN, float).copy()
+
     def read(self, true_force_mN: np.ndarray) -> np.ndarray:
         """One reading (mN, shape (3,)) of ``true_force_mN``: the mean of the samples not dropped.
 

@@ -22,6 +22,18 @@ the planner commands (um), and returns the increment that is safe to execute:
   though neither knows what the other does.
 * a bad increment (wrong shape, NaN, inf) becomes a zero increment (reason
   ``"bad_step"``); one longer than ``max_step_um`` is scaled to it (no jumps).
+* a stiffness known only roughly: the true stiffness may be up to ``1 + stiffness_margin``
+  times the one the guard is told, or that much less (0.5: 0.67-1.5x), and every predicted
+  rise of the force is made for the stiffest wire of that range.
+* a reading that falls to near zero is not taken for a slack wire on its word: a sensor
+  tared under load (a stray ``BIAS`` command to a Net F/T box, which accepts it from any
+  host) reads the same. The guard keeps the force it read before (the *suspected offset*,
+  :attr:`SafetyGuard.offset_mN`) added to every later reading, until the wire shows itself
+  slack: this arm lengthens the wire along its last pull by enough to raise a taut wire's
+  force well above the noise, and the reading does not change. A slack wire ignores such
+  a move; a tared, taut one does not. Then the offset is what makes the current reading
+  zero. (A partner that moves towards this arm exactly as this arm moves away would fool
+  the test; its own guard and planner then keep the force from rising.)
 * an arm pressed against the limit: with ``max_held_steps`` set, the guard latches
   (reason ``"held_at_limit"``) once it has had to cut the commanded step, with the
   worst true force at or above ``held_fraction`` of ``L``, that many steps in a row. The
@@ -82,7 +94,7 @@ class SafetyGuard:
                  reserve_mN: float = 0.0, noise_mN: float = 0.0, margin_sigmas: float = 3.0,
                  saturation_mN: float = 0.0, max_step_um: float | None = None,
                  max_fault_steps: int = 5, share: float = 0.5, max_held_steps: int | None = None,
-                 held_fraction: float = 0.9):
+                 held_fraction: float = 0.9, stiffness_margin: float = 0.5, tare_fraction: float = 0.1):
         self.stiffness = positive(stiffness, "stiffness", "mN/um")
         self.natural_length = positive(natural_length, "natural_length", "um")
         self.max_force = positive(max_force, "max_force", "mN")
@@ -95,6 +107,10 @@ class SafetyGuard:
         self.max_held_steps = None if max_held_steps is None else _whole(max_held_steps, "max_held_steps")
         self.held_fraction = _fraction(held_fraction, "held_fraction")
         self.share = _fraction(share, "share")
+        self.stiffness_margin = _nonneg(stiffness_margin, "stiffness_margin", "")
+        self.tare_fraction = _fraction(tare_fraction, "tare_fraction")
+        self.stiffness_high = self.stiffness * (1.0 + self.stiffness_margin)   # mN/um, the stiffest wire
+        self.stiffness_low = self.stiffness / (1.0 + self.stiffness_margin)    # mN/um, the softest
         self.error_mN = self.margin_sigmas * math.sqrt(3) * self.noise_mN
         self.limit_mN = self.max_force - self.reserve_mN
         if self.limit_mN <= 0:
@@ -105,6 +121,10 @@ class SafetyGuard:
         self._faults_in_row = 0
         self._held_in_row = 0
         self._last_seq = None
+        self._offset = np.zeros(3)          # mN: force the sensor may have lost to a tare
+        self._prev_reading = None           # mN: the last good reading, as read
+        self._prev_position = None          # um: this arm's position then, when given
+        self._last_out = np.zeros(3)        # um: the increment the guard let through last
         self.holds = 0        # steps zeroed by a fault
         self.scaled = 0       # steps scaled down by the force prediction
         self.last_scale = 1.0
@@ -114,6 +134,12 @@ class SafetyGuard:
     def reason(self) -> str:
         """Why the last step was held or the guard stopped ("" when the step passed or was only scaled)."""
         return self._reason
+
+    @property
+    def offset_mN(self) -> np.ndarray:
+        """The suspected offset (mN): force the sensor may have lost to a tare, added to each
+        reading before it is judged (zero until a reading falls to near zero)."""
+        return self._offset.copy()
 
     @property
     def stopped(self) -> bool:
@@ -165,27 +191,90 @@ class SafetyGuard:
             return "over_limit", f
         return "", f
 
-    def predicted_force_norm(self, force_mN: np.ndarray, step_um: np.ndarray) -> float:
+    def _track_offset(self, reading: np.ndarray, position_um) -> float:
+        """Update the suspected offset from a good ``reading`` (mN); returns how much more
+        force (mN, >= 0) than the reading the wire may carry: ``|reading + offset| - |reading|``."""
+        prev = self._prev_reading
+        moved = self._last_out
+        if position_um is not None:
+            x = np.asarray(position_um, float)
+            if x.shape == (3,) and np.isfinite(x).all():
+                if self._prev_position is not None:
+                    moved = x - self._prev_position             # what the stage did, not what it was told
+                self._prev_position = x
+        if prev is not None:
+            before = prev + self._offset                         # the worst force at the last reading
+            nb = float(np.linalg.norm(before))
+            near = max(1.0, self.error_mN)
+            slack = False
+            if np.any(self._offset) and nb > near:
+                # Did this arm lengthen the wire enough that a taut wire would have shown it?
+                pull = before / nb                               # towards the other arm
+                rise = self.stiffness_low * max(0.0, -float(moved @ pull))   # mN, the least a taut wire gives
+                slack = (0.5 * rise > math.sqrt(2.0) * self.error_mN + 1.0
+                         and float(np.linalg.norm(reading)) <= near
+                         and float(np.linalg.norm(reading - prev)) < 0.5 * rise)
+                if slack:       # slack, and the reading says so: a taut wire would have gained `rise`
+                    on = float(np.linalg.norm(self._offset))
+                    self._offset = self._offset * max(0.0, 1.0 - rise / on)
+            # The reading turns against the last pull (a wire never pushes), or it falls to near
+            # zero, and the worst force falls with it: not yet slack. The force is taken to be
+            # what it was, plus what this arm's own move may have added on the stiffest wire.
+            # While an offset is suspected, a new fall does not add to it (docs/robust.md).
+            pn = float(np.linalg.norm(prev))
+            rn = float(np.linalg.norm(reading))
+            fall = nb - float(np.linalg.norm(reading + self._offset))
+            if not slack and pn > 2.0 * near and fall > near and not np.any(self._offset):
+                if float(reading @ before) / nb < -near or rn <= max(near, self.tare_fraction * pn):     # the force it had, plus what this arm's own move may have added
+                    expected = max(nb, self.predicted_force_norm(before, moved))
+                    self._offset = before * (expected / nb) - reading
+        self._prev_reading = reading
+        # The offset stands for force the reading may have lost: never less than the reading says.
+        # Only its size is used: an offset from another pose has no reliable direction.
+        return max(0.0, float(np.linalg.norm(reading + self._offset) - np.linalg.norm(reading)))
+
+    def predicted_force_norm(self, force_mN: np.ndarray, step_um: np.ndarray, offset_mN=None) -> float:
         """The largest ``|F|`` (mN) after this arm moves by ``step_um``, the other arm still.
 
-        By the wire law from the reading, plus the reading's error ``e`` and what a direction
+        By the wire law from the reading, its rise (or fall) taken for the stiffest (or softest)
+        wire of the ``stiffness_margin`` range, plus the reading's error ``e`` and what a direction
         error of ``e/|F|`` does to the step's stretch (``K |step| e/|F|``). A reading within
         ``e`` (or 1 mN) has no reliable direction: then ``|F| + e + K |step|`` (the wire can be
         no longer than ``l0 + (|F| + e)/K``; the step lengthens it by at most ``|step|``).
+
+        With a suspected ``offset_mN`` the force is ``F + offset``, at least ``|F|``, and the
+        wire points somewhere between the reading and the offset (their sum lies in the cone
+        they span): the step's stretch is taken for the worst direction of that cone.
         """
         f = np.asarray(force_mN, float)
         s = np.asarray(step_um, float)
         fn = float(np.linalg.norm(f))
         e = self.error_mN
         sn = float(np.linalg.norm(s))
+        k_high = self.stiffness_high
+        if offset_mN is not None and np.any(offset_mN):
+            worst = max(fn, float(np.linalg.norm(f + offset_mN)))
+            ends = [np.asarray(offset_mN, float)] + ([f] if fn > max(1.0, 2.0 * e) else [])
+            stretch = _largest_component(-s, [v / np.linalg.norm(v) for v in ends])
+            return worst + e + k_high * max(stretch, 0.0) + k_high * sn * min(1.0, 2.0 * e / max(worst, 1e-9))
         if fn <= max(1.0, 2.0 * e):
-            return fn + e + self.stiffness * sn
+            return fn + e + k_high * sn
         d = wire_vector(f, self.stiffness, self.natural_length)
-        pred = float(np.linalg.norm(tension(d - s, self.stiffness, self.natural_length)))
-        return pred + e + self.stiffness * sn * min(1.0, 2.0 * e / fn)
+        rise = float(np.linalg.norm(tension(d - s, self.stiffness, self.natural_length))) - fn
+        rise *= (k_high if rise > 0 else self.stiffness_low) / self.stiffness   # the worst wire of the range
+        return fn + rise + e + k_high * sn * min(1.0, 2.0 * e / fn)
 
-    def filter(self, step_um, force_mN, sequence: int | None = None) -> np.ndarray:
-        """The safe increment (um, shape (3,), always finite) for a commanded ``step_um``."""
+    def filter(self, step_um, force_mN, sequence: int | None = None, position_um=None) -> np.ndarray:
+        """The safe increment (um, shape (3,), always finite) for a commanded ``step_um``.
+
+        ``position_um`` (optional): this arm's read-back position (um), so that the offset
+        test knows what the stage did rather than what it was told.
+        """
+        out = self._filter(step_um, force_mN, sequence, position_um)
+        self._last_out = out
+        return out
+
+    def _filter(self, step_um, force_mN, sequence, position_um) -> np.ndarray:
         self.last_scale = 1.0
         if self._stopped:
             return np.zeros(3)
@@ -199,6 +288,8 @@ class SafetyGuard:
                 self._stopped = True
             return np.zeros(3)
         self._faults_in_row = 0
+        lost = self._track_offset(f, position_um)             # mN the reading may have lost to a tare
+        offset = self._offset if np.any(self._offset) else None
         try:
             s = np.asarray(step_um, dtype=float)
         except (TypeError, ValueError):
@@ -213,20 +304,20 @@ class SafetyGuard:
             n = float(np.linalg.norm(s))
         if self.max_step_um is not None and n > self.max_step_um:
             s = s * (self.max_step_um / n) if math.isfinite(n) else np.zeros(3)
-        fn = float(np.linalg.norm(f)) + self.error_mN        # the worst true force now
+        fn = float(np.linalg.norm(f)) + lost + self.error_mN     # the worst true force now
         target = fn + self.share * (self.limit_mN - fn) if fn < self.limit_mN else fn  # above: no rise
-        if self.predicted_force_norm(f, s) <= target:
+        if self.predicted_force_norm(f, s, offset) <= target:
             self._held_in_row = 0
             return s
         # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
         lo, hi = 0.0, 1.0
-        if self.predicted_force_norm(f, np.zeros(3)) > target:
+        if self.predicted_force_norm(f, np.zeros(3), offset) > target:
             lo = hi = 0.0
         for _ in range(40):
             if hi - lo < 1e-6:
                 break
             mid = 0.5 * (lo + hi)
-            if self.predicted_force_norm(f, mid * s) <= target:
+            if self.predicted_force_norm(f, mid * s, offset) <= target:
                 lo = mid
             else:
                 hi = mid
@@ -238,3 +329,21 @@ class SafetyGuard:
             self._stopped, self._reason = True, "held_at_limit"
             return np.zeros(3)
         return s * lo
+
+
+def _largest_component(v: np.ndarray, directions: list[np.ndarray]) -> float:
+    """The largest ``v @ u`` over unit vectors ``u`` in the cone of ``directions`` (one or two
+    unit vectors: the arc between them)."""
+    best = max(float(v @ u) for u in directions)
+    if len(directions) == 2:
+        a, b = directions
+        c = float(a @ b)
+        if c <= -1.0 + 1e-9:                      # opposite: the arc between them is any way round
+            return float(np.linalg.norm(v))
+        if c < 1.0 - 1e-12:                       # two distinct directions: v's projection on their plane
+            va, vb = float(v @ a), float(v @ b)
+            alpha = (va - c * vb) / (1.0 - c * c)  # v's plane part = alpha a + beta b
+            beta = (vb - c * va) / (1.0 - c * c)
+            if alpha >= 0 and beta >= 0:
+                best = max(best, float(np.sqrt(max(alpha * va + beta * vb, 0.0))))
+    return best

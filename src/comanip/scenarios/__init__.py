@@ -21,13 +21,25 @@ import numpy as np
 
 from comanip.config import ConfigError, build, field, load_toml, record_to_dict
 
-__all__ = ["FaultSpec", "SensorSpec", "Scenario", "load_scenario", "scenario_names", "scenario_from_dict", "ConfigError"]
+__all__ = ["BeliefSpec", "FaultSpec", "SensorSpec", "Scenario", "load_scenario", "scenario_names", "scenario_from_dict", "ConfigError"]
 
 
 @dataclass(frozen=True, kw_only=True)
 class WireSpec:
     stiffness: float = field(check="positive", unit="mN/um")
     natural_length: float = field(check="positive", unit="um")
+
+
+@dataclass(frozen=True, kw_only=True)
+class BeliefSpec:
+    """What the planners and their guards are told of the wire, apart from the bench's truth.
+
+    On a real bench K and l0 are measured, and off by some per cent; here the bench keeps
+    ``[wire]`` and the arms plan with these. 0 (the default): the ``[wire]``'s own value.
+    """
+
+    stiffness: float = field(0.0, check="nonneg", unit="mN/um", doc="0: the wire's stiffness")
+    natural_length: float = field(0.0, check="nonneg", unit="um", doc="0: the wire's natural length")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -69,6 +81,13 @@ class SensorSpec:
             raise ConfigError("sensor: sample_rate_hz and planning_rate_hz go together")
         if self.sample_rate_hz > 0 and self.sample_rate_hz < self.planning_rate_hz:
             raise ConfigError("sensor: sample_rate_hz must be >= planning_rate_hz")
+        from comanip.config import MAX_SAMPLES      # the sensor draws every sample: this bounds its memory
+        if self.averaging > MAX_SAMPLES:
+            raise ConfigError(f"sensor.averaging: at most {MAX_SAMPLES:,} samples a reading (about 10 MB), "
+                              f"got {self.averaging:,}")
+        if self.sample_rate_hz > 0 and self.sample_rate_hz / self.planning_rate_hz > MAX_SAMPLES + 0.5:
+            raise ConfigError(f"sensor: sample_rate_hz / planning_rate_hz (samples a reading) must be at most "
+                              f"{MAX_SAMPLES:,} (about 10 MB), got {self.sample_rate_hz:g} / {self.planning_rate_hz:g}")
 
     @property
     def samples(self) -> int:
@@ -97,6 +116,8 @@ class FaultSpec:
     freeze_steps: int = field(0, check="int_nonneg")
     dropout_start: int = field(0, check="int_nonneg", doc="follower's sensor gives no reading (NaN)")
     dropout_steps: int = field(0, check="int_nonneg")
+    tare_step: int = field(0, check="int_nonneg", doc="a stray tare (a Net F/T BIAS command) at this step; 0: none")
+    tare_arm: str = field("follower", check="choice:leader|follower|both", doc="whose sensor is tared")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -120,6 +141,17 @@ class Scenario:
     sensor: SensorSpec = field(record=SensorSpec)
     stage: StageSpec = field(record=StageSpec)
     faults: FaultSpec = field(record=FaultSpec)
+    belief: BeliefSpec = field(record=BeliefSpec)
+
+    @property
+    def believed_stiffness(self) -> float:
+        """The stiffness (mN/um) the planners and guards are told: ``belief``'s, else the wire's."""
+        return self.belief.stiffness or self.wire.stiffness
+
+    @property
+    def believed_natural_length(self) -> float:
+        """The natural length (um) the planners and guards are told: ``belief``'s, else the wire's."""
+        return self.belief.natural_length or self.wire.natural_length
 
     def __post_init__(self):
         fd = float(np.linalg.norm(self.follower.desired_force_mN))
@@ -137,6 +169,30 @@ class Scenario:
         if f0 >= self.max_force_mN:
             raise ConfigError(f"{self.name}.follower.initial_force_mN: magnitude {f0:.1f} mN is not "
                               f"below max_force_mN {self.max_force_mN}")
+        # Bounds on what sizes an episode or its arithmetic (comanip.config says why each).
+        from dataclasses import fields
+        from comanip.config import MAX_STEPS, SCENARIO_POSITION_LIMIT_UM, STIFFNESS_RANGE
+        if self.max_steps > MAX_STEPS:
+            raise ConfigError(f"{self.name}.max_steps: at most {MAX_STEPS:,} (an episode's log is about 3.2 KB "
+                              f"a step: at most about 650 MB), got {self.max_steps:,}")
+        for fault in fields(self.faults):
+            value = getattr(self.faults, fault.name)
+            if isinstance(value, int) and not isinstance(value, bool) and value > MAX_STEPS:
+                raise ConfigError(f"{self.name}.faults.{fault.name}: at most {MAX_STEPS:,} steps (the longest "
+                                  f"episode), got {value:,}")
+        lo, hi = STIFFNESS_RANGE
+        if not lo <= self.wire.stiffness <= hi:
+            raise ConfigError(f"{self.name}.wire.stiffness: must be within [{lo:g}, {hi:g}] mN/um, "
+                              f"got {self.wire.stiffness:g}")
+        limit = SCENARIO_POSITION_LIMIT_UM
+        for key, vec in (("leader.start_um", self.leader.start_um), ("leader.goal_um", self.leader.goal_um),
+                         ("follower.frame_offset_um", self.follower.frame_offset_um)):
+            if max(abs(v) for v in vec) > limit:
+                raise ConfigError(f"{self.name}.{key}: must be within {limit:g} um per axis, got {list(vec)}")
+        length = self.wire.natural_length + f0 / self.wire.stiffness
+        if length > limit:
+            raise ConfigError(f"{self.name}.follower.initial_force_mN: stretches the wire to {length:g} um "
+                              f"(natural_length + |F| / stiffness), beyond {limit:g} um")
 
     def to_dict(self) -> dict:
         return record_to_dict(self)
@@ -168,16 +224,23 @@ def scenario_names() -> list[str]:
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
-    """A shipped scenario by name (``"paper"``) or any scenario file by path."""
+    """A shipped scenario by name (``"paper"``) or any scenario file by path.
+
+    Anything that cannot be read as a scenario (a missing, empty, binary or non-UTF-8 file,
+    a folder, TOML nested too deeply) is a one-line :class:`ConfigError`.
+    """
     text = str(name_or_path)
-    if text.endswith(".toml") or "/" in text:
+    if isinstance(name_or_path, Path) or text.endswith(".toml") or "/" in text:
         path = Path(text)
         data = load_toml(path)
+        if not data:
+            raise ConfigError(f"{path}: empty (a scenario needs at least [wire], [leader] and [follower])")
         data.setdefault("name", path.stem)
         return scenario_from_dict(data, where=path.stem)
+    if text not in scenario_names():
+        from comanip.config import show
+        raise ConfigError(f"unknown scenario {show(text)} (shipped: {', '.join(scenario_names())})")
     res = resources.files(__name__).joinpath(f"{text}.toml")
-    if not res.is_file():
-        raise ConfigError(f"unknown scenario {text!r} (shipped: {', '.join(scenario_names())})")
     with resources.as_file(res) as path:
         data = load_toml(path)
     data.setdefault("name", text)

@@ -1,0 +1,39 @@
+"""Guarded episodes with a stray tare of a sensor, and with a wire stiffer or softer than the arms are told."""
+
+import numpy as np
+import pytest
+
+from comanip.episode import run_episode
+from comanip.scenarios import ConfigError, load_scenario
+
+
+@pytest.mark.parametrize("method", ["proposed", "robust"])
+@pytest.mark.parametrize("arm, step", [("follower", 2), ("leader", 2), ("both", 2), ("follower", 30),
+                                       ("both", 150)])
+def test_a_stray_tare_never_carries_the_true_force_past_the_limit(method, arm, step):
+    s = load_scenario("paper").with_overrides(**{"faults.tare_step": step, "faults.tare_arm": arm,
+                                                 "wire.stiffness": 1.3 * 69.3, "belief.stiffness": 69.3})
+    r = run_episode(s, method, guard=True)
+    assert (step, f"{arm}_tared") in r.extras["fault_events"] or arm == "both"
+    assert r.metrics["peak_force_mN"] < s.max_force_mN
+    assert np.isfinite(r.log["step_a"]).all() and np.isfinite(r.log["step_b"]).all()
+
+
+@pytest.mark.parametrize("factor", [0.7, 1.5])
+def test_a_wire_off_the_belief_stays_within_the_limit(factor):
+    s = load_scenario("paper").with_overrides(**{"wire.stiffness": factor * 69.3, "belief.stiffness": 69.3})
+    for method in ("proposed", "comparative", "robust"):
+        r = run_episode(s, method, guard=True)
+        assert r.metrics["peak_force_mN"] < s.max_force_mN, method
+
+
+def test_the_planners_are_told_the_belief_and_the_bench_keeps_the_wire():
+    from comanip.episode import make_follower, make_guard, make_leader
+    s = load_scenario("paper").with_overrides(**{"belief.stiffness": 50.0, "belief.natural_length": 3232.0})
+    assert make_leader(s).stiffness == 50.0
+    assert (make_follower(s).stiffness, make_follower(s).natural_length) == (50.0, 3232.0)
+    assert make_guard("follower", s).stiffness == 50.0
+    assert s.wire.stiffness == 69.3
+    assert load_scenario("paper").believed_stiffness == 69.3           # no belief: the wire's own
+    with pytest.raises(ConfigError, match="belief.stiffness"):
+        load_scenario("paper").with_overrides(**{"belief.stiffness": -1.0})
