@@ -37,3 +37,12 @@ def test_the_planners_are_told_the_belief_and_the_bench_keeps_the_wire():
     assert load_scenario("paper").believed_stiffness == 69.3           # no belief: the wire's own
     with pytest.raises(ConfigError, match="belief.stiffness"):
         load_scenario("paper").with_overrides(**{"belief.stiffness": -1.0})
+
+
+def test_run_takes_the_guard_and_the_belief_on_the_command_line(capsys):
+    from comanip.cli import main
+    code = main(["run", "--scenario", "paper", "--guard", "--set", "belief.stiffness=55.0",
+                 "--set", "wire.stiffness=69.3"])
+    out = capsys.readouterr().out
+    assert code in (0, 1) and "peak force (mN)" in out
+    assert main(["run", "--scenario", "paper", "--set", "belief.stiffness=nan"]) == 2

@@ -17,14 +17,18 @@ def add_arguments(p) -> None:
     add_scenario_arguments(p)
     add_method_argument(p)
     p.add_argument("--out", default=None, help="folder for <scenario>-<method>.csv/.json")
+    p.add_argument("--guard", action="store_true",
+                   help="a safety guard between each planner and its stage (as the agents run)")
 
 
 def run(args) -> int:
     scenario = scenario_from_args(args)
     if args.out:
         writable_folder(args.out)
-    result = run_episode(scenario, args.method, params=args.params, seed=args.seed)
+    result = run_episode(scenario, args.method, params=args.params, seed=args.seed, guard=args.guard)
     print(metrics_table({args.method: result.metrics}))
+    if result.extras.get("guard_reason"):
+        print(f"guard stopped the episode: {result.extras['guard_reason']}")
     if args.out:
         paths = result.save(args.out)
         print(f"wrote {paths['log']} and {paths['metrics']}")
