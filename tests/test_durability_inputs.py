@@ -47,7 +47,7 @@ def test_evaluate_refuses_an_out_it_cannot_write_before_any_episode(tmp_path, ca
 def test_evaluate_scheduler_without_dask_names_the_extra(tmp_path, capsys, monkeypatch, no_episodes):
     monkeypatch.setitem(sys.modules, "dask.distributed", None)       # import dask.distributed fails
     assert main([*EVALUATE, "--out", str(tmp_path / "ev"), "--scheduler", "tcp://127.0.0.1:1"]) == 2
-    assert "comanip[dask]" in _one_line(capsys)
+    assert "the extra 'dask'" in _one_line(capsys)
     assert not (tmp_path / "ev" / "episodes.jsonl").exists()
 
 

@@ -114,4 +114,5 @@ def test_tune_without_optuna_says_which_extra_in_one_line(monkeypatch, capsys):
     from comanip.cli import main
     monkeypatch.setitem(sys.modules, "optuna", None)      # import optuna now raises ImportError
     assert main(["tune", "--trials", "1", "--storage", "memory", "--no-progress"]) == 2
-    assert capsys.readouterr().err.strip() == "comanip: comanip tune needs optuna: pip install 'comanip[tune]'"
+    assert capsys.readouterr().err.strip() == ("comanip: comanip tune needs optuna: install the extra 'tune' "
+                                                "(pip install -e '.[tune]' in a checkout)")

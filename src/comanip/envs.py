@@ -24,7 +24,7 @@ true force is within ``tolerance`` of the desired one).
 Randomness: ``reset(seed=...)`` seeds the episode (the bench's noise and faults) and the
 environment's generator; without a seed the first episode uses the scenario's seed (which
 also seeds the generator), and later ones draw their seeds from the generator: the same
-sequence of episodes for the same scenario. ``pip install 'comanip[gym]'``.
+sequence of episodes for the same scenario. The extra 'gym' (``pip install -e '.[gym]'`` in a checkout).
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ try:
     import gymnasium as gym
     from gymnasium import spaces
 except ImportError:  # pragma: no cover - depends on the install
-    raise ImportError("comanip.envs needs gymnasium: pip install 'comanip[gym]'") from None
+    raise ImportError("comanip.envs needs gymnasium: install the extra 'gym' (pip install -e '.[gym]' in a checkout)") from None
 
 from comanip.episode import EpisodeResult, ExternalFollower, episode_loop
 from comanip.scenarios import Scenario, load_scenario

@@ -98,11 +98,11 @@ class EpisodeResult:
         return out
 
     def to_pandas(self):
-        """The log as a pandas DataFrame (``pip install 'comanip[data]'``)."""
+        """The log as a pandas DataFrame (the extra 'data': ``pip install -e '.[data]'`` in a checkout)."""
         try:
             import pandas as pd
         except ImportError:
-            raise ImportError("EpisodeResult.to_pandas needs pandas: pip install 'comanip[data]'") from None
+            raise ImportError("EpisodeResult.to_pandas needs pandas: install the extra 'data' (pip install -e '.[data]' in a checkout)") from None
         return pd.DataFrame(self.columns())
 
     def to_csv(self, path: str | Path) -> Path:

@@ -1,7 +1,8 @@
 """One interface for running many independent jobs: a local process pool or a Dask cluster.
 
 ``get_executor()`` gives a local pool of processes; ``get_executor("tcp://host:8786")``
-a client of a running Dask scheduler (``pip install comanip[dask]``). Both offer
+a client of a running Dask scheduler (the extra 'dask': ``pip install -e '.[dask]'`` in a
+checkout). Both offer
 ``map(fn, items, desc=...)``, which yields ``(index, result)`` pairs as jobs finish
 and shows a progress bar, so a caller can write results as they come and resume.
 ``fn`` and the items must be picklable (module-level functions, plain data).
@@ -116,7 +117,8 @@ class DaskExecutor(SerialExecutor):
         try:
             from dask.distributed import Client
         except ImportError:
-            raise ImportError("--scheduler: a Dask scheduler needs `pip install 'comanip[dask]'`") from None
+            raise ImportError("--scheduler: a Dask scheduler needs dask: install the extra 'dask' "
+                              "(pip install -e '.[dask]' in a checkout)") from None
         try:
             self._client = Client(address, timeout=timeout_s)
         except (OSError, ValueError) as exc:       # no scheduler there, or not an address

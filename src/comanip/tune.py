@@ -231,7 +231,7 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
     try:
         import optuna
     except ImportError:
-        raise ImportError("comanip tune needs optuna: pip install 'comanip[tune]'") from None
+        raise ImportError("comanip tune needs optuna: install the extra 'tune' (pip install -e '.[tune]' in a checkout)") from None
     from optuna.trial import TrialState
 
     from comanip.executors import get_executor, progress_bar
