@@ -71,3 +71,10 @@ def test_the_log_becomes_a_dataframe_one_row_a_step():
     df = r.to_pandas()
     assert isinstance(df, pd.DataFrame) and len(df) == r.n_steps == 12
     np.testing.assert_array_equal(df["force_norm"].to_numpy(), r.log["force_norm"])
+
+
+@pytest.mark.parametrize("kw", [{"seed": -1}, {"seed": 2.5}, {"max_steps": 0}, {"max_steps": 10**9}, {"max_steps": 1.5}])
+def test_a_bad_seed_or_step_budget_is_one_line(kw):
+    from comanip.config import ConfigError
+    with pytest.raises(ConfigError, match="seed|max_steps"):
+        run_episode("paper", **kw)

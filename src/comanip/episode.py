@@ -25,6 +25,7 @@ import numpy as np
 
 from comanip.bench import ForceSensor, SimStage, Wire
 from comanip.bench.faults import FaultInjector
+from comanip.config import MAX_STEPS, ConfigError, check_seed
 from comanip.planners.follower import FollowerDiagnostics
 from comanip.planners.guard import SafetyGuard
 from comanip.planners import CompensationFollower, FollowerPlanner, LeaderPlanner
@@ -305,8 +306,12 @@ def episode_loop(scenario: Scenario | str = "paper", method: str = "proposed",
         scenario = load_scenario(scenario)
     method = canonical_method(method)
     params = load_params(params)
-    seed = scenario.seed if seed is None else int(seed)
-    max_steps = scenario.max_steps if max_steps is None else int(max_steps)
+    seed = scenario.seed if seed is None else check_seed("seed", seed)
+    if max_steps is None:
+        max_steps = scenario.max_steps
+    elif isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or not 1 <= max_steps <= MAX_STEPS:
+        raise ConfigError(f"max_steps: a whole number within 1..{MAX_STEPS:,} (an episode's log is about "
+                          f"3.2 KB a step), got {max_steps!r}")
     wire, sensor_a, sensor_b, stage_a, stage_b, faults = _bench(scenario, seed)
     leader = make_leader(scenario, method, params)
     if isinstance(external_follower, ExternalFollower):
