@@ -78,3 +78,18 @@ def test_a_bad_seed_or_step_budget_is_one_line(kw):
     from comanip.config import ConfigError
     with pytest.raises(ConfigError, match="seed|max_steps"):
         run_episode("paper", **kw)
+
+
+def test_a_save_that_fails_midway_leaves_the_old_log_whole(tmp_path, monkeypatch):
+    import comanip.episode as episode
+    r = run_episode("paper")
+    paths = r.save(tmp_path)
+    before = paths["log"].read_bytes()
+
+    def broken(v):
+        raise OSError("disk full")
+    monkeypatch.setattr(episode, "_fmt", broken)
+    with pytest.raises(OSError):
+        r.to_csv(paths["log"])
+    assert paths["log"].read_bytes() == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["paper-proposed.csv", "paper-proposed.json"]

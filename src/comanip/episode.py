@@ -26,6 +26,7 @@ import numpy as np
 from comanip.bench import ForceSensor, SimStage, Wire
 from comanip.bench.faults import FaultInjector
 from comanip.config import MAX_STEPS, ConfigError, check_seed
+from comanip.files import atomic_path, write_text
 from comanip.planners.follower import FollowerDiagnostics
 from comanip.planners.guard import SafetyGuard
 from comanip.planners import CompensationFollower, FollowerPlanner, LeaderPlanner
@@ -110,7 +111,7 @@ class EpisodeResult:
         """Write the per-step log as CSV (one row a step)."""
         path = Path(path)
         cols = self.columns()
-        with path.open("w", newline="") as fh:
+        with atomic_path(path) as tmp, tmp.open("w", newline="") as fh:     # whole, or not at all
             w = csv.writer(fh)
             w.writerow(cols)
             for row in zip(*cols.values()):
@@ -128,8 +129,8 @@ class EpisodeResult:
         stem = stem or f"{self.scenario.name}-{self.method}"
         csv_path = self.to_csv(directory / f"{stem}.csv")
         json_path = directory / f"{stem}.json"
-        json_path.write_text(json.dumps({"metrics": self.metrics, "method": self.method, "seed": self.seed,
-                                         "scenario": self.scenario.to_dict()}, indent=2, default=float))
+        write_text(json_path, json.dumps({"metrics": self.metrics, "method": self.method, "seed": self.seed,
+                                          "scenario": self.scenario.to_dict()}, indent=2, default=float))
         return {"log": csv_path, "metrics": json_path}
 
 
