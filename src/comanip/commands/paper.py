@@ -13,7 +13,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from comanip.commands._common import add_scenario_arguments, metrics_table, scenario_from_args
+from comanip.commands._common import add_scenario_arguments, metrics_table, scenario_from_args, writable_folder
 from comanip.config import ConfigError
 from comanip.episode import run_episode
 from comanip.files import atomic_path, write_text
@@ -83,25 +83,13 @@ def seed_table(scenario, params, n: int) -> tuple[str, bool]:
     return "\n".join(lines), all_ok
 
 
-def _check_out(out: Path) -> None:
-    """Fail now, before the episodes run, if ``out`` is not a folder that files can be made in."""
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: is a file, not a folder")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryFile(dir=out):
-            pass
-    except OSError as exc:
-        raise ConfigError(f"--out {out}: cannot write there ({exc.strerror or exc})") from None
-
-
 def run(args) -> int:
     if args.seeds < 1:
         raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
     if args.seed is not None and args.seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {args.seed}")
     scenario = scenario_from_args(args)
-    _check_out(Path(args.out))
+    writable_folder(args.out)
     summary = run_paper(scenario, params=args.params, seed=args.seed, out=args.out,
                         figures=not args.no_figures)
     print(f"scenario {scenario.name!r}, seed {summary['seed']}")
