@@ -58,6 +58,7 @@ from pathlib import Path
 
 import numpy as np
 
+from comanip.episode import HELD_STEPS
 from comanip.hardware.netft import NetFTClient, SensorTimeout
 from comanip.hardware.stage import LineStageDriver, StageError
 from comanip.scenarios import Scenario
@@ -82,8 +83,9 @@ def make_planner(role: str, scenario: Scenario, method: str = "proposed", params
 
 #: The share of ``max_force`` an agent's guard holds in reserve (the simulated episode: 5 %).
 RESERVE_FRACTION = 0.2
-#: Cycles an agent's guard may hold its arm at the force limit before it latches.
-HELD_CYCLES = 50
+#: Cycles an agent's guard may hold its arm at the force limit before it latches (the same
+#: rule as the simulated episode's guard).
+HELD_CYCLES = HELD_STEPS
 #: Seconds a move (``MOVW``'s round trip, or ``MOVA`` and the wait) may take before the agent
 #: stops. The simulated bench answers in under a millisecond, but a busy machine stalls a
 #: process for 100-200 ms now and then (docs/hardware.md); 0.5 s is past any of those.
@@ -286,11 +288,11 @@ class Agent:
             return np.zeros(3), np.zeros(3)
         seq = self._guard_sequence(reading)
         if bad:   # a faulty reading never reaches the planner
-            return np.zeros(3), g.filter(np.zeros(3), np.full(3, np.nan), seq)
+            return np.zeros(3), g.filter(np.zeros(3), np.full(3, np.nan), seq, position)
         if g.check_reading(force, seq):      # nor one the guard will hold
-            return np.zeros(3), g.filter(np.zeros(3), force, seq)
+            return np.zeros(3), g.filter(np.zeros(3), force, seq, position)
         planned = self.planner.step(force, position)
-        return planned, g.filter(planned, force, seq)
+        return planned, g.filter(planned, force, seq, position)
 
     def run(self, start_at_monotonic: float | None = None) -> int:
         """Run until done, ``max_steps``, a stop request or a fault; returns the exit code.
