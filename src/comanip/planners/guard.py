@@ -256,7 +256,11 @@ class SafetyGuard:
             worst = max(fn, float(np.linalg.norm(f + offset_mN)))
             ends = [np.asarray(offset_mN, float)] + ([f] if fn > max(1.0, 2.0 * e) else [])
             stretch = _largest_component(-s, [v / np.linalg.norm(v) for v in ends])
-            return worst + e + k_high * max(stretch, 0.0) + k_high * sn * min(1.0, 2.0 * e / max(worst, 1e-9))
+            # A step that shortens the wire for every direction of the cone lowers a taut wire's
+            # force by at least the softest wire's share of it (as the branch below credits a fall):
+            # above the limit such a step, the only way down, must not be held.
+            change = (k_high if stretch > 0 else self.stiffness_low) * stretch
+            return max(worst + change, 0.0) + e + k_high * sn * min(1.0, 2.0 * e / max(worst, 1e-9))
         if fn <= max(1.0, 2.0 * e):
             return fn + e + k_high * sn
         d = wire_vector(f, self.stiffness, self.natural_length)
