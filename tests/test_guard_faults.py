@@ -8,13 +8,15 @@ from comanip.scenarios import ConfigError, load_scenario
 
 
 @pytest.mark.parametrize("method", ["proposed", "robust"])
-@pytest.mark.parametrize("arm, step", [("follower", 2), ("leader", 2), ("both", 2), ("follower", 30),
-                                       ("both", 150)])
-def test_a_stray_tare_never_carries_the_true_force_past_the_limit(method, arm, step):
+@pytest.mark.parametrize("arm, step, factor", [("follower", 2, 1.3), ("leader", 2, 1.3), ("both", 2, 1.3),
+                                               ("follower", 30, 1.3), ("both", 150, 1.0), ("leader", 150, 1.0)])
+def test_a_stray_tare_never_carries_the_true_force_past_the_limit(method, arm, step, factor):
+    """``factor``: the bench's wire against the stiffness the arms are told (69.3 mN/um)."""
     s = load_scenario("paper").with_overrides(**{"faults.tare_step": step, "faults.tare_arm": arm,
-                                                 "wire.stiffness": 1.3 * 69.3, "belief.stiffness": 69.3})
+                                                 "wire.stiffness": factor * 69.3, "belief.stiffness": 69.3})
     r = run_episode(s, method, guard=True)
-    assert (step, f"{arm}_tared") in r.extras["fault_events"] or arm == "both"
+    arms = ("leader", "follower") if arm == "both" else (arm,)
+    assert all((step, f"{a}_tared") in r.extras["fault_events"] for a in arms)
     assert r.metrics["peak_force_mN"] < s.max_force_mN
     assert np.isfinite(r.log["step_a"]).all() and np.isfinite(r.log["step_b"]).all()
 
@@ -44,5 +46,5 @@ def test_run_takes_the_guard_and_the_belief_on_the_command_line(capsys):
     code = main(["run", "--scenario", "paper", "--guard", "--set", "belief.stiffness=55.0",
                  "--set", "wire.stiffness=69.3"])
     out = capsys.readouterr().out
-    assert code in (0, 1) and "peak force (mN)" in out
+    assert code in (0, 1) and "peak force (mN)" in out            # 0 or 1: the episode's own outcome
     assert main(["run", "--scenario", "paper", "--set", "belief.stiffness=nan"]) == 2

@@ -201,3 +201,40 @@ def test_a_taut_tared_wire_keeps_the_suspicion_while_this_arm_pulls():
         x = x - 1.0 * u
         g.filter(-1.0 * u, K * k * u, position_um=x)              # the reading rises as a taut wire's does
     assert np.linalg.norm(g.offset_mN) >= 89.0
+
+
+def test_a_small_leftover_offset_is_cleared_and_a_later_tare_is_caught():
+    """The slack test shrinks the offset; what is left within the noise is dropped, so that a
+    later tare is suspected again (a leftover of 0.5 mN once kept every later tare unseen)."""
+    g = guard(noise_mN=0.05)
+    u = F / np.linalg.norm(F)
+    x = np.zeros(3)
+    g.filter(np.zeros(3), 90.0 * u, position_um=x)
+    g.filter(np.zeros(3), np.zeros(3), position_um=x)             # a real slack wire: suspected first
+    lost = float(np.linalg.norm(g.offset_mN))
+    x = x - (lost - 0.5) / g.stiffness_low * u                    # backs away: all but 0.5 mN explained
+    g.filter(np.zeros(3), np.zeros(3), position_um=x)
+    assert not np.any(g.offset_mN)
+    g.filter(np.zeros(3), 300.0 * u, position_um=x)               # taut again, read truly
+    g.filter(np.zeros(3), np.zeros(3), position_um=x)             # then tared under 300 mN
+    assert np.linalg.norm(g.offset_mN) >= 299.0
+
+
+def test_without_a_read_back_position_the_offset_is_never_cleared():
+    """A commanded move the stage did not make would look like a slack wire."""
+    g = guard(noise_mN=0.05)
+    u = F / np.linalg.norm(F)
+    g.filter(np.zeros(3), 300.0 * u)
+    g.filter(np.zeros(3), np.zeros(3))
+    for _ in range(30):
+        g.filter(-10.0 * u, np.zeros(3))                          # never executed: the reading stays
+    assert np.linalg.norm(g.offset_mN) >= 299.0
+
+
+def test_a_reversed_reading_of_the_same_size_is_an_offset():
+    f = 300.0 * F / np.linalg.norm(F)
+    g = guard()
+    g.filter(np.zeros(3), f, position_um=np.zeros(3))
+    safe = g.filter(-10.0 * f / 300.0, -f, position_um=np.zeros(3))   # away from the other arm
+    assert np.linalg.norm(g.offset_mN) > 300.0
+    assert _true_after(f, safe, 1.5 * K) < FM

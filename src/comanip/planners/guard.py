@@ -25,15 +25,19 @@ the planner commands (um), and returns the increment that is safe to execute:
 * a stiffness known only roughly: the true stiffness may be up to ``1 + stiffness_margin``
   times the one the guard is told, or that much less (0.5: 0.67-1.5x), and every predicted
   rise of the force is made for the stiffest wire of that range.
-* a reading that falls to near zero is not taken for a slack wire on its word: a sensor
-  tared under load (a stray ``BIAS`` command to a Net F/T box, which accepts it from any
-  host) reads the same. The guard keeps the force it read before (the *suspected offset*,
-  :attr:`SafetyGuard.offset_mN`) added to every later reading, until the wire shows itself
-  slack: this arm lengthens the wire along its last pull by enough to raise a taut wire's
-  force well above the noise, and the reading does not change. A slack wire ignores such
-  a move; a tared, taut one does not. Then the offset is what makes the current reading
-  zero. (A partner that moves towards this arm exactly as this arm moves away would fool
-  the test; its own guard and planner then keep the force from rising.)
+* a reading that falls to near zero (within its noise, or to ``tare_fraction`` of what it
+  was), or turns against the last pull (a wire never pushes), is not taken for a slack wire
+  on its word: a sensor tared under load (a stray ``BIAS`` command to a Net F/T box, which
+  accepts it from any host) reads the same. The guard keeps the force it read before, plus
+  what this arm's own move may have added on the stiffest wire, as a *suspected offset*
+  (:attr:`SafetyGuard.offset_mN`): the force is then ``|reading + offset|``, never less than
+  the reading, and a step's stretch is taken for the worst direction between the reading
+  and the offset (their sum lies in the cone they span). The offset shrinks as the wire
+  shows itself slack: this arm's stage lengthens the wire along the last pull (judged by
+  its read-back, ``position_um``) by enough to raise a taut wire's force well above the
+  noise, and the reading stays at zero; a slack wire ignores such a move, a tared taut one
+  does not. (A partner that moves towards this arm exactly as this arm moves away would
+  fool the test; its own guard and planner then keep the force from rising.)
 * an arm pressed against the limit: with ``max_held_steps`` set, the guard latches
   (reason ``"held_at_limit"``) once it has had to cut the commanded step, with the
   worst true force at or above ``held_fraction`` of ``L``, that many steps in a row. The
@@ -195,42 +199,49 @@ class SafetyGuard:
         """Update the suspected offset from a good ``reading`` (mN); returns how much more
         force (mN, >= 0) than the reading the wire may carry: ``|reading + offset| - |reading|``."""
         prev = self._prev_reading
-        moved = self._last_out
-        if position_um is not None:
-            x = np.asarray(position_um, float)
-            if x.shape == (3,) and np.isfinite(x).all():
-                if self._prev_position is not None:
-                    moved = x - self._prev_position             # what the stage did, not what it was told
-                self._prev_position = x
+        moved = None                                             # um: what the stage did, if it says
+        x = None if position_um is None else np.asarray(position_um, float)
+        if x is not None and x.shape == (3,) and np.isfinite(x).all():
+            if self._prev_position is not None:
+                moved = x - self._prev_position
+            self._prev_position = x
+        else:
+            self._prev_position = None                           # no read-back: no move to judge by
         if prev is not None:
             before = prev + self._offset                         # the worst force at the last reading
             nb = float(np.linalg.norm(before))
             near = max(1.0, self.error_mN)
             slack = False
-            if np.any(self._offset) and nb > near:
+            if np.any(self._offset) and nb > near and moved is not None:
                 # Did this arm lengthen the wire enough that a taut wire would have shown it?
+                # (Judged only by the stage's read-back: a commanded move a stage did not make
+                # would look like a slack wire.)
                 pull = before / nb                               # towards the other arm
                 rise = self.stiffness_low * max(0.0, -float(moved @ pull))   # mN, the least a taut wire gives
                 slack = (0.5 * rise > math.sqrt(2.0) * self.error_mN + 1.0
                          and float(np.linalg.norm(reading)) <= near
                          and float(np.linalg.norm(reading - prev)) < 0.5 * rise)
                 if slack:       # slack, and the reading says so: a taut wire would have gained `rise`
-                    on = float(np.linalg.norm(self._offset))
-                    self._offset = self._offset * max(0.0, 1.0 - rise / on)
-            # The reading turns against the last pull (a wire never pushes), or it falls to near
-            # zero, and the worst force falls with it: not yet slack. The force is taken to be
-            # what it was, plus what this arm's own move may have added on the stiffest wire.
-            # While an offset is suspected, a new fall does not add to it (docs/robust.md).
+                    left = float(np.linalg.norm(self._offset)) - rise
+                    self._offset = self._offset * (left / (left + rise)) if left > near else np.zeros(3)
+            # The reading turns against the last pull (a wire never pushes, whatever the size of
+            # the reading), or it falls to near zero and the worst force with it: not yet slack.
+            # The force is taken to be what it was, plus what this arm's own move may have added
+            # on the stiffest wire. While an offset is suspected, a new fall does not add to it
+            # (docs/robust.md says what that costs).
             pn = float(np.linalg.norm(prev))
             rn = float(np.linalg.norm(reading))
             fall = nb - float(np.linalg.norm(reading + self._offset))
-            if not slack and pn > 2.0 * near and fall > near and not np.any(self._offset):
-                if float(reading @ before) / nb < -near or rn <= max(near, self.tare_fraction * pn):     # the force it had, plus what this arm's own move may have added
-                    expected = max(nb, self.predicted_force_norm(before, moved))
+            if not slack and pn > 2.0 * near and nb > near and not np.any(self._offset):
+                against = float(reading @ before) / nb < -near
+                if against or (fall > near and rn <= max(near, self.tare_fraction * pn)):
+                    own = np.zeros(3) if moved is None else moved
+                    expected = max(nb, self.predicted_force_norm(before, own))
+                    if moved is None:                            # unknown move: the largest one let through
+                        expected = max(expected, self.predicted_force_norm(before, self._last_out))
                     self._offset = before * (expected / nb) - reading
         self._prev_reading = reading
         # The offset stands for force the reading may have lost: never less than the reading says.
-        # Only its size is used: an offset from another pose has no reliable direction.
         return max(0.0, float(np.linalg.norm(reading + self._offset) - np.linalg.norm(reading)))
 
     def predicted_force_norm(self, force_mN: np.ndarray, step_um: np.ndarray, offset_mN=None) -> float:
@@ -256,10 +267,13 @@ class SafetyGuard:
             worst = max(fn, float(np.linalg.norm(f + offset_mN)))
             ends = [np.asarray(offset_mN, float)] + ([f] if fn > max(1.0, 2.0 * e) else [])
             stretch = _largest_component(-s, [v / np.linalg.norm(v) for v in ends])
-            # A step that shortens the wire for every direction of the cone lowers a taut wire's
-            # force by at least the softest wire's share of it (as the branch below credits a fall):
-            # above the limit such a step, the only way down, must not be held.
-            change = (k_high if stretch > 0 else self.stiffness_low) * stretch
+            # Above the limit, a step that shortens the wire for every direction of the cone (the
+            # only way down) is credited the softest wire's fall, so that it is not held; below
+            # it a fall is not counted on (a suspected offset has no reliable geometry).
+            if stretch > 0:
+                change = k_high * stretch
+            else:
+                change = self.stiffness_low * stretch if worst >= self.limit_mN else 0.0
             return max(worst + change, 0.0) + e + k_high * sn * min(1.0, 2.0 * e / max(worst, 1e-9))
         if fn <= max(1.0, 2.0 * e):
             return fn + e + k_high * sn
