@@ -25,7 +25,7 @@ from comanip.evaluate import random_scenario
 
 
 def one(job):
-    seed, index, noise, lo, hi = job
+    seed, index, noise, lo, hi, args_tare_watch = job
     rng = np.random.default_rng(np.random.SeedSequence([seed, index, 0x7A5E]))
     scenario, _ = random_scenario(seed, index, noise)
     c = float(rng.uniform(lo, hi))
@@ -37,7 +37,7 @@ def one(job):
     scenario = scenario.with_overrides(**over)
     out = []
     for method in ("proposed", "comparative", "robust"):
-        r = run_episode(scenario, method, guard=True)
+        r = run_episode(scenario, method, guard={"tare_watch": args_tare_watch})
         out.append({"method": method, "index": index, "c": c, "tare": tare,
                     "tare_step": scenario.faults.tare_step, "tare_arm": scenario.faults.tare_arm,
                     "noise": noise, "peak": r.metrics["peak_force_mN"], "max_force": scenario.max_force_mN,
@@ -53,11 +53,13 @@ def main(argv=None) -> int:
     ap.add_argument("--noise", type=float, nargs="+", default=[0.05, 0.5, 2.0], help="mN per axis")
     ap.add_argument("--stiffness", type=float, nargs=2, default=[0.7, 1.5], help="bench / told, range")
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--no-tare-watch", action="store_true", help="the guard without its tare rule")
     args = ap.parse_args(argv)
-    jobs = [(args.seed, i, args.noise[i % len(args.noise)], *args.stiffness) for i in range(args.episodes)]
+    jobs = [(args.seed, i, args.noise[i % len(args.noise)], *args.stiffness, not args.no_tare_watch)
+            for i in range(args.episodes)]
     with ProcessPoolExecutor(args.jobs) as pool:
         rows = [r for batch in pool.map(one, jobs, chunksize=4) for r in batch]
-    print(f"{args.episodes} set-ups x 3 methods, guard on, bench stiffness {args.stiffness[0]}-"
+    print(f"{args.episodes} set-ups x 3 methods, guard on (tare_watch {not args.no_tare_watch}), bench stiffness {args.stiffness[0]}-"
           f"{args.stiffness[1]} x the told one, a stray tare in 3 of 4")
     print(f"{'method':12s} {'episodes':>8s} {'worst peak/Fm':>14s} {'over Fm':>8s} {'success':>8s} {'guard stops':>11s}")
     for method in ("proposed", "comparative", "robust", "all"):

@@ -14,7 +14,7 @@ def test_a_stray_tare_never_carries_the_true_force_past_the_limit(method, arm, s
     """``factor``: the bench's wire against the stiffness the arms are told (69.3 mN/um)."""
     s = load_scenario("paper").with_overrides(**{"faults.tare_step": step, "faults.tare_arm": arm,
                                                  "wire.stiffness": factor * 69.3, "belief.stiffness": 69.3})
-    r = run_episode(s, method, guard=True)
+    r = run_episode(s, method, guard={"tare_watch": True})
     arms = ("leader", "follower") if arm == "both" else (arm,)
     assert all((step, f"{a}_tared") in r.extras["fault_events"] for a in arms)
     assert r.metrics["peak_force_mN"] < s.max_force_mN

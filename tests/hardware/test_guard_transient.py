@@ -29,7 +29,7 @@ K265 = ([198.899, 141.986, 85.467], 2752, [13.45, 287.25, 518.6], [1.095243, 0.6
 
 
 def _guard_at_265():
-    g = make_guard("follower", load_scenario("paper"))
+    g = make_guard("follower", load_scenario("paper"), tare_watch=True)
     for _k, force, seq, pos, planned in STEPS:
         g.filter(np.array(planned), np.array(force), seq, np.array(pos))
     return g

@@ -140,6 +140,11 @@ def test_held_count_restarts_when_a_step_passes():
 
 # -- a sensor tared under load, a stiffness known only roughly ------------------------------------
 
+def watching(**kw):
+    """A guard with its tare rule on (``tare_watch``)."""
+    return guard(tare_watch=True, **kw)
+
+
 def _true_after(force, step, stiffness):
     """The force (mN) a wire of ``stiffness`` that pulls with ``force`` has after this arm's ``step``."""
     return np.linalg.norm(tension(wire_vector(force, stiffness, L0) - step, stiffness, L0))
@@ -161,7 +166,7 @@ def test_a_reading_that_falls_to_zero_keeps_the_force_it_had():
     """A stray tare: the sensor reads about zero while the wire still pulls with 300 mN."""
     f = 300.0 * F / np.linalg.norm(F)
     u = f / np.linalg.norm(f)
-    g = guard()
+    g = watching()
     g.filter(np.zeros(3), f, position_um=np.zeros(3))
     safe = g.filter(-10.0 * u, np.array([0.2, -0.1, 0.0]), position_um=np.zeros(3))
     assert np.linalg.norm(g.offset_mN) >= 299.0
@@ -171,7 +176,7 @@ def test_a_reading_that_falls_to_zero_keeps_the_force_it_had():
 
 def test_a_reading_against_the_pull_is_an_offset_not_a_push():
     f = 300.0 * F / np.linalg.norm(F)
-    g = guard()
+    g = watching()
     g.filter(np.zeros(3), f, position_um=np.zeros(3))
     g.filter(np.zeros(3), -0.2 * f, position_um=np.zeros(3))     # a wire never pushes
     assert np.linalg.norm(g.offset_mN) > 300.0
@@ -181,7 +186,7 @@ def test_a_wire_that_stays_slack_while_this_arm_pulls_clears_the_suspicion():
     """A real slack wire: this arm backs away along the last pull and the reading stays at zero."""
     f = 90.0 * F / np.linalg.norm(F)
     u = f / np.linalg.norm(f)
-    g = guard(noise_mN=0.05)
+    g = watching(noise_mN=0.05)
     x = np.zeros(3)
     g.filter(np.zeros(3), f, position_um=x)
     for _ in range(8):
@@ -193,7 +198,7 @@ def test_a_wire_that_stays_slack_while_this_arm_pulls_clears_the_suspicion():
 def test_a_taut_tared_wire_keeps_the_suspicion_while_this_arm_pulls():
     f = 90.0 * F / np.linalg.norm(F)
     u = f / np.linalg.norm(f)
-    g = guard(noise_mN=0.05)
+    g = watching(noise_mN=0.05)
     x = np.zeros(3)
     g.filter(np.zeros(3), f, position_um=x)
     g.filter(np.zeros(3), np.zeros(3), position_um=x)             # tared: reads zero, still pulls 90 mN
@@ -206,7 +211,7 @@ def test_a_taut_tared_wire_keeps_the_suspicion_while_this_arm_pulls():
 def test_a_small_leftover_offset_is_cleared_and_a_later_tare_is_caught():
     """The slack test shrinks the offset; what is left within the noise is dropped, so that a
     later tare is suspected again (a leftover of 0.5 mN once kept every later tare unseen)."""
-    g = guard(noise_mN=0.05)
+    g = watching(noise_mN=0.05)
     u = F / np.linalg.norm(F)
     x = np.zeros(3)
     g.filter(np.zeros(3), 90.0 * u, position_um=x)
@@ -222,7 +227,7 @@ def test_a_small_leftover_offset_is_cleared_and_a_later_tare_is_caught():
 
 def test_without_a_read_back_position_the_offset_is_never_cleared():
     """A commanded move the stage did not make would look like a slack wire."""
-    g = guard(noise_mN=0.05)
+    g = watching(noise_mN=0.05)
     u = F / np.linalg.norm(F)
     g.filter(np.zeros(3), 300.0 * u)
     g.filter(np.zeros(3), np.zeros(3))
@@ -233,8 +238,17 @@ def test_without_a_read_back_position_the_offset_is_never_cleared():
 
 def test_a_reversed_reading_of_the_same_size_is_an_offset():
     f = 300.0 * F / np.linalg.norm(F)
-    g = guard()
+    g = watching()
     g.filter(np.zeros(3), f, position_um=np.zeros(3))
     safe = g.filter(-10.0 * f / 300.0, -f, position_um=np.zeros(3))   # away from the other arm
     assert np.linalg.norm(g.offset_mN) > 300.0
     assert _true_after(f, safe, 1.5 * K) < FM
+
+
+def test_without_tare_watch_a_fall_to_zero_is_taken_as_it_reads():
+    g = guard()
+    g.filter(np.zeros(3), 300.0 * F / np.linalg.norm(F), position_um=np.zeros(3))
+    g.filter(np.zeros(3), np.zeros(3), position_um=np.zeros(3))
+    assert not np.any(g.offset_mN) and g.tare_watch is False
+    with pytest.raises(PlannerInputError, match="tare_watch"):
+        guard(tare_watch="yes")

@@ -99,7 +99,7 @@ def guard_options(scenario: Scenario, held_cycles: int | None = HELD_CYCLES) -> 
     return {"reserve_mN": RESERVE_FRACTION * scenario.max_force_mN, "max_held_steps": held_cycles}
 
 
-def make_guard(role: str, scenario: Scenario, held_cycles: int | None = HELD_CYCLES):
+def make_guard(role: str, scenario: Scenario, held_cycles: int | None = HELD_CYCLES, **options):
     """The arm's :class:`SafetyGuard`: :func:`comanip.episode.make_guard` with 20 % of
     ``max_force`` in reserve (the simulated episode holds 5 %): on a real bench the two arms
     do not move at the same instant, and the other arm's step lands before the next reading.
@@ -107,9 +107,9 @@ def make_guard(role: str, scenario: Scenario, held_cycles: int | None = HELD_CYC
     ``held_cycles``: the guard latches (``held_at_limit``) once it has had to cut this many
     steps in a row with the force within 10 % of its limit: the arm is pressing the wire
     against the limit and the other end does not yield (its program died, or an obstacle).
-    ``None`` never latches on it."""
+    ``None`` never latches on it. ``options``: more SafetyGuard keywords (``tare_watch=True``)."""
     from comanip.episode import make_guard as episode_guard
-    return episode_guard(role, scenario, guard_options(scenario, held_cycles))
+    return episode_guard(role, scenario, {**guard_options(scenario, held_cycles), **options})
 
 
 def timing_report(starts: list[float], scheduled: list[float], works: list[float], late: int,
@@ -157,7 +157,7 @@ class Agent:
     def __init__(self, role: str, scenario: Scenario, sensor, stage, *, rate_hz: float = 100.0,
                  max_steps: int = 10_000, done_cycles: int = 1, sensor_timeout_s: float = 0.1,
                  move_timeout_s: float = MOVE_TIMEOUT_S, log_path: str | Path | None = None, method: str = "proposed",
-                 params=None, guard: bool = True, move_phase: float = 0.3, held_cycles: int | None = HELD_CYCLES,
+                 params=None, guard: bool | dict = True, move_phase: float = 0.3, held_cycles: int | None = HELD_CYCLES,
                  catch_up: float = 0.5, clock=time.monotonic, sleep=time.sleep, sensor_to_stage=None,
                  average: bool = False, max_jump_um: float | None = None):
         if role not in ROLES:
@@ -186,7 +186,9 @@ class Agent:
         if not (math.isfinite(self.max_jump_um) and self.max_jump_um > 0):
             raise ValueError(f"max_jump_um: expected a positive number of um, got {max_jump_um!r}")
         self.planner = make_planner(role, scenario, method, params)
-        self.guard = make_guard(role, scenario, held_cycles) if guard else None
+        # guard: True, False, or a dict of more SafetyGuard keywords (``{"tare_watch": True}``)
+        self.guard = make_guard(role, scenario, held_cycles, **(guard if isinstance(guard, dict) else {})) \
+            if guard else None
         self.max_force = float(scenario.max_force_mN)
         self.move_phase = float(move_phase)
         if not 0.0 <= self.move_phase < 1.0:
@@ -486,6 +488,9 @@ def add_arguments(p) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="ask for SCHED_FIFO scheduling (best effort; needs the privilege)")
     p.add_argument("--no-guard", action="store_true", help="run without the safety guard (own checks only)")
+    p.add_argument("--tare-watch", action="store_true",
+                   help="the guard suspects a tare when the reading falls to near zero (a stray BIAS to the "
+                        "Net F/T box); safer against one, slower on a wire that really goes slack (docs/robust.md)")
     p.add_argument("--held-cycles", type=int, default=HELD_CYCLES,
                    help="stop once the guard has held the arm at the force limit this many cycles in a row: "
                         "the other end of the wire is not yielding (0: never; default: %(default)s)")
@@ -637,7 +642,8 @@ def run(args) -> int:
     with sensor, stage:
         agent = Agent(args.role, scenario, sensor, stage, rate_hz=args.rate, max_steps=args.max_steps,
                       done_cycles=args.done_cycles, sensor_timeout_s=args.sensor_timeout, log_path=args.log,
-                      method=args.method, params=args.params, guard=not args.no_guard,
+                      method=args.method, params=args.params,
+                      guard=(not args.no_guard) and ({"tare_watch": True} if args.tare_watch else True),
                       move_phase=args.move_phase, held_cycles=args.held_cycles or None,
                       catch_up=args.catch_up, sensor_to_stage=sensor_to_stage(args), average=args.average,
                       move_timeout_s=args.move_timeout)

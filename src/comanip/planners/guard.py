@@ -25,7 +25,8 @@ the planner commands (um), and returns the increment that is safe to execute:
 * a stiffness known only roughly: the true stiffness may be up to ``1 + stiffness_margin``
   times the one the guard is told, or that much less (0.5: 0.67-1.5x), and every predicted
   rise of the force is made for the stiffest wire of that range.
-* a reading that falls to near zero (within its noise, or to ``tare_fraction`` of what it
+* with ``tare_watch`` (off by default: docs/robust.md says what it costs), a reading that
+  falls to near zero (within its noise, or to ``tare_fraction`` of what it
   was), or turns against the last pull (a wire never pushes), is not taken for a slack wire
   on its word: a sensor tared under load (a stray ``BIAS`` command to a Net F/T box, which
   accepts it from any host) reads the same. The guard keeps the force it read before, plus
@@ -98,7 +99,8 @@ class SafetyGuard:
                  reserve_mN: float = 0.0, noise_mN: float = 0.0, margin_sigmas: float = 3.0,
                  saturation_mN: float = 0.0, max_step_um: float | None = None,
                  max_fault_steps: int = 5, share: float = 0.5, max_held_steps: int | None = None,
-                 held_fraction: float = 0.9, stiffness_margin: float = 0.5, tare_fraction: float = 0.1):
+                 held_fraction: float = 0.9, stiffness_margin: float = 0.5, tare_watch: bool = False,
+                 tare_fraction: float = 0.1):
         self.stiffness = positive(stiffness, "stiffness", "mN/um")
         self.natural_length = positive(natural_length, "natural_length", "um")
         self.max_force = positive(max_force, "max_force", "mN")
@@ -113,6 +115,9 @@ class SafetyGuard:
         self.share = _fraction(share, "share")
         self.stiffness_margin = _nonneg(stiffness_margin, "stiffness_margin", "")
         self.tare_fraction = _fraction(tare_fraction, "tare_fraction")
+        if not isinstance(tare_watch, (bool, np.bool_)):
+            raise PlannerInputError(f"tare_watch must be true or false, got {tare_watch!r}")
+        self.tare_watch = bool(tare_watch)
         self.stiffness_high = self.stiffness * (1.0 + self.stiffness_margin)   # mN/um, the stiffest wire
         self.stiffness_low = self.stiffness / (1.0 + self.stiffness_margin)    # mN/um, the softest
         self.error_mN = self.margin_sigmas * math.sqrt(3) * self.noise_mN
@@ -306,7 +311,7 @@ class SafetyGuard:
                 self._stopped = True
             return np.zeros(3)
         self._faults_in_row = 0
-        lost = self._track_offset(f, position_um)             # mN the reading may have lost to a tare
+        lost = self._track_offset(f, position_um) if self.tare_watch else 0.0   # mN lost to a tare
         offset = self._offset if np.any(self._offset) else None
         try:
             s = np.asarray(step_um, dtype=float)
