@@ -47,6 +47,8 @@ def add_arguments(p) -> None:
     p.add_argument("--catch-up", type=float, default=0.5,
                    help="agents start an overrun cycle at once if its tick is less than this fraction of a "
                         "period past (default: %(default)s)")
+    p.add_argument("--tare-watch", action="store_true",
+                   help="the agents' guards suspect a tare when a reading falls to near zero (agent --tare-watch)")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the agents (default: %(default)s)")
     p.add_argument("--out", default=None, help="directory for the ports file and the logs (default: a temporary one)")
     p.add_argument("--realtime", action="store_true",
@@ -306,7 +308,7 @@ def run(args) -> int:
                 _cmd("agent", role, *common, "--ports-file", str(ports_file), "--rate", str(args.rate),
                      "--max-steps", str(max_steps), "--done-cycles", str(args.done_cycles), "--wait-start", *rt,
                      "--move-phase", str(args.move_phase), "--catch-up", str(args.catch_up),
-                     "--method", args.method,
+                     "--method", args.method, *(["--tare-watch"] if args.tare_watch else []),
                      "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json")),
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=child_environment())
         for role in ("leader", "follower"):
