@@ -10,18 +10,16 @@ and shows a progress bar, so a caller can write results as they come and resume.
 
 from __future__ import annotations
 
-import ctypes
 import multiprocessing
 import os
 import signal
 import sys
-import threading
-import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any, Callable, Iterable, Iterator
 
 from tqdm.auto import tqdm
 
+from comanip import lifeline
 from comanip.config import ConfigError
 
 __all__ = ["LocalExecutor", "DaskExecutor", "SerialExecutor", "get_executor", "progress_bar", "die_with_parent"]
@@ -36,36 +34,16 @@ def progress_bar(iterable=None, *, total: int | None = None, desc: str = "", pro
                 mininterval=0.1 if tty else 30.0, maxinterval=10.0 if tty else 60.0)
 
 
-_PR_SET_PDEATHSIG = 1        # <linux/prctl.h>
-
-
-def _watch_parent(parent: int, period_s: float) -> None:
-    while os.getppid() == parent:
-        time.sleep(period_s)
-    os._exit(1)
-
-
 def die_with_parent(owner: int | None = None, use_prctl: bool = True, period_s: float = 0.2) -> None:
-    """Make this process (a pool worker) end when its parent does, even by ``kill -9``.
+    """Make this process (a pool worker) end when its parent does, even by ``kill -9``:
+    :func:`comanip.lifeline.die_with_parent` with SIGKILL (a worker has nothing to clean up).
 
-    A worker of a killed pool otherwise waits for jobs for ever. On Linux the kernel
-    sends it SIGKILL (``prctl(PR_SET_PDEATHSIG)``; strictly, when the *thread* that
-    started it ends: the pool's processes start in the thread that first maps). Everywhere,
-    a daemon thread also polls ``os.getppid()`` every ``period_s`` and exits when the
-    parent has changed. ``owner``: the pid of the process that started this one (None
-    for a fork server's child); if this process's parent is another already, the owner
-    died before the signal was armed: exit now.
+    A worker of a killed pool otherwise waits for jobs for ever. The kernel's signal comes
+    when the *thread* that started the worker ends: the pool's processes start in the thread
+    that first maps. ``owner``: the pid of the process that started this one (None for a fork
+    server's child); ``period_s``: how often the fallback thread polls ``os.getppid()``.
     """
-    parent = os.getppid() if owner is None else int(owner)
-    if use_prctl and sys.platform.startswith("linux"):
-        try:
-            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
-        except (OSError, AttributeError):     # no libc symbol: the thread alone
-            pass
-    if os.getppid() != parent:
-        os._exit(1)
-    threading.Thread(target=_watch_parent, args=(parent, period_s), daemon=True,
-                     name="comanip-die-with-parent").start()
+    lifeline.die_with_parent(owner, signal.SIGKILL, grace_s=0.0, poll_s=period_s, use_prctl=use_prctl)
 
 
 class SerialExecutor:

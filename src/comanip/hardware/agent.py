@@ -620,7 +620,7 @@ def set_realtime(priority: int = 10) -> str:
 
 def run(args) -> int:
     from comanip.commands._common import scenario_from_args
-    from comanip.hardware.lifeline import from_environment
+    from comanip.lifeline import from_environment
     from_environment()       # started by `comanip demo`: SIGTERM (stop the stage, exit) once it is gone
     check_arguments(args)
     scenario = scenario_from_args(args)

@@ -123,9 +123,9 @@ def _sensor_process(conn, shm_name: str, wire: Wire, sensor: ForceSensor, sign: 
     """One arm's simulated Net F/T box in a process of its own (its own interpreter lock).
 
     It ends on a message or EOF from the bench, on SIGTERM or SIGINT, and when the bench
-    process is gone (:func:`~comanip.hardware.lifeline.die_with_parent`); in that last case
+    process is gone (:func:`~comanip.lifeline.die_with_parent`); in that last case
     the bench cannot unlink the shared positions, so this process does."""
-    from comanip.hardware.lifeline import die_with_parent
+    from comanip.lifeline import die_with_parent
 
     def on_signal(signum, _frame):
         raise SystemExit(128 + signum)
@@ -452,7 +452,7 @@ def run(args) -> int:
         bench = Bench(scenario, args.seed, host=args.host, rate_hz=args.rate, sensor_rate_hz=args.sensor_rate,
                       log_path=args.log, sensor_processes=not args.sensor_threads).start()
         try:
-            from comanip.hardware.lifeline import from_environment
+            from comanip.lifeline import from_environment
             from_environment()        # started by `comanip demo`: end with it (after the fork of the sensors)
             addresses = bench.addresses
             line = json.dumps({"pid": os.getpid(), **addresses})

@@ -9,7 +9,7 @@ timing reports: the leader's final error to its goal (um), the final force again
 desired one (mN), the peak force (mN), each agent's achieved rate and late cycles, and the
 same scenario's in-process simulation (``run_episode``) for comparison. Every process it
 started is stopped before it returns, whatever happens, and ends by itself if the demo is
-killed (:mod:`comanip.hardware.lifeline`).
+killed (:mod:`comanip.lifeline`).
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from comanip.hardware.benchd import read_log
-from comanip.hardware.lifeline import child_environment
+from comanip.lifeline import child_environment
 
 __all__ = ["add_arguments", "run", "outcome"]
 

@@ -1,8 +1,8 @@
-"""A child process of the bench or the demo dies with its parent.
+"""A child process dies with its parent: the bench's and the demo's children, pool workers.
 
 ``comanip demo`` starts the bench and two agents; the bench starts one process per sensor
-box. A parent killed with SIGKILL runs no clean-up of its own, so each child watches its
-parent instead:
+box; ``evaluate`` and ``tune`` start pool workers (:mod:`comanip.executors`). A parent
+killed with SIGKILL runs no clean-up of its own, so each child watches its parent instead:
 
 - on Linux the kernel tells it (``prctl(PR_SET_PDEATHSIG)``: a signal, SIGTERM by default,
   once the thread that started it has exited);
@@ -10,8 +10,9 @@ parent instead:
   parent is gone; the thread sends the same signal to its own process and, if that has not
   ended it ``grace_s`` later, ends the process with ``os._exit``.
 
-SIGTERM is sent rather than SIGKILL so that the child runs its own clean-up: an agent stops
-its stage, the bench closes its sensor processes and unlinks its shared memory.
+SIGTERM is the default rather than SIGKILL so that the child runs its own clean-up: an agent
+stops its stage, the bench closes its sensor processes and unlinks its shared memory. A pool
+worker has nothing to clean up and is sent SIGKILL.
 
 A program that should die with the program that started it is told so by the environment
 variable :data:`ENV` (the parent's pid), which :func:`from_environment` reads and removes
@@ -46,13 +47,14 @@ def _set_pdeathsig(signum: int) -> bool:
 
 
 def die_with_parent(parent_pid: int | None = None, signum: int = signal.SIGTERM, grace_s: float = 1.0,
-                    poll_s: float = 0.1) -> None:
+                    poll_s: float = 0.1, use_prctl: bool = True) -> None:
     """Make this process end when its parent (``parent_pid``, default: the current one) ends:
     ``signum`` to itself, then ``os._exit(1)`` if it is still alive ``grace_s`` (s) later.
     A parent already gone when this is called (it died between the fork and now) ends this
-    process at once (``os._exit(1)``)."""
+    process at once (``os._exit(1)``). ``use_prctl=False``: the polling thread alone."""
     parent = os.getppid() if parent_pid is None else int(parent_pid)
-    _set_pdeathsig(signum)
+    if use_prctl:
+        _set_pdeathsig(signum)
     if os.getppid() != parent:          # the parent died before the kernel was told: end now
         os._exit(1)
 
