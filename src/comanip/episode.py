@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -35,7 +36,7 @@ from comanip.scenarios import Scenario, load_scenario
 
 __all__ = ["EpisodeResult", "run_episode", "episode_loop", "ExternalFollower", "METHODS", "METHOD_ALIASES",
            "canonical_method", "make_planners", "make_leader", "make_follower", "make_guard", "make_guards",
-           "compute_metrics"]
+           "compute_metrics", "failed_criteria"]
 
 #: Method name -> (leader method, follower class, follower method).
 METHODS = {
@@ -445,7 +446,7 @@ def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, both_done_at
     settle = 0 if outside.size == 0 else (int(outside[-1]) + 1 if outside[-1] + 1 < len(err) else np.nan)
     slack = log["slack"].astype(bool)
     final_x_a = (log["x_a"][-1] + log["step_a"][-1]) if final_leader_um is None else np.asarray(final_leader_um, float)
-    return {
+    metrics = {
         "peak_force_mN": float(log["force_norm"].max()),
         "peak_force_measured_mN": float(np.linalg.norm(log["force_b_meas"], axis=1).max()),
         "settle_step": float(settle),
@@ -456,7 +457,22 @@ def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, both_done_at
         "rms_force_error_mN": float(np.sqrt(np.mean(err ** 2))),
         "slack_events": float(np.count_nonzero(slack[1:] & ~slack[:-1])),
         "over_limit_steps": float(np.count_nonzero(log["force_norm"] > scenario.max_force_mN)),
-        "success": float(both_done_at is not None and err[-1] <= 10.0
-                         and np.linalg.norm(final_x_a - np.asarray(scenario.leader.goal_um)) <= 1.0
-                         and log["force_norm"].max() <= scenario.max_force_mN),
     }
+    metrics["success"] = float(not failed_criteria(metrics, scenario))
+    return metrics
+
+
+def failed_criteria(metrics: dict, scenario: Scenario) -> list[str]:
+    """Which of an episode's success criteria failed, one phrase each (empty if it succeeded):
+    both planners done, final force error within 10 mN, the leader within 1 um of its goal,
+    the peak force within ``max_force_mN``. ``metrics`` as :func:`compute_metrics` makes them."""
+    out = []
+    if math.isnan(metrics.get("done_step", math.nan)):
+        out.append(f"the planners were not both done within {metrics.get('steps', math.nan):.0f} steps")
+    if not metrics["final_force_error_mN"] <= 10.0:
+        out.append(f"final force error {metrics['final_force_error_mN']:.2f} mN > 10 mN")
+    if not metrics["final_position_error_um"] <= 1.0:
+        out.append(f"leader {metrics['final_position_error_um']:.2f} um from its goal > 1 um")
+    if not metrics["peak_force_mN"] <= scenario.max_force_mN:
+        out.append(f"peak force {metrics['peak_force_mN']:.2f} mN > max_force_mN {scenario.max_force_mN:g}")
+    return out

@@ -80,25 +80,6 @@ def writable_folder(path: str | Path, option: str = "--out") -> Path:
     return path
 
 
-def failed_criteria(metrics: dict, scenario: Scenario) -> list[str]:
-    """Which of an episode's success criteria failed, one phrase each (empty if it succeeded).
-
-    The criteria are those of :func:`comanip.episode.compute_metrics`: both planners done,
-    final force error within 10 mN, the leader within 1 um of its goal, the peak force
-    within ``max_force_mN``.
-    """
-    out = []
-    if math.isnan(metrics.get("done_step", math.nan)):
-        out.append(f"the planners were not both done within {metrics.get('steps', math.nan):.0f} steps")
-    if not metrics["final_force_error_mN"] <= 10.0:
-        out.append(f"final force error {metrics['final_force_error_mN']:.2f} mN > 10 mN")
-    if not metrics["final_position_error_um"] <= 1.0:
-        out.append(f"leader {metrics['final_position_error_um']:.2f} um from its goal > 1 um")
-    if not metrics["peak_force_mN"] <= scenario.max_force_mN:
-        out.append(f"peak force {metrics['peak_force_mN']:.2f} mN > max_force_mN {scenario.max_force_mN:g}")
-    return out
-
-
 def metrics_table(columns: dict[str, dict]) -> str:
     """A plain-text table: one row a metric, one column a method."""
     names = list(columns)

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import sys
 
-from comanip.commands._common import (add_method_argument, add_scenario_arguments, failed_criteria, metrics_table,
-                                      scenario_from_args, writable_folder)
-from comanip.episode import run_episode
+from comanip.commands._common import (add_method_argument, add_scenario_arguments, metrics_table, scenario_from_args,
+                                      writable_folder)
+from comanip.episode import failed_criteria, run_episode
 
 
 def add_arguments(p) -> None:
