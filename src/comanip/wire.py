@@ -11,7 +11,9 @@ follower ``b`` towards the leader ``a``), ``K`` the stiffness in mN/um and ``l0`
 the natural length in um. The bench uses it as physics and the follower uses it
 as its model of the wire; it holds no state, so sharing it shares nothing.
 
-Every function works on the last axis and broadcasts over any leading batch axes.
+:func:`wire_vector3` and :func:`tension3` are the compiled kernels (3-vectors as tuples);
+:func:`wire_vector`, :func:`tension` and :func:`unit` apply them to numpy arrays of any
+shape ``(..., 3)``.
 """
 
 from __future__ import annotations
@@ -20,54 +22,78 @@ import math
 
 import numpy as np
 
-__all__ = ["wire_vector", "tension", "unit", "norm3"]
+from comanip import vec3
+from comanip.jit import kernel
+
+__all__ = ["wire_vector3", "tension3", "wire_vector", "tension", "unit", "norm3"]
 
 
-def norm3(v: np.ndarray) -> float:
-    """``|v|`` of one 3-vector (a float), without the overhead of ``np.linalg.norm``.
+@kernel
+def wire_vector3(force_mN, stiffness, natural_length):
+    """The vector (um) from follower to leader of a taut wire with this force (mN).
 
-    Summed as ``(x² + y²) + z²``, the order the batched code (:mod:`comanip.batch`) uses on
-    whole arrays, so that the two agree to the last bit.
+    ``d = F / K + l0 F / |F|`` (the relation behind eqs. 9 and 13). A vanishing force
+    (below 1e-12 mN) has no direction: the result is ``F / K`` there, without the ``l0``
+    term; callers that need a slack wire's geometry handle it themselves.
     """
+    n = vec3.norm(force_mN)
+    if n > 1e-12:
+        return vec3.scale(force_mN, 1.0 / stiffness + natural_length / n)
+    return (force_mN[0] / stiffness, force_mN[1] / stiffness, force_mN[2] / stiffness)
+
+
+@kernel
+def tension3(wire_um, stiffness, natural_length):
+    """The force (mN) on the follower of a wire whose end-to-end vector is ``wire_um`` (um).
+
+    ``F = K max(|d| - l0, 0) d / |d|``: the inverse of :func:`wire_vector3` for a taut wire
+    and zero for a slack one. The wire never pushes.
+    """
+    n = vec3.norm(wire_um)
+    if n > natural_length:
+        return vec3.scale(wire_um, stiffness * (n - natural_length) / n)
+    return (0.0, 0.0, 0.0)
+
+
+@kernel
+def _rows(kind, v, stiffness, natural_length, out):
+    for i in range(v.shape[0]):
+        r = (v[i, 0], v[i, 1], v[i, 2])
+        if kind == 0:
+            w = wire_vector3(r, stiffness, natural_length)
+        elif kind == 1:
+            w = tension3(r, stiffness, natural_length)
+        else:
+            w = vec3.unit(r, natural_length)
+        out[i, 0], out[i, 1], out[i, 2] = w[0], w[1], w[2]
+
+
+def _apply(kind: int, v, a: float, b: float) -> np.ndarray:
+    v = np.asarray(v, dtype=float)
+    if v.shape[-1:] != (3,):
+        raise ValueError(f"expected 3-vectors on the last axis, got shape {v.shape}")
+    flat = np.ascontiguousarray(v.reshape(-1, 3))
+    out = np.empty_like(flat)
+    _rows(kind, flat, float(a), float(b), out)
+    return out.reshape(v.shape)
+
+
+def norm3(v) -> float:
+    """``|v|`` of one 3-vector (a float)."""
     x, y, z = float(v[0]), float(v[1]), float(v[2])
     return math.sqrt(x * x + y * y + z * z)
 
 
-def unit(v: np.ndarray, tiny: float = 1e-12) -> np.ndarray:
+def unit(v, tiny: float = 1e-12) -> np.ndarray:
     """``v / |v|`` along the last axis; zero where ``|v| <= tiny``."""
-    v = np.asarray(v, dtype=float)
-    if v.ndim == 1:                     # one vector: the planners' hot path
-        n = norm3(v)
-        return v / n if n > tiny else np.zeros_like(v)
-    n = np.linalg.norm(v, axis=-1, keepdims=True)
-    return np.where(n > tiny, v / np.where(n > tiny, n, 1.0), 0.0)
+    return _apply(2, v, 0.0, tiny)
 
 
-def wire_vector(force_mN: np.ndarray, stiffness: float, natural_length: float) -> np.ndarray:
-    """The vector from follower to leader (um) that a taut wire with this force has.
-
-    ``d = F / K + l0 * F / |F|`` (the relation behind eqs. 9 and 13). A zero (or
-    vanishing, below 1e-12 mN) force has no direction: the result is ``F / K`` there,
-    without the ``l0`` term, and callers that need a slack wire's geometry must handle
-    it themselves.
-    """
-    f = np.asarray(force_mN, dtype=float)
-    if f.ndim == 1:
-        n = norm3(f)
-        return f * (1.0 / stiffness + natural_length / n) if n > 1e-12 else f / stiffness
-    return f / stiffness + natural_length * unit(f)
+def wire_vector(force_mN, stiffness: float, natural_length: float) -> np.ndarray:
+    """:func:`wire_vector3` on an array of forces (mN, shape ``(..., 3)``); um."""
+    return _apply(0, force_mN, stiffness, natural_length)
 
 
-def tension(wire_um: np.ndarray, stiffness: float, natural_length: float) -> np.ndarray:
-    """The force (mN) on the follower of a wire whose end-to-end vector is ``wire_um``.
-
-    ``F = K * max(|d| - l0, 0) * d / |d|``: the inverse of :func:`wire_vector` for a
-    taut wire and zero for a slack one. The wire never pushes.
-    """
-    d = np.asarray(wire_um, dtype=float)
-    if d.ndim == 1:
-        n1 = norm3(d)
-        return d * (stiffness * (n1 - natural_length) / n1) if n1 > natural_length else np.zeros(3)
-    n = np.linalg.norm(d, axis=-1, keepdims=True)
-    stretch = np.maximum(n - natural_length, 0.0)
-    return stiffness * stretch * unit(d)
+def tension(wire_um, stiffness: float, natural_length: float) -> np.ndarray:
+    """:func:`tension3` on an array of wire vectors (um, shape ``(..., 3)``); mN."""
+    return _apply(1, wire_um, stiffness, natural_length)

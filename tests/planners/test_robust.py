@@ -43,7 +43,7 @@ def test_paper_method_unchanged_and_robust_differs():
     s = load_scenario("paper").with_overrides(**{"sensor.noise_mN": 0.5})
     a = run_episode(s, "proposed", max_steps=60)
     f = FollowerPlanner([70, 50, 30], K, L0, 500, 10, method="paper")
-    assert f._kf is None
+    assert not f.model[0]["robust"]
     b = run_episode(s, "robust", max_steps=60)
     assert not np.allclose(a.log["step_b"], b.log["step_b"])
 

@@ -16,7 +16,7 @@ import numpy as np
 
 from comanip.config import show as _show
 
-__all__ = ["vector3", "positive", "PlannerInputError", "FORCE_LIMIT_MN", "POSITION_LIMIT_UM",
+__all__ = ["vector3", "vector3_tuple", "positive", "PlannerInputError", "FORCE_LIMIT_MN", "POSITION_LIMIT_UM",
            "POSITIVE_MIN", "POSITIVE_MAX"]
 
 
@@ -70,3 +70,30 @@ def positive(value, name: str, unit: str = "", low: float = POSITIVE_MIN, high: 
     if not low <= x <= high:
         raise PlannerInputError(f"{name} must be within [{low:g}, {high:g}]{u}, got {_show(value)}")
     return x
+
+
+_FLOAT = np.float64
+
+
+def vector3_tuple(value, name: str, unit: str, limit: float = POSITION_LIMIT_UM) -> tuple[float, float, float]:
+    """:func:`vector3`'s check, returning ``(x, y, z)`` floats: what the kernels take.
+
+    A float array of shape (3,) or a tuple or list of three ints or floats is checked without
+    numpy's overhead (a planner's step costs a few microseconds); anything else goes through
+    :func:`vector3`, which names what is wrong.
+    """
+    t = type(value)
+    if t is np.ndarray and value.shape == (3,) and value.dtype == _FLOAT:
+        x, y, z = value.tolist()
+    elif (t is tuple or t is list) and len(value) == 3 and all(type(e) is float or type(e) is int for e in value):
+        try:
+            x, y, z = float(value[0]), float(value[1]), float(value[2])
+        except OverflowError:                  # an int beyond any float: let vector3 say so
+            x = y = z = math.inf
+    else:
+        x, y, z = vector3(value, name, unit, limit).tolist()
+        return x, y, z
+    if abs(x) <= limit and abs(y) <= limit and abs(z) <= limit:     # false for NaN too
+        return x, y, z
+    vector3(value, name, unit, limit)          # raises with the message
+    raise PlannerInputError(f"{name} {value!r} {unit} is beyond any bench (limit {limit:g} {unit} per axis)")

@@ -22,94 +22,389 @@ stage's read-back positions, so a missed or rounded step is accounted for.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field as _field
 
 import numpy as np
 
+from comanip import vec3
 from comanip.config import build, record_to_dict
-from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, PlannerInputError, positive, vector3
+from comanip.jit import kernel, records
+from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, PlannerInputError, positive, vector3, vector3_tuple
 from comanip.planners.compensation import angle_to_desired, compensate
-from comanip.planners.confidence import (expected_force, confidence_factor, force_offset,
+from comanip.planners.confidence import (EXPECTED_FORCE_MODELS, confidence_factor, expected_force, force_offset,
                                          update_confidence)
-from comanip.planners.estimation import LeaderStepEstimator, following_motion, reconstruct_leader_step
+from comanip.planners.estimation import estimator_update, following_motion, reconstruct_leader_step
 from comanip.planners.params import FollowerParams
-from comanip.planners.robust import WireKalmanFilter
-from comanip.planners.slack import recovery_step
-from comanip.wire import norm3, wire_vector
+from comanip.planners.robust import (kalman_confidence, kalman_done_tolerances, kalman_predict, kalman_reset,
+                                     kalman_update)
+from comanip.planners.slack import EQ31, NO_RULE, REPEAT, RETREAT, SLACK_RULES, recovery_step
+from comanip.wire import tension3, wire_vector3
+
+__all__ = ["FollowerPlanner", "CompensationFollower", "FollowerDiagnostics", "cap_step", "follower_step",
+           "FOLLOWER_MODEL", "FOLLOWER_STATE", "FOLLOWER_MODES", "follower_model", "follower_state"]
+
+#: The follower's modes, as the state's ``mode`` code indexes them.
+FOLLOWER_MODES = ("idle", "initial", "track", "slack", "resume", "done")
+IDLE, INITIAL, TRACK, SLACK, RESUME, DONE = range(6)
+
+#: What the follower knows and is tuned by: constant over an episode (mN, um, mN/um, rad).
+FOLLOWER_MODEL = np.dtype([
+    ("desired_force", "f8", 3), ("desired_norm", "f8"), ("stiffness", "f8"), ("natural_length", "f8"),
+    ("max_force", "f8"), ("max_step", "f8"),
+    ("following", "?"),        # the following motion (eqs. 12-21) on; off: the comparative method
+    ("robust", "?"),           # the robust method: a Kalman filter replaces eqs. 13-14
+    ("k_p1", "f8"), ("k_i1", "f8"), ("max_angle_step", "f8"), ("k_p2", "f8"), ("k_i2", "f8"),
+    ("gamma1", "f8"), ("initial_confidence", "f8"), ("min_confidence", "f8"), ("eps_confidence", "f8"),
+    ("k_xi1", "f8"), ("k_slow", "f8"), ("k_moderate", "f8"), ("k_quick", "f8"),
+    ("expected_force", "i8"),  # a code of EXPECTED_FORCE_MODELS
+    ("done_tolerance", "f8"), ("leader_still", "f8"), ("slack_force", "f8"), ("slack_repeat_step", "f8"),
+    ("slack_min_away", "f8"), ("slack_confidence", "f8"),
+    ("force_noise", "f8"), ("filter_force_noise", "f8"), ("leader_accel", "f8"), ("leader_accel_along", "f8"),
+    ("stage_noise", "f8"), ("initial_velocity", "f8"), ("filter_confidence", "?"), ("slack_sigmas", "f8"),
+])
+
+#: What changes each step, and the last decision. The eq. 14 error history (n1 x 3) and the
+#: eq. 25 error window (n2 + 1) are arrays of their own (:func:`follower_state`).
+FOLLOWER_STATE = np.dtype([
+    ("k", "i8"),
+    ("force_prev", "f8", 3), ("has_force_prev", "?"),     # the last taut reading (none yet / after slack)
+    ("wire_prev", "f8", 3),                               # its wire vector (eq. 13's d(k-1))
+    ("position_prev", "f8", 3), ("has_position_prev", "?"),
+    ("theta_prev", "f8"), ("compensation_prev", "f8", 3), ("following_prev", "f8", 3),
+    ("confidence", "f8"), ("estimated", "?"),             # whether an estimate existed for the last leader move
+    ("estimate", "f8", 3), ("history_count", "i8"),       # eq. 14
+    ("errors_count", "i8"), ("errors_head", "i8"),        # eq. 25's window
+    ("slack_active", "?"), ("slack_direction", "f8", 3), ("slack_length", "f8"),
+    ("done", "?"),
+    ("filter_x", "f8", 6), ("filter_P", "f8", (6, 6)), ("filter_initialised", "?"), ("innovation", "f8", 3),
+    # the last decision (FollowerDiagnostics)
+    ("mode", "i8"), ("compensation", "f8", 3), ("direction_compensation", "f8", 3),
+    ("magnitude_compensation", "f8", 3), ("following", "f8", 3), ("reconstructed", "f8", 3),
+    ("diag_estimate", "f8", 3), ("diag_confidence", "f8"), ("xi_c", "f8"), ("case", "i8"), ("theta", "f8"),
+    ("angle_step", "f8"), ("expected", "f8", 3), ("prediction_error", "f8"), ("slack_rule", "i8"),
+    ("step", "f8", 3),
+])
 
 
-def _vec():
-    return _field(default_factory=lambda: np.zeros(3))
-
-
-__all__ = ["FollowerPlanner", "CompensationFollower", "FollowerDiagnostics", "cap_step"]
-
-_Z = np.zeros(3)
-
-
-def cap_step(first_um: np.ndarray, second_um: np.ndarray, max_step: float) -> tuple[np.ndarray, float]:
+@kernel
+def cap_step(first_um, second_um, max_step):
     """``first + s * second`` with the largest ``s`` in [0, 1] that keeps the norm within ``max_step``.
 
-    The follower's increment is capped with a priority: the following motion and
-    the magnitude compensation (``first``, themselves scaled down if they alone are
-    too long) before the direction compensation (``second``), which barely changes
-    the force and can wait. Returns the step (um) and ``s``.
+    The follower's increment is capped with a priority: the following motion and the
+    magnitude compensation (``first``, themselves scaled down if they alone are too long)
+    before the direction compensation (``second``), which barely changes the force and can
+    wait. Returns the step (um) and ``s``.
     """
-    n1 = norm3(first_um)
+    n1 = vec3.norm(first_um)
     if n1 >= max_step:
-        return first_um * (max_step / n1), 0.0
-    total = first_um + second_um
-    if norm3(total) <= max_step:
+        return vec3.scale(first_um, max_step / n1), 0.0
+    total = vec3.add(first_um, second_um)
+    if vec3.norm(total) <= max_step:
         return total, 1.0
     # Solve |a + s b| = m for the positive root.
     a, b = first_um, second_um
-    bb, ab, aa = float(b @ b), float(a @ b), float(a @ a)
-    s = (-ab + np.sqrt(max(ab * ab - bb * (aa - max_step * max_step), 0.0))) / bb
+    bb, ab, aa = vec3.dot(b, b), vec3.dot(a, b), vec3.dot(a, a)
+    s = (-ab + math.sqrt(max(ab * ab - bb * (aa - max_step * max_step), 0.0))) / bb
     s = min(max(s, 0.0), 1.0)
-    return a + s * b, s
+    return vec3.axpy(s, b, a), s
+
+
+@kernel
+def _put(field, v):
+    field[0], field[1], field[2] = v[0], v[1], v[2]
+
+
+@kernel
+def _get(field):
+    return (field[0], field[1], field[2])
+
+
+@kernel
+def _record(s, mode, compensation, direction, magnitude, following, reconstructed, estimate, xi_c, case,
+            theta, dtheta, expected, prediction_error, slack_rule, step):
+    s.mode = mode
+    _put(s.compensation, compensation)
+    _put(s.direction_compensation, direction)
+    _put(s.magnitude_compensation, magnitude)
+    _put(s.following, following)
+    _put(s.reconstructed, reconstructed)
+    _put(s.diag_estimate, estimate)
+    s.diag_confidence = s.confidence
+    s.xi_c, s.case, s.theta, s.angle_step = xi_c, case, theta, dtheta
+    _put(s.expected, expected)
+    s.prediction_error, s.slack_rule = prediction_error, slack_rule
+    _put(s.step, step)
+
+
+@kernel
+def _leader_estimate(m, s):
+    """The current estimate of the leader's step (um): eq. 14's, or the robust filter's."""
+    if m.robust:
+        return (s.filter_x[3], s.filter_x[4], s.filter_x[5])
+    return _get(s.estimate)
+
+
+@kernel
+def _taut_step(m, s, history, errors, f, executed):
+    K, l0 = m.stiffness, m.natural_length
+    fd = _get(m.desired_force)
+    zero = (0.0, 0.0, 0.0)
+    s.slack_active = False
+    reconstructed, xi_c, case, expected, prediction_error = zero, math.nan, -1, zero, math.nan
+    d = wire_vector3(f, K, l0)                       # the wire vector, for eqs. 9, 13 and 15
+    follow = zero
+    if not s.has_force_prev:                         # start, or first reading after slack
+        mode = INITIAL if s.k == 0 else RESUME
+        f_prev, theta_prev = f, angle_to_desired(f, fd)    # no P term yet
+    else:
+        mode = TRACK
+        f_prev, theta_prev = _get(s.force_prev), s.theta_prev
+        follow_prev = _get(s.following_prev)
+        if m.following and m.robust:
+            reconstructed = _get(s.innovation)
+            s.confidence = kalman_confidence(s.filter_x, s.filter_P) if m.filter_confidence else 1.0
+            follow = following_motion(s.confidence, _leader_estimate(m, s), follow_prev)
+        elif m.following:
+            reconstructed = reconstruct_leader_step(executed, f, f_prev, K, l0)                # eq. 13
+            expected = expected_force(f_prev, _get(s.compensation_prev), K, l0, m.expected_force,
+                                      _get(s.estimate), follow_prev)                          # eq. 15
+            prediction_error = vec3.norm(vec3.sub(expected, f))                                # eq. 16
+            xi_c, case = confidence_factor(prediction_error, force_offset(expected, m.desired_norm),
+                                           force_offset(f, m.desired_norm), m.eps_confidence, m.k_xi1,
+                                           m.k_slow, m.k_moderate, m.k_quick)                 # eqs. 17, 19, 20
+            # eq. 18 with the newest factor (docs/readings.md): C(k) = ξ_C(k) C(k-1). Right after
+            # the start or a slack wire there was no estimate to judge yet.
+            if s.estimated:
+                s.confidence = update_confidence(s.confidence, xi_c, m.min_confidence)
+            s.estimated = True
+            estimate, s.history_count = estimator_update(history, s.history_count, _get(s.estimate),
+                                                         reconstructed, m.gamma1)              # eq. 14
+            _put(s.estimate, estimate)
+            follow = following_motion(s.confidence, estimate, follow_prev)                    # eq. 12
+    direction, magnitude, theta, dtheta = compensate(f, f_prev, theta_prev, fd, K, l0, m.k_p1, m.k_i1,
+                                                     m.max_angle_step, m.k_p2, m.k_i2)         # eqs. 6-11
+
+    # eq. 25, with the trap guarded: the follower must also believe the leader stopped.
+    done_tol, still_tol = m.done_tolerance, m.leader_still
+    if m.robust:        # what the sensor's noise and the filter's uncertainty allow
+        done_tol, still_tol = kalman_done_tolerances(s.filter_x, s.filter_P, m.filter_force_noise,
+                                                     m.done_tolerance, m.leader_still)
+    window = errors.shape[0]
+    largest = -math.inf
+    for i in range(s.errors_count):
+        largest = max(largest, errors[i])
+    force_held = s.errors_count >= window and largest < done_tol
+    newest = errors[(s.errors_head - 1) % window]
+    leader_still = (not m.following) or (vec3.norm(_leader_estimate(m, s)) < still_tol
+                                         and vec3.norm(follow) < still_tol)
+    if s.done and newest > 2 * done_tol:
+        s.done = False                               # the force left: resume
+    elif force_held and leader_still and mode == TRACK:
+        s.done = True
+
+    if s.done:
+        step, applied, mode, follow = zero, zero, DONE, zero
+    else:
+        first = vec3.add(follow, magnitude)
+        step, share = cap_step(first, direction, m.max_step)                                  # eq. 5
+        n_first = vec3.norm(first)
+        scale = min(1.0, m.max_step / n_first) if n_first > 0 else 1.0
+        applied = vec3.add(vec3.scale(magnitude, scale), vec3.scale(direction, share))
+        follow = vec3.scale(follow, scale)
+    _put(s.force_prev, f)
+    s.has_force_prev = True
+    _put(s.wire_prev, d)
+    s.theta_prev = theta
+    _put(s.compensation_prev, applied)
+    _put(s.following_prev, follow)
+    _record(s, mode, applied, direction, magnitude, follow, reconstructed, _leader_estimate(m, s), xi_c, case,
+            theta, dtheta, expected, prediction_error, NO_RULE, step)
+    return step
+
+
+@kernel
+def _slack_step(m, s):
+    rule = REPEAT
+    repeat = min(m.slack_repeat_step, m.max_step)     # no step on a slack wire exceeds max_step
+    if not s.slack_active:
+        if not s.has_force_prev:
+            # Slack before any taut reading: nothing to reason from; back away slowly along the
+            # desired force's opposite (away from where the leader should be).
+            direction = vec3.scale(_get(m.desired_force), -1.0 / m.desired_norm)
+            length = repeat
+            step = vec3.scale(direction, repeat)
+            rule = RETREAT
+        else:
+            d = _get(s.wire_prev)                     # the wire vector at the last taut reading
+            # A retreat has no geometry behind it: it gets the short repeat length.
+            step, rule, _ = recovery_step(d, _get(s.following_prev), m.natural_length, m.max_step)  # eqs. 28-31
+            if rule == RETREAT:
+                step, rule, _ = recovery_step(d, _get(s.following_prev), m.natural_length, repeat)
+            n = vec3.norm(step)
+            nd = vec3.norm(d)
+            away = (-d[0] / nd, -d[1] / nd, -d[2] / nd)
+            direction = (step[0] / n, step[1] / n, step[2] / n) if n > 0 else away
+            # Eq. 30's step is repeated, as the paper says, when it points away from the leader.
+            # Eq. 31's, and eq. 30's when the following motion ran nearly across the wire, barely
+            # lengthen it: repeating them can leave the wire slack for ever. Then the repeats back
+            # away along the wire (docs/readings.md).
+            if rule == EQ31 or vec3.dot(direction, away) < m.slack_min_away:
+                direction = away
+            length = min(max(n, 1e-3), repeat)
+        s.slack_active = True
+        _put(s.slack_direction, direction)
+        s.slack_length = length
+        s.confidence = max(s.confidence * m.slack_confidence, m.min_confidence)
+        _put(s.estimate, (0.0, 0.0, 0.0))             # eq. 14's estimator starts again
+        s.history_count = 0
+        s.estimated = False
+    else:
+        step = vec3.scale(_get(s.slack_direction), s.slack_length)
+    zero = (0.0, 0.0, 0.0)
+    s.has_force_prev = False
+    _put(s.following_prev, zero)
+    _put(s.compensation_prev, zero)
+    s.done = False
+    _record(s, SLACK, zero, zero, zero, zero, zero, _get(s.estimate), math.nan, -1, math.nan, math.nan, zero,
+            math.nan, rule, step)
+    return step
+
+
+@kernel
+def follower_step(model, state, history, errors, force, position):
+    """One step of the follower (eqs. 5-21, 25, 28-31): the increment (um) from its own force
+    (mN) and position (um). ``state``, the eq. 14 ``history`` (n1 x 3) and the eq. 25
+    ``errors`` window (n2 + 1) are advanced in place; the state records why."""
+    m, s = model, state
+    f = force
+    fn = vec3.norm(f)
+    if s.has_position_prev:
+        executed = vec3.sub(position, _get(s.position_prev))
+    else:
+        executed = (0.0, 0.0, 0.0)
+    _put(s.position_prev, position)
+    s.has_position_prev = True
+    slack_level = m.slack_force
+    if m.robust:                           # a noise-aware slack test, and the filtered force
+        slack_level = max(slack_level, m.slack_sigmas * math.sqrt(3.0) * m.force_noise)
+        if fn > slack_level:
+            if s.filter_initialised:
+                kalman_predict(s.filter_x, s.filter_P, executed, m.leader_accel, m.leader_accel_along,
+                               m.stage_noise)
+            _put(s.innovation, kalman_update(s.filter_x, s.filter_P, s.filter_initialised, f,
+                                             m.filter_force_noise, m.stiffness, m.natural_length))
+            s.filter_initialised = True
+            f = tension3((s.filter_x[0], s.filter_x[1], s.filter_x[2]), m.stiffness, m.natural_length)
+            fn = vec3.norm(f)
+        else:
+            kalman_reset(s.filter_x, s.filter_P, m.initial_velocity, m.leader_accel_along, s.k > 0)
+            s.filter_initialised = False
+    window = errors.shape[0]
+    errors[s.errors_head] = vec3.norm(vec3.sub(f, _get(m.desired_force)))
+    s.errors_head = (s.errors_head + 1) % window
+    s.errors_count = min(s.errors_count + 1, window)
+    if fn <= slack_level:
+        step = _slack_step(m, s)
+    else:
+        step = _taut_step(m, s, history, errors, f, executed)
+    s.k += 1
+    return step
+
+
+@kernel
+def _follower_step_at(models, states, history, errors, force, position):
+    return follower_step(models[0], states[0], history, errors, force, position)
+
+
+def follower_model(desired_force_mN, stiffness: float, natural_length: float, max_force: float, max_step: float,
+                   params: FollowerParams, following: bool) -> np.ndarray:
+    """A one-element :data:`FOLLOWER_MODEL` array (inputs already checked)."""
+    m = records(FOLLOWER_MODEL)
+    r = m[0]
+    r["desired_force"] = desired_force_mN
+    r["desired_norm"] = math.sqrt(sum(float(v) * float(v) for v in desired_force_mN))
+    r["stiffness"], r["natural_length"], r["max_force"], r["max_step"] = stiffness, natural_length, max_force, max_step
+    r["following"], r["robust"] = bool(following), params.method == "robust"
+    for name in ("k_p1", "k_i1", "max_angle_step", "k_p2", "k_i2", "gamma1", "initial_confidence",
+                 "min_confidence", "eps_confidence", "k_xi1", "k_slow", "k_moderate", "k_quick", "done_tolerance",
+                 "leader_still", "slack_force", "slack_repeat_step", "slack_min_away", "slack_confidence",
+                 "force_noise", "leader_accel", "leader_accel_along", "stage_noise", "initial_velocity",
+                 "slack_sigmas"):
+        r[name] = getattr(params, name)
+    r["expected_force"] = EXPECTED_FORCE_MODELS.index(params.expected_force)
+    r["filter_force_noise"] = max(float(params.force_noise), 1e-3)
+    r["filter_confidence"] = params.robust_confidence == "filter"
+    return m
+
+
+def follower_state(params: FollowerParams, n: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` fresh follower states: the records, the eq. 14 histories (n x n1 x 3) and the eq. 25
+    windows (n x (n2 + 1))."""
+    state = records(FOLLOWER_STATE, n)
+    state["confidence"] = params.initial_confidence
+    for name in ("xi_c", "theta", "angle_step", "prediction_error", "diag_confidence"):
+        state[name] = np.nan
+    state["case"] = -1
+    state["filter_P"][:, 3:, 3:] = params.initial_velocity ** 2 * np.eye(3)
+    return state, np.zeros((n, params.window, 3)), np.zeros((n, params.done_window + 1))
 
 
 @dataclass(frozen=True)
 class FollowerDiagnostics:
     """Why the follower took its last step (all vectors um, forces mN, angles rad).
 
-    ``mode``: ``"initial"`` (compensation only), ``"track"`` (eq. 5), ``"slack"``
-    (eqs. 28-31; ``slack_rule`` names which), ``"resume"`` (first taut step after a
-    slack wire: compensation only) or ``"done"``. ``case`` is 0 when the prediction
-    was within ε (eq. 19, first branch), else the case 1-8 of Sec. III-C (9: none).
+    ``mode``: ``"initial"`` (compensation only), ``"track"`` (eq. 5), ``"slack"`` (eqs. 28-31;
+    ``slack_rule`` names which), ``"resume"`` (first taut step after a slack wire:
+    compensation only) or ``"done"``. ``case`` is 0 when the prediction was within ε (eq. 19,
+    first branch), else the case 1-8 of Sec. III-C (9: none).
     """
 
     step: int = -1
     mode: str = "idle"
-    compensation: np.ndarray = _vec()
-    direction_compensation: np.ndarray = _vec()
-    magnitude_compensation: np.ndarray = _vec()
-    following: np.ndarray = _vec()
-    reconstructed: np.ndarray = _vec()
-    estimate: np.ndarray = _vec()
+    compensation: np.ndarray = _field(default_factory=lambda: np.zeros(3))
+    direction_compensation: np.ndarray = _field(default_factory=lambda: np.zeros(3))
+    magnitude_compensation: np.ndarray = _field(default_factory=lambda: np.zeros(3))
+    following: np.ndarray = _field(default_factory=lambda: np.zeros(3))
+    reconstructed: np.ndarray = _field(default_factory=lambda: np.zeros(3))
+    estimate: np.ndarray = _field(default_factory=lambda: np.zeros(3))
     confidence: float = float("nan")
     xi_c: float = float("nan")
     case: int = -1
     theta: float = float("nan")
     angle_step: float = float("nan")
-    expected_force: np.ndarray = _vec()
+    expected_force: np.ndarray = _field(default_factory=lambda: np.zeros(3))
     prediction_error: float = float("nan")
     slack_rule: str = ""
-    step_um: np.ndarray = _vec()
+    step_um: np.ndarray = _field(default_factory=lambda: np.zeros(3))
+
+    @classmethod
+    def of(cls, state) -> "FollowerDiagnostics":
+        """The diagnostics recorded in a :data:`FOLLOWER_STATE` record."""
+        s = state
+        if s["mode"] == IDLE:
+            return cls()
+        return cls(step=int(s["k"]) - 1, mode=FOLLOWER_MODES[s["mode"]], compensation=s["compensation"].copy(),
+                   direction_compensation=s["direction_compensation"].copy(),
+                   magnitude_compensation=s["magnitude_compensation"].copy(), following=s["following"].copy(),
+                   reconstructed=s["reconstructed"].copy(), estimate=s["diag_estimate"].copy(),
+                   confidence=float(s["diag_confidence"]), xi_c=float(s["xi_c"]), case=int(s["case"]),
+                   theta=float(s["theta"]), angle_step=float(s["angle_step"]), expected_force=s["expected"].copy(),
+                   prediction_error=float(s["prediction_error"]), slack_rule=SLACK_RULES[s["slack_rule"]],
+                   step_um=s["step"].copy())
 
 
 class FollowerPlanner:
     """The follower: knows the desired force (mN, in its sensor's frame), never the leader's goal.
 
-    ``step(force, position)`` takes the follower's own sensor reading (mN, the wire's
-    pull on its gripper, pointing towards the leader) and its stage's read-back
-    position (um, any fixed frame of its own) and returns the increment to execute
-    (um, shape (3,)). Every parameter of
-    :class:`~comanip.planners.params.FollowerParams` is a keyword.
+    ``step(force, position)`` takes the follower's own sensor reading (mN, the wire's pull on
+    its gripper, pointing towards the leader) and its stage's read-back position (um, any
+    fixed frame of its own) and returns the increment to execute (um, shape (3,)). Every
+    parameter of :class:`~comanip.planners.params.FollowerParams` is a keyword.
     """
 
-    #: Whether the following-the-leader motion (eqs. 12-21) is on. The comparative
-    #: method of Sec. IV is this planner with it off.
+    #: Whether the following-the-leader motion (eqs. 12-21) is on. The comparative method of
+    #: Sec. IV is this planner with it off.
     following = True
 
     def __init__(self, desired_force, stiffness: float, natural_length: float, max_force: float,
@@ -129,204 +424,33 @@ class FollowerPlanner:
         if overrides:
             base = build(FollowerParams, {**record_to_dict(base), **overrides}, type(self).__name__)
         self.params = base
-        self._desired_norm = norm3(self.desired_force)
-        self._estimator = LeaderStepEstimator(base.window, base.gamma1)
-        self._k = 0
-        self._force_prev: np.ndarray | None = None   # last taut reading (None: none yet / after slack)
-        self._wire_prev = _Z                           # its wire vector (eq. 13's d(k-1))
-        self._position_prev: np.ndarray | None = None
-        self._theta_prev = 0.0
-        self._comp_prev = _Z
-        self._follow_prev = _Z
-        self._confidence = base.initial_confidence
-        self._estimated = False          # whether an estimate existed for the last leader move
-        self._errors: list[float] = []
-        self._slack: tuple[np.ndarray, float] | None = None   # (recovery direction, repeat length)
-        self._done = False
-        self._diag = FollowerDiagnostics()
-        # method="robust" (planners/robust.py): a Kalman filter on the wire model replaces
-        # eqs. 13-14 and gives the filtered force used everywhere below.
-        self._kf = (WireKalmanFilter(self.stiffness, self.natural_length, base.force_noise,
-                                     base.leader_accel, base.stage_noise, base.initial_velocity,
-                                     base.leader_accel_along)
-                    if base.method == "robust" else None)
-        self._innovation = _Z
+        self.model = follower_model(self.desired_force, self.stiffness, self.natural_length, self.max_force,
+                                    self.max_step, base, self.following)
+        self.state, history, errors = follower_state(base)
+        self._history, self._errors = history[0], errors[0]
 
     # -- read-only views -------------------------------------------------------------------
     @property
     def done(self) -> bool:
         """True while the force holds at the desired one and the leader seems stopped (eq. 25)."""
-        return self._done
+        return bool(self.state[0]["done"])
 
     @property
     def diagnostics(self) -> FollowerDiagnostics:
         """A read-only view of the last decision."""
-        return self._diag
+        return FollowerDiagnostics.of(self.state[0])
 
     @property
     def confidence(self) -> float:
         """The current confidence C in the estimate of the leader's move (eqs. 18-21)."""
-        return self._confidence
+        return float(self.state[0]["confidence"])
 
     # -- the step ----------------------------------------------------------------------------
     def step(self, force, position) -> np.ndarray:
         """Plan one increment (um) from the follower's own force (mN) and position (um)."""
-        f = vector3(force, "force", "mN", FORCE_LIMIT_MN)
-        x = vector3(position, "position", "um", POSITION_LIMIT_UM)
-        p = self.params
-        fn = norm3(f)
-        executed = _Z if self._position_prev is None else x - self._position_prev
-        self._position_prev = x
-        slack_level = p.slack_force
-        if self._kf is not None:                          # robust: noise-aware slack test, filtered force
-            slack_level = max(slack_level, p.slack_sigmas * np.sqrt(3.0) * p.force_noise)
-            if fn > slack_level:
-                self._kf.predict(executed)
-                self._innovation = self._kf.update(f)
-                f = self._kf.force_mN
-                fn = norm3(f)
-            else:
-                self._kf.reset(keep_velocity=self._k > 0)
-        self._errors.append(norm3(f - self.desired_force))
-        del self._errors[: -(p.done_window + 1)]
-
-        if fn <= slack_level:
-            out = self._slack_step(executed)
-        else:
-            out = self._taut_step(f, fn, executed)
-        self._k += 1
-        return out.copy()
-
-    def _taut_step(self, f: np.ndarray, fn: float, executed: np.ndarray) -> np.ndarray:
-        p = self.params
-        K, l0 = self.stiffness, self.natural_length
-        self._slack = None
-        reconstructed, xi_c, case, expected, pred_err = _Z, float("nan"), -1, _Z, float("nan")
-        first = self._force_prev is None
-        d = wire_vector(f, K, l0)                           # the wire vector, for eqs. 9, 13 and 15
-        if first:                                         # start, or first reading after slack
-            mode = "initial" if self._k == 0 else "resume"
-            follow = _Z
-            f_prev, theta_prev = f, angle_to_desired(f, self.desired_force)   # no P term yet
-        else:
-            mode = "track"
-            f_prev = self._force_prev
-            theta_prev = self._theta_prev
-            if self.following and self._kf is not None:                              # robust
-                reconstructed = self._innovation
-                if p.robust_confidence == "filter":
-                    self._confidence = self._kf.confidence
-                else:
-                    self._confidence = 1.0
-                follow = following_motion(self._confidence, self._kf.velocity_um, self._follow_prev)
-            elif self.following:
-                reconstructed = reconstruct_leader_step(executed, f, f_prev, K, l0,
-                                                        d, self._wire_prev)               # eq. 13
-                expected = expected_force(f_prev, self._comp_prev, K, l0, p.expected_force,
-                                          self._estimator.estimate, self._follow_prev,
-                                          self._wire_prev)                               # eq. 15
-                error = expected - f                                                     # eq. 16
-                pred_err = norm3(error)
-                xi_c, case = confidence_factor(pred_err, force_offset(expected, self._desired_norm),
-                                               force_offset(f, self._desired_norm), p.eps_confidence,
-                                               p.k_xi1, p.k_slow, p.k_moderate, p.k_quick)  # eqs. 17, 19, 20
-                # eq. 18 with the newest factor (docs/readings.md): C(k) = ξ_C(k) C(k-1). Right
-                # after the start or a slack wire there was no estimate to judge yet.
-                if self._estimated:
-                    self._confidence = update_confidence(self._confidence, xi_c, p.min_confidence)
-                self._estimated = True
-                estimate = self._estimator.update(reconstructed)                         # eq. 14
-                follow = following_motion(self._confidence, estimate, self._follow_prev)  # eq. 12
-            else:
-                follow = _Z
-        comp = compensate(f, f_prev, theta_prev, self.desired_force, K, l0, p.k_p1, p.k_i1,
-                          p.max_angle_step, p.k_p2, p.k_i2, d)                           # eqs. 6-11
-
-        # eq. 25, with the trap guarded: the follower must also believe the leader stopped.
-        done_tol, still_tol = p.done_tolerance, p.leader_still
-        if self._kf is not None:      # robust: what the sensor's noise and the filter's uncertainty allow
-            done_tol, still_tol = self._kf.done_tolerances(p.done_tolerance, p.leader_still)
-        window_full = len(self._errors) > p.done_window
-        force_held = window_full and max(self._errors) < done_tol
-        leader_still = (not self.following) or (
-            norm3(self._estimate()) < still_tol
-            and norm3(follow) < still_tol)
-        if self._done and self._errors[-1] > 2 * done_tol:
-            self._done = False                            # the force left: resume
-        elif force_held and leader_still and mode == "track":
-            self._done = True
-
-        if self._done:
-            step, comp_applied, mode = _Z, _Z, "done"
-            follow = _Z
-        else:
-            step, s = cap_step(follow + comp.magnitude, comp.direction, self.max_step)   # eq. 5
-            total_first = follow + comp.magnitude
-            n_first = norm3(total_first)
-            scale = min(1.0, self.max_step / n_first) if n_first > 0 else 1.0
-            comp_applied = comp.magnitude * scale + comp.direction * s
-            follow = follow * scale
-        self._force_prev = f
-        self._wire_prev = d
-        self._theta_prev = comp.theta
-        self._comp_prev = comp_applied
-        self._follow_prev = follow
-        self._diag = FollowerDiagnostics(
-            step=self._k, mode=mode, compensation=comp_applied, direction_compensation=comp.direction,
-            magnitude_compensation=comp.magnitude, following=follow, reconstructed=reconstructed,
-            estimate=self._estimate(), confidence=self._confidence, xi_c=xi_c, case=case,
-            theta=comp.theta, angle_step=comp.angle_step, expected_force=expected,
-            prediction_error=pred_err, step_um=step)
-        return step
-
-    def _estimate(self) -> np.ndarray:
-        """The current estimate of the leader's step (um): eq. 14's, or the robust filter's."""
-        return self._kf.velocity_um if self._kf is not None else self._estimator.estimate.copy()
-
-    def _slack_step(self, executed: np.ndarray) -> np.ndarray:
-        p = self.params
-        rule = "repeat"
-        repeat = min(p.slack_repeat_step, self.max_step)      # no step on a slack wire exceeds max_step
-        if self._slack is None:
-            if self._force_prev is None:
-                # Slack before any taut reading: nothing to reason from; back away slowly
-                # along the desired force's opposite (away from where the leader should be).
-                direction = -self.desired_force / self._desired_norm
-                self._slack = (direction, repeat)
-                step = direction * repeat
-                rule = "retreat"
-            else:
-                d = self._wire_prev                      # the wire vector at the last taut reading
-                # A retreat has no geometry behind it: it gets the short repeat length.
-                rec = recovery_step(d, self._follow_prev, self.natural_length, self.max_step)  # eqs. 28-31
-                if rec.rule == "retreat":
-                    rec = recovery_step(d, self._follow_prev, self.natural_length, repeat)
-                step = rec.step
-                n = norm3(step)
-                away = -d / norm3(d)
-                direction = step / n if n > 0 else away
-                # Eq. 30's step is repeated, as the paper says, when it points away from the
-                # leader. Eq. 31's, and eq. 30's when the following motion ran nearly across
-                # the wire, barely lengthen it: repeating them can leave the wire slack for
-                # ever. Then the repeats back away along the wire (docs/readings.md).
-                if rec.rule == "eq31" or float(direction @ away) < p.slack_min_away:
-                    direction = away
-                self._slack = (direction, min(max(n, 1e-3), repeat))
-                rule = rec.rule
-            self._confidence = max(self._confidence * p.slack_confidence, p.min_confidence)
-            self._estimator.reset()
-            self._estimated = False
-        else:
-            direction, length = self._slack
-            step = direction * length
-        self._force_prev = None
-        self._follow_prev = _Z
-        self._comp_prev = _Z
-        self._done = False
-        self._diag = FollowerDiagnostics(step=self._k, mode="slack", confidence=self._confidence,
-                                         estimate=self._estimator.estimate.copy(), slack_rule=rule,
-                                         step_um=step, theta=float("nan"))
-        return step
+        f = vector3_tuple(force, "force", "mN", FORCE_LIMIT_MN)
+        x = vector3_tuple(position, "position", "um", POSITION_LIMIT_UM)
+        return np.array(_follower_step_at(self.model, self.state, self._history, self._errors, f, x))
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(desired_force={self.desired_force.tolist()}, "
@@ -337,8 +461,8 @@ class FollowerPlanner:
 class CompensationFollower(FollowerPlanner):
     """The comparative method of Sec. IV: the same follower with ``Δm_b ≡ 0``.
 
-    It only compensates the current force error (eqs. 6-11), with no estimate of
-    the leader and no confidence; the same arguments as :class:`FollowerPlanner`.
+    It only compensates the current force error (eqs. 6-11), with no estimate of the leader
+    and no confidence; the same arguments as :class:`FollowerPlanner`.
     """
 
     following = False

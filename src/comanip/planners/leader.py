@@ -1,12 +1,16 @@
 """The leader's planner, eqs. 2-4, 22-24 and 26-27.
 
-The leader knows its goal, the wire's stiffness, the force limit and its step
-limit. It reads its own sensor and its own stage, and sets its pace by the force
-alone: a rising force means the follower lags, so it slows down; a falling force
-means the follower has caught up, so it speeds up (eq. 3).
+The leader knows its goal, the wire's stiffness, the force limit and its step limit. It
+reads its own sensor and its own stage, and sets its pace by the force alone: a rising
+force means the follower lags, so it slows down; a falling force means the follower has
+caught up, so it speeds up (eq. 3).
 
-Timeline: at step k the planner reads ``F_a(k)`` and ``x_a(k)`` and returns
-``Δx_a(k)``, which the stage executes before step k + 1 is read.
+Timeline: at step k the planner reads ``F_a(k)`` and ``x_a(k)`` and returns ``Δx_a(k)``,
+which the stage executes before step k + 1 is read.
+
+The equations are compiled kernels on 3-tuples (:mod:`comanip.jit`): :func:`leader_step`
+advances a :data:`LEADER_STATE` record under a :data:`LEADER_MODEL` record, and
+:class:`LeaderPlanner` is a thin holder of the two that checks its inputs.
 """
 
 from __future__ import annotations
@@ -16,22 +20,38 @@ from dataclasses import dataclass, field as _field
 
 import numpy as np
 
-from comanip.wire import norm3
-
-from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, positive, vector3
-from comanip.planners.params import LeaderParams
+from comanip import vec3
 from comanip.config import build, record_to_dict
+from comanip.jit import kernel, records
+from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, positive, vector3, vector3_tuple
+from comanip.planners.params import LeaderParams
+
+__all__ = ["LeaderPlanner", "LeaderDiagnostics", "pace_factor", "initial_step", "approach_step",
+           "leader_step", "LEADER_MODEL", "LEADER_STATE", "LEADER_MODES", "leader_model"]
+
+#: The leader's modes, as the state's ``mode`` code indexes them.
+LEADER_MODES = ("idle", "initial", "transport", "approach", "hold", "done")
+IDLE, INITIAL, TRANSPORT, APPROACH, HOLD, DONE = range(6)
+
+#: What the leader knows and is tuned by: constant over an episode (um, mN, mN/um).
+LEADER_MODEL = np.dtype([
+    ("goal", "f8", 3), ("stiffness", "f8"), ("max_force", "f8"), ("max_step", "f8"),
+    ("initial_step_fraction", "f8"), ("k_dF", "f8"), ("k_F", "f8"), ("reference_force", "f8"),
+    ("xi_min", "f8"), ("xi_max", "f8"), ("min_step", "f8"), ("goal_tolerance", "f8"),
+    ("approach_gain_max", "f8"), ("approach_gain_min", "f8"), ("ramp_steps", "i8"), ("robust", "?"),
+])
+
+#: What changes each step, and the last decision (``mode`` a code into :data:`LEADER_MODES`).
+LEADER_STATE = np.dtype([
+    ("k", "i8"), ("force_prev", "f8"), ("step_prev", "f8", 3), ("done", "?"),
+    ("approaching", "?"),      # eqs. 26-27 once begun, until the goal is reached
+    ("started", "?"),          # the first step (eqs. 22-23) taken; a hold delays it
+    ("mode", "i8"), ("xi", "f8"), ("force_norm", "f8"), ("remaining", "f8"), ("step", "f8", 3),
+])
 
 
-def _vec():
-    return _field(default_factory=lambda: np.zeros(3))
-
-
-__all__ = ["LeaderPlanner", "LeaderDiagnostics", "pace_factor", "initial_step", "approach_step"]
-
-
-def pace_factor(force_norm: float, force_norm_prev: float, k_dF: float, k_F: float,
-                reference_force: float = 0.0) -> float:
+@kernel
+def pace_factor(force_norm, force_norm_prev, k_dF, k_F, reference_force=0.0):
     """Eq. 3: ``ξ_a = (1 - (|F(k)| - |F(k-1)|)/k_ΔF) exp(-(|F(k)| - F_ref)/k_F)``.
 
     Forces in mN. ``reference_force = 0`` is the paper's exponential; a positive one
@@ -40,23 +60,22 @@ def pace_factor(force_norm: float, force_norm_prev: float, k_dF: float, k_F: flo
     return (1.0 - (force_norm - force_norm_prev) / k_dF) * math.exp(-(force_norm - reference_force) / k_F)
 
 
-def initial_step(remaining_um: np.ndarray, force_norm: float, stiffness: float, max_force: float,
-                 max_step: float, fraction: float) -> np.ndarray:
+@kernel
+def initial_step(remaining_um, force_norm, stiffness, max_force, max_step, fraction):
     """Eqs. 22-23: the first step, towards the goal, ``fraction`` of ``min((Fm - |F_a(0)|)/K, x_am)``.
 
-    Lengths in um, forces in mN, stiffness in mN/um. A force already at the limit
-    gives a zero step.
+    Lengths in um, forces in mN, stiffness in mN/um. A force already at the limit gives a
+    zero step.
     """
     bound = max(min((max_force - force_norm) / stiffness, max_step), 0.0)
-    n = norm3(remaining_um)
+    n = vec3.norm(remaining_um)
     if n == 0.0:
-        return np.zeros(3)
-    return remaining_um * (min(fraction * bound, n) / n)
+        return (0.0, 0.0, 0.0)
+    return vec3.scale(remaining_um, min(fraction * bound, n) / n)
 
 
-def approach_step(previous_um: np.ndarray, remaining_um: np.ndarray, force_norm: float,
-                  stiffness: float, max_force: float, gain_min: float, gain_max: float
-                  ) -> tuple[np.ndarray, float]:
+@kernel
+def approach_step(previous_um, remaining_um, force_norm, stiffness, max_force, gain_min, gain_max):
     """Eqs. 26-27: the step when the planned one would pass the goal, and its gain ``ξ_a``.
 
     ``Δx_a(k) = Δx_a(k-1) - ξ_a (Δx_a(k-1) - r(k))`` with ``r(k)`` the current remaining
@@ -67,11 +86,82 @@ def approach_step(previous_um: np.ndarray, remaining_um: np.ndarray, force_norm:
     ``gain_min`` keeps a leader near a slack wire (small ``|F|``, small bound) from coasting
     far past its goal.
     """
-    diff = previous_um - remaining_um
-    n = norm3(diff)
+    diff = vec3.sub(previous_um, remaining_um)
+    n = vec3.norm(diff)
     bound = min(max_force - force_norm, force_norm) / (stiffness * n) if n > 0 else gain_max
     gain = min(max(bound, gain_min), gain_max)
-    return previous_um - gain * diff, gain
+    return vec3.axpy(-gain, diff, previous_um), gain
+
+
+@kernel
+def leader_step(model, state, force, position):
+    """One step of the leader (eqs. 2-4, 22-24, 26-27): the increment (um) from its own force
+    (mN) and position (um); ``state`` is advanced in place and records why."""
+    m, s = model, state
+    fn = vec3.norm(force)
+    remaining = (m.goal[0] - position[0], m.goal[1] - position[1], m.goal[2] - position[2])
+    dist = vec3.norm(remaining)
+    xi = math.nan
+    if s.done or dist < m.goal_tolerance:                                   # eq. 24
+        s.done = True
+        step, mode = (0.0, 0.0, 0.0), DONE
+    elif fn >= m.max_force:
+        step, mode = (0.0, 0.0, 0.0), HOLD
+    elif not s.started:                                                     # eqs. 22-23
+        s.started = True
+        step = initial_step(remaining, fn, m.stiffness, m.max_force, m.max_step, m.initial_step_fraction)
+        mode = INITIAL
+    else:
+        xi = pace_factor(fn, s.force_prev, m.k_dF, m.k_F, m.reference_force)   # eq. 3
+        xi = min(max(xi, m.xi_min), m.xi_max)
+        previous = (s.step_prev[0], s.step_prev[1], s.step_prev[2])
+        length = min(max(xi * vec3.norm(previous), m.min_step), m.max_step)   # eqs. 2, 4
+        # eqs. 26-27: from the first step that would pass the goal on, every step is planned by
+        # eq. 26, so that passing the goal and coming back is one smooth change of velocity (a
+        # re-aimed eq. 2 step would reverse it at once).
+        if s.approaching or length > dist:
+            step, xi = approach_step(previous, remaining, fn, m.stiffness, m.max_force,
+                                     m.approach_gain_min, m.approach_gain_max)
+            mode = APPROACH
+            s.approaching = True
+        else:
+            step = vec3.scale(remaining, length / dist)
+            mode = TRANSPORT
+        n = vec3.norm(step)
+        if n > m.max_step:                                                  # eq. 4
+            step = vec3.scale(step, m.max_step / n)
+    if m.robust and s.k < m.ramp_steps and mode != HOLD:
+        # Robust: the step length ramps up linearly to x_am over ramp_steps steps, so the
+        # follower's first, blind step (compensation only) meets a small force rise.
+        ramp = m.max_step * (s.k + 1) / (m.ramp_steps + 1)
+        n = vec3.norm(step)
+        if n > ramp:
+            step = vec3.scale(step, ramp / n)
+    s.mode, s.xi, s.force_norm, s.remaining = mode, xi, fn, dist
+    s.step[0], s.step[1], s.step[2] = step[0], step[1], step[2]
+    s.force_prev = fn
+    if mode != DONE:
+        s.step_prev[0], s.step_prev[1], s.step_prev[2] = step[0], step[1], step[2]
+    s.k += 1
+    return step
+
+
+@kernel
+def _leader_step_at(models, states, force, position):
+    return leader_step(models[0], states[0], force, position)
+
+
+def leader_model(goal_um, stiffness: float, max_force: float, max_step: float, params: LeaderParams) -> np.ndarray:
+    """A one-element :data:`LEADER_MODEL` array (inputs already checked)."""
+    m = records(LEADER_MODEL)
+    r = m[0]
+    r["goal"] = goal_um
+    r["stiffness"], r["max_force"], r["max_step"] = stiffness, max_force, max_step
+    for name in ("initial_step_fraction", "k_dF", "k_F", "reference_force", "xi_min", "xi_max", "min_step",
+                 "goal_tolerance", "approach_gain_max", "approach_gain_min", "ramp_steps"):
+        r[name] = getattr(params, name)
+    r["robust"] = params.method == "robust"
+    return m
 
 
 @dataclass(frozen=True)
@@ -79,9 +169,9 @@ class LeaderDiagnostics:
     """Why the leader took its last step.
 
     ``mode`` is ``"initial"`` (eqs. 22-23), ``"transport"`` (eqs. 2-4), ``"approach"``
-    (eqs. 26-27), ``"hold"`` (force at the limit) or ``"done"`` (eq. 24). ``xi`` is
-    ξ_a of eq. 3 (or of eq. 27 in the approach), after its clip; ``remaining_um`` the
-    distance to the goal before the step; ``step_um`` the step.
+    (eqs. 26-27), ``"hold"`` (force at the limit) or ``"done"`` (eq. 24). ``xi`` is ξ_a of
+    eq. 3 (or of eq. 27 in the approach), after its clip; ``remaining_um`` the distance to
+    the goal before the step; ``step_um`` the step.
     """
 
     step: int = -1
@@ -89,16 +179,16 @@ class LeaderDiagnostics:
     xi: float = float("nan")
     force_norm: float = float("nan")
     remaining_um: float = float("nan")
-    step_um: np.ndarray = _vec()
+    step_um: np.ndarray = _field(default_factory=lambda: np.zeros(3))
 
 
 class LeaderPlanner:
     """The leader: knows its goal (um, its own frame), never the desired force.
 
-    ``step(force, position)`` takes the leader's own sensor reading (mN, the wire's
-    pull on its gripper) and its stage's read-back position (um) and returns the
-    increment to execute (um, shape (3,)). ``done`` turns true when the goal is
-    within ``goal_tolerance`` (eq. 24); from then on every increment is zero.
+    ``step(force, position)`` takes the leader's own sensor reading (mN, the wire's pull on
+    its gripper) and its stage's read-back position (um) and returns the increment to
+    execute (um, shape (3,)). ``done`` turns true when the goal is within
+    ``goal_tolerance`` (eq. 24); from then on every increment is zero.
 
     Every parameter of :class:`~comanip.planners.params.LeaderParams` is a keyword.
     """
@@ -113,78 +203,31 @@ class LeaderPlanner:
         if overrides:
             base = build(LeaderParams, {**record_to_dict(base), **overrides}, "LeaderPlanner")
         self.params = base
-        self._k = 0
-        self._force_prev = 0.0
-        self._step_prev = np.zeros(3)
-        self._done = False
-        self._approaching = False     # eqs. 26-27 once begun, until the goal is reached
-        self._started = False         # the first step (eqs. 22-23) taken; a hold delays it
-        self._diag = LeaderDiagnostics()
+        self.model = leader_model(self.goal, self.stiffness, self.max_force, self.max_step, base)
+        self.state = records(LEADER_STATE)
+        self.state[0]["xi"] = self.state[0]["force_norm"] = self.state[0]["remaining"] = np.nan
 
     @property
     def done(self) -> bool:
         """True once the leader is within ``goal_tolerance`` um of its goal (eq. 24)."""
-        return self._done
+        return bool(self.state[0]["done"])
 
     @property
     def diagnostics(self) -> LeaderDiagnostics:
         """A read-only view of the last decision."""
-        return self._diag
+        s = self.state[0]
+        if s["mode"] == IDLE:
+            return LeaderDiagnostics()
+        return LeaderDiagnostics(step=int(s["k"]) - 1, mode=LEADER_MODES[s["mode"]], xi=float(s["xi"]),
+                                 force_norm=float(s["force_norm"]), remaining_um=float(s["remaining"]),
+                                 step_um=s["step"].copy())
 
     def step(self, force, position) -> np.ndarray:
         """Plan one increment (um) from the leader's own force (mN) and position (um)."""
-        f = vector3(force, "force", "mN", FORCE_LIMIT_MN)
-        x = vector3(position, "position", "um", POSITION_LIMIT_UM)
-        p = self.params
-        fn = norm3(f)
-        remaining = self.goal - x
-        dist = norm3(remaining)
-        xi = float("nan")
-        if self._done or dist < p.goal_tolerance:                         # eq. 24
-            self._done = True
-            step, mode = np.zeros(3), "done"
-        elif fn >= self.max_force:
-            step, mode = np.zeros(3), "hold"
-        elif not self._started:                                            # eqs. 22-23
-            self._started = True
-            step = initial_step(remaining, fn, self.stiffness, self.max_force, self.max_step,
-                                p.initial_step_fraction)
-            mode = "initial"
-        else:
-            xi = pace_factor(fn, self._force_prev, p.k_dF, p.k_F, p.reference_force)   # eq. 3
-            xi = min(max(xi, p.xi_min), p.xi_max)
-            prev_len = norm3(self._step_prev)
-            length = min(max(xi * prev_len, p.min_step), self.max_step)               # eqs. 2, 4
-            # eqs. 26-27: from the first step that would pass the goal on, every step is planned
-            # by eq. 26, so that passing the goal and coming back is one smooth change of
-            # velocity (a re-aimed eq. 2 step would reverse it at once).
-            if self._approaching or length > dist:
-                step, xi = approach_step(self._step_prev, remaining, fn, self.stiffness,
-                                         self.max_force, p.approach_gain_min, p.approach_gain_max)
-                mode = "approach"
-                self._approaching = True
-            else:
-                step = remaining * (length / dist)
-                mode = "transport"
-            n = norm3(step)
-            if n > self.max_step:                                                     # eq. 4
-                step = step * (self.max_step / n)
-        if p.method == "robust" and self._k < p.ramp_steps and mode != "hold":
-            # Robust: the step length ramps up linearly to x_am over ramp_steps steps, so the
-            # follower's first, blind step (compensation only) meets a small force rise.
-            ramp = self.max_step * (self._k + 1) / (p.ramp_steps + 1)
-            n = norm3(step)
-            if n > ramp:
-                step = step * (ramp / n)
-        self._diag = LeaderDiagnostics(step=self._k, mode=mode, xi=xi, force_norm=fn,
-                                       remaining_um=dist, step_um=step.copy())
-        self._force_prev = fn
-        if mode != "done":
-            self._step_prev = step
-        self._k += 1
-        return step.copy()
+        f = vector3_tuple(force, "force", "mN", FORCE_LIMIT_MN)
+        x = vector3_tuple(position, "position", "um", POSITION_LIMIT_UM)
+        return np.array(_leader_step_at(self.model, self.state, f, x))
 
     def __repr__(self) -> str:
         return (f"LeaderPlanner(goal={self.goal.tolist()}, stiffness={self.stiffness}, "
                 f"max_force={self.max_force}, max_step={self.max_step}, method={self.params.method!r})")
-

@@ -29,37 +29,191 @@ Units: um, mN, mN/um.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from comanip.wire import norm3, tension, unit, wire_vector
+from comanip import vec3
+from comanip.jit import kernel
+from comanip.wire import tension3, wire_vector3
 
-__all__ = ["WireKalmanFilter", "measurement_covariance"]
+__all__ = ["WireKalmanFilter", "measurement_covariance", "kalman_reset", "kalman_predict", "kalman_update",
+           "kalman_confidence", "kalman_done_tolerances", "kalman_velocity_variance"]
 
-_I3 = np.eye(3)
 
-
-def measurement_covariance(force_mN: np.ndarray, force_noise_mN: float, stiffness: float,
-                           natural_length: float) -> np.ndarray:
-    """Covariance (um^2) of ``wire_vector(F)`` for a reading with ``force_noise_mN`` per axis.
+@kernel
+def measurement_covariance(force_mN, force_noise_mN, stiffness, natural_length):
+    """Covariance (um², 3x3) of ``wire_vector(F)`` for a reading with ``force_noise_mN`` per axis.
 
     ``J sigma^2 J^T`` with ``J = I/K + l0/|F| (I - u u^T)``: ``sigma/K`` along the wire,
     ``sigma (1/K + l0/|F|)`` across it.
     """
-    f = np.asarray(force_mN, float)
-    fn = norm3(f)
-    u = unit(f)
-    uu = np.outer(u, u)
+    fn = vec3.norm(force_mN)
+    u = vec3.unit(force_mN)
     along = (force_noise_mN / stiffness) ** 2
     across = (force_noise_mN * (1.0 / stiffness + natural_length / max(fn, 1e-9))) ** 2
-    return along * uu + across * (_I3 - uu)
+    R = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            uu = u[i] * u[j]
+            R[i, j] = along * uu + across * ((1.0 if i == j else 0.0) - uu)
+    return R
+
+
+@kernel
+def kalman_reset(x, P, initial_velocity_um, accel_along_um, keep_velocity):
+    """Forget the wire vector (the next :func:`kalman_update` takes it from its reading).
+
+    With ``keep_velocity`` the leader's step and its uncertainty are kept (a slack wire says
+    nothing new about the leader's motion), only widened by ``accel_along_um²``.
+    """
+    for i in range(6):
+        for j in range(6):
+            if not (keep_velocity and i >= 3 and j >= 3):
+                P[i, j] = 0.0
+        if not (keep_velocity and i >= 3):
+            x[i] = 0.0
+    for i in range(3, 6):
+        P[i, i] += accel_along_um ** 2 if keep_velocity else initial_velocity_um ** 2
+
+
+@kernel
+def kalman_velocity_variance(P):
+    """``tr P_v`` (um²): the uncertainty of the leader's step."""
+    return P[3, 3] + P[4, 4] + P[5, 5]
+
+
+@kernel
+def kalman_confidence(x, P):
+    """``|v̂|² / (|v̂|² + tr P_v)`` in [0, 1]."""
+    v2 = x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
+    return v2 / (v2 + kalman_velocity_variance(P) + 1e-12)
+
+
+@kernel
+def kalman_done_tolerances(x, P, force_noise_mN, done_tolerance_mN, leader_still_um):
+    """Eq. 25's tolerances widened to what this filter can tell apart (mN, um).
+
+    The force: at least ``1.5 sqrt(3) sigma_F`` (a reading's error norm; rounding to counts
+    leaves a bias that no filter removes). The leader's step: ``leader_still`` plus the
+    filter's standard deviation of it, ``sqrt(tr P_v)``, but only while the step's component
+    along the wire (which the filter knows to hundredths of a um) is itself below
+    ``leader_still``; otherwise ``leader_still`` alone.
+    """
+    along = abs(vec3.dot((x[3], x[4], x[5]), vec3.unit((x[0], x[1], x[2]))))
+    still = leader_still_um + (math.sqrt(kalman_velocity_variance(P)) if along < leader_still_um else 0.0)
+    return max(done_tolerance_mN, 1.5 * math.sqrt(3.0) * force_noise_mN), still
+
+
+@kernel
+def kalman_predict(x, P, executed_um, accel_across_um, accel_along_um, stage_noise_um):
+    """Propagate one step with the follower's executed step (um) as the known input:
+    ``d += v - Δx_b``, ``P = F P F^T + Q`` (``F = [[I, I], [0, I]]``)."""
+    u = vec3.unit((x[0], x[1], x[2]))
+    qa, ql, qd = accel_across_um ** 2, accel_along_um ** 2, stage_noise_um ** 2
+    for i in range(3):
+        x[i] = x[i] + x[3 + i] - executed_um[i]
+    # F P F^T by blocks: [[A + B + C + D, B + D], [C + D, D]] with P = [[A, B], [C, D]].
+    for i in range(3):
+        for j in range(3):
+            a, b, c, d = P[i, j], P[i, 3 + j], P[3 + i, j], P[3 + i, 3 + j]
+            uu = u[i] * u[j]
+            qv = qa * ((1.0 if i == j else 0.0) - uu) + ql * uu
+            P[i, j] = ((a + b) + c) + d + ((qd if i == j else 0.0) + qv / 4.0)
+            P[i, 3 + j] = b + d
+            P[3 + i, j] = c + d
+            P[3 + i, 3 + j] = d + qv
+
+
+@kernel
+def _solve3(S, b):
+    """``S^-1 b`` for a symmetric positive 3x3 ``S`` (Cholesky)."""
+    l00 = math.sqrt(S[0, 0])
+    l10 = S[1, 0] / l00
+    l20 = S[2, 0] / l00
+    l11 = math.sqrt(S[1, 1] - l10 * l10)
+    l21 = (S[2, 1] - l20 * l10) / l11
+    l22 = math.sqrt(S[2, 2] - l20 * l20 - l21 * l21)
+    y0 = b[0] / l00
+    y1 = (b[1] - l10 * y0) / l11
+    y2 = (b[2] - l20 * y0 - l21 * y1) / l22
+    z2 = y2 / l22
+    z1 = (y1 - l21 * z2) / l11
+    z0 = (y0 - l10 * z1 - l20 * z2) / l00
+    return (z0, z1, z2)
+
+
+@kernel
+def kalman_update(x, P, initialised, force_mN, force_noise_mN, stiffness, natural_length):
+    """Fuse a taut reading (mN); returns the innovation (um, in the bench frame; zero when the
+    filter takes its first reading, ``initialised`` false).
+
+    An extended update in the predicted wire's own frame: the wire's length ``|z|`` (precise)
+    and the two components of ``z`` across the predicted direction (noisy). In a fixed frame
+    the direction noise would also shorten the measured length by ``l0 θ²/2`` (~1 um at
+    2 mN), a bias the length measurement must not carry. Joseph form: ``P`` stays symmetric.
+    """
+    z = wire_vector3(force_mN, stiffness, natural_length)
+    if not initialised:
+        R = measurement_covariance(force_mN, force_noise_mN, stiffness, natural_length)
+        for i in range(3):
+            x[i] = z[i]
+            for j in range(3):
+                P[i, j] = R[i, j]
+                P[i, 3 + j] = 0.0
+                P[3 + i, j] = 0.0
+        return (0.0, 0.0, 0.0)
+    u = vec3.unit((x[0], x[1], x[2]))
+    a0, a1, a2 = abs(u[0]), abs(u[1]), abs(u[2])
+    axis = (1.0, 0.0, 0.0) if (a0 <= a1 and a0 <= a2) else ((0.0, 1.0, 0.0) if a1 <= a2 else (0.0, 0.0, 1.0))
+    e1 = vec3.cross(u, axis)
+    n1 = vec3.norm(e1)
+    e1 = (e1[0] / n1, e1[1] / n1, e1[2] / n1)
+    e2 = vec3.cross(u, e1)
+    B = (u, e1, e2)                                        # rows: along, across, across
+    fn = vec3.norm(force_mN)
+    along = (force_noise_mN / stiffness) ** 2
+    across = (force_noise_mN * (1.0 / stiffness + natural_length / max(fn, 1e-9))) ** 2
+    Rm = (along, across, across)
+    innovation = (vec3.norm(z) - vec3.norm((x[0], x[1], x[2])), vec3.dot(e1, z), vec3.dot(e2, z))
+    # PH = P H^T (6 x 3), H = [B, 0]
+    PH = np.empty((6, 3))
+    for i in range(6):
+        for r in range(3):
+            PH[i, r] = P[i, 0] * B[r][0] + P[i, 1] * B[r][1] + P[i, 2] * B[r][2]
+    S = np.empty((3, 3))
+    for r in range(3):
+        for c in range(3):
+            S[r, c] = B[r][0] * PH[0, c] + B[r][1] * PH[1, c] + B[r][2] * PH[2, c] + (Rm[r] if r == c else 0.0)
+    G = np.linalg.solve(S, np.ascontiguousarray(PH.T)).T    # the gain P H^T S^-1
+    for i in range(6):
+        x[i] += G[i, 0] * innovation[0] + G[i, 1] * innovation[1] + G[i, 2] * innovation[2]
+    # Joseph form: (I - G H) P (I - G H)^T + G Rm G^T
+    IKH = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            h = (G[i, 0] * B[0][j] + G[i, 1] * B[1][j] + G[i, 2] * B[2][j]) if j < 3 else 0.0
+            IKH[i, j] = (1.0 if i == j else 0.0) - h
+    T = IKH @ P
+    Pn = T @ IKH.T
+    for i in range(6):
+        for j in range(6):
+            Pn[i, j] += G[i, 0] * Rm[0] * G[j, 0] + G[i, 1] * Rm[1] * G[j, 1] + G[i, 2] * Rm[2] * G[j, 2]
+    for i in range(6):
+        for j in range(6):
+            P[i, j] = 0.5 * (Pn[i, j] + Pn[j, i])
+    return (B[0][0] * innovation[0] + B[1][0] * innovation[1] + B[2][0] * innovation[2],
+            B[0][1] * innovation[0] + B[1][1] * innovation[1] + B[2][1] * innovation[2],
+            B[0][2] * innovation[0] + B[1][2] * innovation[1] + B[2][2] * innovation[2])
 
 
 class WireKalmanFilter:
     """State ``[d, v]``: the wire vector and the leader's step (um); see the module docstring.
 
-    ``force_noise_mN``: standard deviation of one reading per axis (mN).
-    ``leader_accel_um``: q_across, how much the leader's step may change per step across the wire (um).
-    ``leader_accel_along_um``: q_along, the same along the wire (um).
+    A holder of the filter's state for the kernels above (the follower keeps the same state
+    in its own record). ``force_noise_mN``: standard deviation of one reading per axis (mN).
+    ``leader_accel_um``: q_across, how much the leader's step may change per step across the
+    wire (um). ``leader_accel_along_um``: q_along, the same along the wire (um).
     ``stage_noise_um``: process noise of ``d`` (unexecuted or rounded steps, um).
     ``initial_velocity_um``: prior standard deviation of the leader's step (um).
     """
@@ -74,23 +228,14 @@ class WireKalmanFilter:
         self._q_along = float(leader_accel_um if leader_accel_along_um is None else leader_accel_along_um)
         self._q_d = float(stage_noise_um)
         self._v0 = float(initial_velocity_um)
+        self.x = np.zeros(6)
+        self.P = np.zeros((6, 6))
         self.reset()
 
     def reset(self, keep_velocity: bool = False) -> None:
-        """Forget the wire vector (the next :meth:`update` takes it from its reading).
-
-        With ``keep_velocity`` the leader's step and its uncertainty are kept (a slack
-        wire says nothing new about the leader's motion), only widened by the prior.
-        """
+        """Forget the wire vector; with ``keep_velocity`` keep the leader's step (widened)."""
         self.initialised = False
-        if keep_velocity:
-            v, Pv = self.x[3:].copy(), self.P[3:, 3:].copy()
-        self.x = np.zeros(6)
-        self.P = np.zeros((6, 6))
-        self.P[3:, 3:] = self._v0 ** 2 * _I3
-        if keep_velocity:
-            self.x[3:] = v
-            self.P[3:, 3:] = Pv + self._q_along ** 2 * _I3
+        kalman_reset(self.x, self.P, self._v0, self._q_along, bool(keep_velocity))
 
     @property
     def wire_um(self) -> np.ndarray:
@@ -104,80 +249,31 @@ class WireKalmanFilter:
     @property
     def force_mN(self) -> np.ndarray:
         """The filtered force: the wire law applied to the estimated wire vector (mN)."""
-        return tension(self.x[:3], self.stiffness, self.natural_length)
+        return np.array(tension3(tuple(self.x[:3].tolist()), self.stiffness, self.natural_length))
 
     @property
     def velocity_var_um2(self) -> float:
-        """``tr P_v`` (um^2): the uncertainty of the leader's step."""
-        return float(np.trace(self.P[3:, 3:]))
+        """``tr P_v`` (um²): the uncertainty of the leader's step."""
+        return float(kalman_velocity_variance(self.P))
 
     @property
     def confidence(self) -> float:
-        """``|v̂|^2 / (|v̂|^2 + tr P_v)`` in [0, 1]."""
-        v2 = float(self.x[3:] @ self.x[3:])
-        return v2 / (v2 + self.velocity_var_um2 + 1e-12)
+        """``|v̂|² / (|v̂|² + tr P_v)`` in [0, 1]."""
+        return float(kalman_confidence(self.x, self.P))
 
     def done_tolerances(self, done_tolerance_mN: float, leader_still_um: float) -> tuple[float, float]:
-        """Eq. 25's tolerances widened to what this filter can tell apart (mN, um).
+        """Eq. 25's tolerances widened to what this filter can tell apart (mN, um)."""
+        return kalman_done_tolerances(self.x, self.P, self.force_noise, done_tolerance_mN, leader_still_um)
 
-        The force: at least ``1.5 sqrt(3) sigma_F`` (a reading's error norm; rounding to
-        counts leaves a bias that no filter removes). The leader's step: ``leader_still``
-        plus the filter's standard deviation of it, ``sqrt(tr P_v)``, but only while the
-        step's component along the wire (which the filter knows to hundredths of a um)
-        is itself below ``leader_still``; otherwise ``leader_still`` alone.
-        """
-        along = abs(float(self.x[3:] @ unit(self.x[:3])))
-        still = leader_still_um + (np.sqrt(self.velocity_var_um2) if along < leader_still_um else 0.0)
-        return max(done_tolerance_mN, 1.5 * np.sqrt(3.0) * self.force_noise), still
-
-    def predict(self, executed_um: np.ndarray) -> None:
+    def predict(self, executed_um) -> None:
         """Propagate one step with the follower's executed step (um) as the known input."""
-        if not self.initialised:
-            return
-        x, P = self.x, self.P
-        u = unit(x[:3])
-        uu = np.outer(u, u)
-        qv = self._q_across ** 2 * (_I3 - uu) + self._q_along ** 2 * uu
-        Q = np.zeros((6, 6))
-        Q[:3, :3] = self._q_d ** 2 * _I3 + qv / 4.0      # the step change acts within the step too
-        Q[3:, 3:] = qv
-        x[:3] = x[:3] + x[3:] - np.asarray(executed_um, float)
-        F = np.eye(6)
-        F[:3, 3:] = _I3
-        self.P = F @ P @ F.T + Q
+        if self.initialised:
+            kalman_predict(self.x, self.P, tuple(float(v) for v in executed_um), self._q_across,
+                           self._q_along, self._q_d)
 
-    def update(self, force_mN: np.ndarray) -> np.ndarray:
-        """Fuse a taut reading (mN); return the innovation (um, in the bench frame; zero at initialisation)."""
-        z = wire_vector(force_mN, self.stiffness, self.natural_length)
-        R = measurement_covariance(force_mN, self.force_noise, self.stiffness, self.natural_length)
-        if not self.initialised:
-            self.x[:3] = z
-            self.P[:3, :3] = R
-            self.P[:3, 3:] = 0.0
-            self.P[3:, :3] = 0.0
-            self.initialised = True
-            return np.zeros(3)
-        # Extended update in the predicted wire's own frame: the wire's length |z| (precise) and
-        # the two components of z across the predicted direction (noisy). In a fixed frame the
-        # direction noise would also shorten the measured length by l0 theta^2 / 2 (~1 um at
-        # 2 mN), a bias the length measurement must not carry.
-        u = unit(self.x[:3])
-        e1 = np.cross(u, _I3[int(np.argmin(np.abs(u)))])
-        e1 /= norm3(e1)
-        e2 = np.cross(u, e1)
-        B = np.vstack([u, e1, e2])                            # rows: along, across, across
-        H = np.zeros((3, 6))
-        H[:, :3] = B
-        fn = norm3(force_mN)
-        along = (self.force_noise / self.stiffness) ** 2
-        across = (self.force_noise * (1.0 / self.stiffness + self.natural_length / max(fn, 1e-9))) ** 2
-        Rm = np.diag([along, across, across])
-        innovation = np.array([norm3(z) - norm3(self.x[:3]), e1 @ z, e2 @ z])
-        P = self.P
-        S = H @ P @ H.T + Rm
-        Kg = np.linalg.solve(S, H @ P).T                       # (6, 3): P H^T S^-1
-        self.x = self.x + Kg @ innovation
-        IKH = np.eye(6) - Kg @ H
-        self.P = IKH @ P @ IKH.T + Kg @ Rm @ Kg.T             # Joseph form: stays symmetric positive
-        self.P = 0.5 * (self.P + self.P.T)
-        return B.T @ innovation
+    def update(self, force_mN) -> np.ndarray:
+        """Fuse a taut reading (mN); return the innovation (um; zero at initialisation)."""
+        out = kalman_update(self.x, self.P, self.initialised, tuple(float(v) for v in force_mN), self.force_noise,
+                            self.stiffness, self.natural_length)
+        self.initialised = True
+        return np.array(out)
