@@ -47,7 +47,10 @@ the planner commands (um), and returns the increment that is safe to execute:
   towards the limit for ever; its own force reading is all it needs to tell. Off by
   default.
 
-Forces in mN, lengths in um, stiffness in mN/um.
+Forces in mN, lengths in um, stiffness in mN/um. The rules are compiled kernels on a
+:data:`GUARD_MODEL` and a :data:`GUARD_STATE` record (:func:`guard_filter`,
+:func:`reading_fault`, :func:`predicted_force_norm`); :class:`SafetyGuard` holds one of
+each and turns any input (``None``, a wrong shape, text) into what the kernels take.
 """
 
 from __future__ import annotations
@@ -56,15 +59,314 @@ import math
 
 import numpy as np
 
+from comanip import vec3
+from comanip.jit import kernel, records
 from comanip.planners._inputs import PlannerInputError, positive
-from comanip.wire import tension, wire_vector
+from comanip.wire import tension3, wire_vector3
 
-__all__ = ["SafetyGuard", "FAULT_REASONS"]
+__all__ = ["SafetyGuard", "FAULT_REASONS", "GUARD_MODEL", "GUARD_STATE", "guard_filter", "reading_fault",
+           "predicted_force_norm", "guard_model", "reason_text"]
 
 #: Every reason the guard can give for holding or stopping an arm.
 FAULT_REASONS = ("missing_reading", "nan_reading", "inf_reading", "bad_reading", "stale_reading",
                  "saturated", "over_limit", "bad_step", "held_at_limit")
-_LATCHING = ("saturated", "over_limit")
+#: The state's ``reason`` codes: 0 for none, else 1 + the index in FAULT_REASONS.
+(NO_FAULT, MISSING_READING, NAN_READING, INF_READING, BAD_READING, STALE_READING, SATURATED, OVER_LIMIT,
+ BAD_STEP, HELD_AT_LIMIT) = range(10)
+
+
+def reason_text(code: int) -> str:
+    """The reason of a ``reason`` code ("" for none)."""
+    return FAULT_REASONS[code - 1] if code else ""
+
+
+#: What the guard is told and tuned by (mN, um, mN/um); see :class:`SafetyGuard`.
+GUARD_MODEL = np.dtype([
+    ("stiffness", "f8"), ("natural_length", "f8"), ("max_force", "f8"), ("reserve", "f8"), ("noise", "f8"),
+    ("margin_sigmas", "f8"), ("saturation", "f8"), ("max_step", "f8"),   # max_step 0: none
+    ("max_fault_steps", "i8"), ("max_held_steps", "i8"),                 # max_held_steps 0: no latch
+    ("held_fraction", "f8"), ("share", "f8"), ("stiffness_margin", "f8"), ("tare_watch", "?"),
+    ("tare_fraction", "f8"),
+    ("stiffness_high", "f8"), ("stiffness_low", "f8"),   # mN/um: the stiffest and the softest wire believed
+    ("error", "f8"),                                     # mN: margin_sigmas sqrt(3) noise
+    ("limit", "f8"),                                     # mN: max_force - reserve
+])
+
+#: What the guard remembers from step to step.
+GUARD_STATE = np.dtype([
+    ("reason", "i8"), ("stopped", "?"), ("faults_in_row", "i8"), ("held_in_row", "i8"),
+    ("has_last_sequence", "?"), ("last_sequence", "i8"),
+    ("offset", "f8", 3),                                  # mN: force the sensor may have lost to a tare
+    ("prev_reading", "f8", 3), ("has_prev_reading", "?"), # mN: the last good reading, as read
+    ("prev_position", "f8", 3), ("has_prev_position", "?"),  # um: this arm's position then
+    ("last_out", "f8", 3),                                # um: the increment let through last
+    ("holds", "i8"), ("scaled", "i8"), ("last_scale", "f8"),
+])
+
+
+@kernel
+def _get(field):
+    return (field[0], field[1], field[2])
+
+
+@kernel
+def _put(field, v):
+    field[0], field[1], field[2] = v[0], v[1], v[2]
+
+
+@kernel
+def _nonzero(v):
+    return v[0] != 0.0 or v[1] != 0.0 or v[2] != 0.0
+
+
+@kernel
+def saturated(model, force):
+    """Whether a finite channel of ``force`` (mN) is at the saturation level (never when it is 0)."""
+    if model.saturation <= 0:
+        return False
+    for i in range(3):
+        if math.isfinite(force[i]) and abs(force[i]) >= model.saturation - 1e-9:
+            return True
+    return False
+
+
+@kernel
+def reading_fault(model, state, force, has_sequence, sequence, update):
+    """The fault code of a reading (mN, a 3-tuple; NaN where missing), 0 for none.
+
+    A missing, NaN or inf reading; a sequence number that did not advance (stale); a
+    saturated channel; a reading above the force limit. ``update`` records the sequence.
+    """
+    nans = 0
+    for i in range(3):
+        if math.isnan(force[i]):
+            nans += 1
+    if nans == 3:
+        return MISSING_READING
+    if nans > 0:
+        return NAN_READING
+    for i in range(3):
+        if math.isinf(force[i]):
+            return INF_READING
+    if has_sequence:
+        if state.has_last_sequence and sequence <= state.last_sequence:
+            return STALE_READING
+        if update:
+            state.has_last_sequence = True
+            state.last_sequence = sequence
+    if saturated(model, force):
+        return SATURATED
+    if not max(abs(force[0]), abs(force[1]), abs(force[2])) <= model.max_force:   # cheap first: no overflow
+        return OVER_LIMIT
+    if vec3.norm(force) > model.max_force:
+        return OVER_LIMIT
+    return NO_FAULT
+
+
+@kernel
+def largest_component(v, a, b, two):
+    """The largest ``v · u`` over unit vectors ``u`` in the cone of ``a`` (and ``b`` when
+    ``two``: the arc between them)."""
+    best = vec3.dot(v, a)
+    if two:
+        best = max(best, vec3.dot(v, b))
+        c = vec3.dot(a, b)
+        if c <= -1.0 + 1e-9:                      # opposite: the arc between them is any way round
+            return vec3.norm(v)
+        if c < 1.0 - 1e-12:                       # two distinct directions: v's projection on their plane
+            va, vb = vec3.dot(v, a), vec3.dot(v, b)
+            alpha = (va - c * vb) / (1.0 - c * c)  # v's plane part = alpha a + beta b
+            beta = (vb - c * va) / (1.0 - c * c)
+            if alpha >= 0 and beta >= 0:
+                best = max(best, math.sqrt(max(alpha * va + beta * vb, 0.0)))
+    return best
+
+
+@kernel
+def predicted_force_norm(model, force, step, offset):
+    """The largest ``|F|`` (mN) after this arm moves by ``step`` (um), the other arm still.
+
+    By the wire law from the reading, its rise (or fall) taken for the stiffest (or softest)
+    wire of the ``stiffness_margin`` range, plus the reading's error ``e`` and what a
+    direction error of ``e/|F|`` does to the step's stretch (``K |step| e/|F|``). A reading
+    within ``e`` (or 1 mN) has no reliable direction: then ``|F| + e + K |step|`` (the wire
+    can be no longer than ``l0 + (|F| + e)/K``; the step lengthens it by at most ``|step|``).
+
+    With a suspected ``offset`` (mN, nonzero) the force is ``F + offset``, at least ``|F|``,
+    and the wire points somewhere between the reading and the offset (their sum lies in the
+    cone they span): the step's stretch is taken for the worst direction of that cone.
+    """
+    m = model
+    fn = vec3.norm(force)
+    e = m.error
+    sn = vec3.norm(step)
+    k_high = m.stiffness_high
+    if _nonzero(offset):
+        worst = max(fn, vec3.norm(vec3.add(force, offset)))
+        no = vec3.norm(offset)
+        a = (offset[0] / no, offset[1] / no, offset[2] / no)
+        two = fn > max(1.0, 2.0 * e)
+        b = (force[0] / fn, force[1] / fn, force[2] / fn) if two else a
+        stretch = largest_component(vec3.neg(step), a, b, two)
+        # Above the limit, a step that shortens the wire for every direction of the cone (the only
+        # way down) is credited the softest wire's fall, so that it is not held; below it a fall
+        # is not counted on (a suspected offset has no reliable geometry).
+        if stretch > 0:
+            change = k_high * stretch
+        else:
+            change = m.stiffness_low * stretch if worst >= m.limit else 0.0
+        return max(worst + change, 0.0) + e + k_high * sn * min(1.0, 2.0 * e / max(worst, 1e-9))
+    if fn <= max(1.0, 2.0 * e):
+        return fn + e + k_high * sn
+    d = wire_vector3(force, m.stiffness, m.natural_length)
+    rise = vec3.norm(tension3(vec3.sub(d, step), m.stiffness, m.natural_length)) - fn
+    rise *= (k_high if rise > 0 else m.stiffness_low) / m.stiffness   # the worst wire of the range
+    return fn + rise + e + k_high * sn * min(1.0, 2.0 * e / fn)
+
+
+@kernel
+def track_offset(model, state, reading, has_position, position):
+    """Update the suspected offset from a good ``reading`` (mN); returns how much more force
+    (mN, >= 0) than the reading the wire may carry: ``|reading + offset| - |reading|``."""
+    m, s = model, state
+    zero = (0.0, 0.0, 0.0)
+    has_moved = False
+    moved = zero                                          # um: what the stage did, if it says
+    if has_position and math.isfinite(position[0]) and math.isfinite(position[1]) and math.isfinite(position[2]):
+        if s.has_prev_position:
+            moved = vec3.sub(position, _get(s.prev_position))
+            has_moved = True
+        _put(s.prev_position, position)
+        s.has_prev_position = True
+    else:
+        s.has_prev_position = False                       # no read-back: no move to judge by
+    if s.has_prev_reading:
+        prev = _get(s.prev_reading)
+        before = vec3.add(prev, _get(s.offset))           # the worst force at the last reading
+        nb = vec3.norm(before)
+        near = max(1.0, m.error)
+        slack = False
+        if _nonzero(_get(s.offset)) and nb > near and has_moved:
+            # Did this arm lengthen the wire enough that a taut wire would have shown it? (Judged
+            # only by the stage's read-back: a commanded move a stage did not make would look
+            # like a slack wire.)
+            pull = (before[0] / nb, before[1] / nb, before[2] / nb)     # towards the other arm
+            rise = m.stiffness_low * max(0.0, -vec3.dot(moved, pull))   # mN, the least a taut wire gives
+            slack = (0.5 * rise > math.sqrt(2.0) * m.error + 1.0 and vec3.norm(reading) <= near
+                     and vec3.norm(vec3.sub(reading, prev)) < 0.5 * rise)
+            if slack:      # slack, and the reading says so: a taut wire would have gained `rise`
+                left = vec3.norm(_get(s.offset)) - rise
+                _put(s.offset, vec3.scale(_get(s.offset), left / (left + rise)) if left > near else zero)
+        # The reading turns against the last pull (a wire never pushes, whatever the size of the
+        # reading), or it falls to near zero and the worst force with it: not yet slack. The force
+        # is taken to be what it was, plus what this arm's own move may have added on the
+        # stiffest wire. While an offset is suspected, a new fall does not add to it
+        # (docs/robust.md says what that costs).
+        pn = vec3.norm(prev)
+        rn = vec3.norm(reading)
+        fall = nb - vec3.norm(vec3.add(reading, _get(s.offset)))
+        if not slack and pn > 2.0 * near and nb > near and not _nonzero(_get(s.offset)):
+            against = vec3.dot(reading, before) / nb < -near
+            if against or (fall > near and rn <= max(near, m.tare_fraction * pn)):
+                expected = max(nb, predicted_force_norm(m, before, moved, zero))
+                if not has_moved:                         # unknown move: the largest one let through
+                    expected = max(expected, predicted_force_norm(m, before, _get(s.last_out), zero))
+                _put(s.offset, vec3.sub(vec3.scale(before, expected / nb), reading))
+    _put(s.prev_reading, reading)
+    s.has_prev_reading = True
+    # The offset stands for force the reading may have lost: never less than the reading says.
+    return max(0.0, vec3.norm(vec3.add(reading, _get(s.offset))) - vec3.norm(reading))
+
+
+@kernel
+def _filter(model, state, step, step_ok, force, has_sequence, sequence, has_position, position):
+    m, s = model, state
+    zero = (0.0, 0.0, 0.0)
+    s.last_scale = 1.0
+    if s.stopped:
+        return zero
+    fault = reading_fault(m, s, force, has_sequence, sequence, True)
+    if fault != NO_FAULT:
+        s.reason = fault
+        s.holds += 1
+        s.faults_in_row += 1
+        s.held_in_row = 0
+        if fault == SATURATED or fault == OVER_LIMIT or s.faults_in_row >= m.max_fault_steps:
+            s.stopped = True
+        return zero
+    s.faults_in_row = 0
+    lost = track_offset(m, s, force, has_position, position) if m.tare_watch else 0.0   # mN lost to a tare
+    offset = _get(s.offset)
+    if not (step_ok and math.isfinite(step[0]) and math.isfinite(step[1]) and math.isfinite(step[2])):
+        s.reason = BAD_STEP
+        s.held_in_row = 0
+        s.holds += 1
+        return zero
+    s.reason = NO_FAULT
+    n = vec3.norm(step)                                   # a huge step's norm is inf: scaled to zero
+    if m.max_step > 0 and n > m.max_step:
+        step = vec3.scale(step, m.max_step / n) if math.isfinite(n) else zero
+    fn = vec3.norm(force) + lost + m.error               # the worst true force now
+    target = fn + m.share * (m.limit - fn) if fn < m.limit else fn   # above: no rise
+    if predicted_force_norm(m, force, step, offset) <= target:
+        s.held_in_row = 0
+        return step
+    # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
+    lo, hi = 0.0, 1.0
+    if predicted_force_norm(m, force, zero, offset) > target:
+        lo = hi = 0.0
+    for _ in range(40):
+        if hi - lo < 1e-6:
+            break
+        mid = 0.5 * (lo + hi)
+        if predicted_force_norm(m, force, vec3.scale(step, mid), offset) <= target:
+            lo = mid
+        else:
+            hi = mid
+    s.scaled += 1
+    s.last_scale = lo
+    near = fn >= m.held_fraction * m.limit
+    s.held_in_row = s.held_in_row + 1 if near else 0
+    if m.max_held_steps > 0 and s.held_in_row >= m.max_held_steps:
+        s.stopped = True
+        s.reason = HELD_AT_LIMIT
+        return zero
+    return vec3.scale(step, lo)
+
+
+@kernel
+def guard_filter(model, state, step, step_ok, force, has_sequence, sequence, has_position, position):
+    """The safe increment (um, a 3-tuple, always finite) for a commanded ``step`` (um).
+
+    ``force``: this arm's reading (mN; NaN where missing). ``step_ok`` false: the planner's
+    step was not 3 finite numbers (``bad_step``). ``has_sequence``/``sequence``: the
+    reading's sequence number (stale readings). ``has_position``/``position``: this arm's
+    read-back (um), so that the offset test knows what the stage did.
+    """
+    out = _filter(model, state, step, step_ok, force, has_sequence, sequence, has_position, position)
+    _put(state.last_out, out)
+    return out
+
+
+def guard_model(stiffness, natural_length, max_force, reserve_mN, noise_mN, margin_sigmas, saturation_mN,
+                max_step_um, max_fault_steps, max_held_steps, held_fraction, share, stiffness_margin, tare_watch,
+                tare_fraction) -> np.ndarray:
+    """A one-element :data:`GUARD_MODEL` array (inputs already checked; ``None`` for no step
+    limit or no latch)."""
+    g = records(GUARD_MODEL)
+    r = g[0]
+    r["stiffness"], r["natural_length"], r["max_force"] = stiffness, natural_length, max_force
+    r["reserve"], r["noise"], r["margin_sigmas"], r["saturation"] = reserve_mN, noise_mN, margin_sigmas, saturation_mN
+    r["max_step"] = 0.0 if max_step_um is None else max_step_um
+    r["max_fault_steps"] = max_fault_steps
+    r["max_held_steps"] = 0 if max_held_steps is None else max_held_steps
+    r["held_fraction"], r["share"], r["stiffness_margin"] = held_fraction, share, stiffness_margin
+    r["tare_watch"], r["tare_fraction"] = tare_watch, tare_fraction
+    r["stiffness_high"] = stiffness * (1.0 + stiffness_margin)
+    r["stiffness_low"] = stiffness / (1.0 + stiffness_margin)
+    r["error"] = margin_sigmas * math.sqrt(3) * noise_mN
+    r["limit"] = max_force - reserve_mN
+    return g
 
 
 def _nonneg(value, name: str, unit: str) -> float:
@@ -90,6 +392,65 @@ def _whole(value, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
         raise PlannerInputError(f"{name} must be a whole number >= 1, got {value!r}")
     return int(value)
+
+
+_NAN3 = (math.nan, math.nan, math.nan)
+
+
+def as_reading(force) -> tuple[tuple[float, float, float], int]:
+    """``(force as a 3-tuple, fault code)`` for anything a sensor may hand over: ``None`` is a
+    missing reading, anything not 3 numbers a bad one (the tuple is then NaN)."""
+    if force is None:
+        return _NAN3, MISSING_READING
+    if type(force) is np.ndarray and force.shape == (3,) and force.dtype == np.float64:
+        x, y, z = force.tolist()
+        return (x, y, z), NO_FAULT
+    try:
+        f = np.asarray(force, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return _NAN3, BAD_READING
+    if f.shape != (3,):
+        return _NAN3, BAD_READING
+    x, y, z = f.tolist()
+    return (x, y, z), NO_FAULT
+
+
+def as_step(step) -> tuple[tuple[float, float, float], bool]:
+    """``(step as a 3-tuple, whether it was 3 numbers)``."""
+    if type(step) is np.ndarray and step.shape == (3,) and step.dtype == np.float64:
+        x, y, z = step.tolist()
+        return (x, y, z), True
+    try:
+        s = np.asarray(step, dtype=float)
+    except (TypeError, ValueError, OverflowError):
+        return _NAN3, False
+    if s.shape != (3,):
+        return _NAN3, False
+    x, y, z = s.tolist()
+    return (x, y, z), True
+
+
+def as_position(position) -> tuple[tuple[float, float, float], bool]:
+    """``(position as a 3-tuple, whether one was given as 3 numbers)``."""
+    if position is None:
+        return (0.0, 0.0, 0.0), False
+    p, ok = as_step(position)
+    return p, ok
+
+
+@kernel
+def _filter_at(models, states, step, step_ok, force, has_sequence, sequence, has_position, position):
+    return guard_filter(models[0], states[0], step, step_ok, force, has_sequence, sequence, has_position, position)
+
+
+@kernel
+def _fault_at(models, states, force, has_sequence, sequence):
+    return reading_fault(models[0], states[0], force, has_sequence, sequence, False)
+
+
+@kernel
+def _predicted_at(models, force, step, offset):
+    return predicted_force_norm(models[0], force, step, offset)
 
 
 class SafetyGuard:
@@ -118,42 +479,52 @@ class SafetyGuard:
         if not isinstance(tare_watch, (bool, np.bool_)):
             raise PlannerInputError(f"tare_watch must be true or false, got {tare_watch!r}")
         self.tare_watch = bool(tare_watch)
-        self.stiffness_high = self.stiffness * (1.0 + self.stiffness_margin)   # mN/um, the stiffest wire
-        self.stiffness_low = self.stiffness / (1.0 + self.stiffness_margin)    # mN/um, the softest
-        self.error_mN = self.margin_sigmas * math.sqrt(3) * self.noise_mN
-        self.limit_mN = self.max_force - self.reserve_mN
+        self.model = guard_model(self.stiffness, self.natural_length, self.max_force, self.reserve_mN,
+                                 self.noise_mN, self.margin_sigmas, self.saturation_mN, self.max_step_um,
+                                 self.max_fault_steps, self.max_held_steps, self.held_fraction, self.share,
+                                 self.stiffness_margin, self.tare_watch, self.tare_fraction)
+        m = self.model[0]
+        self.stiffness_high = float(m["stiffness_high"])     # mN/um, the stiffest wire
+        self.stiffness_low = float(m["stiffness_low"])       # mN/um, the softest
+        self.error_mN = float(m["error"])
+        self.limit_mN = float(m["limit"])
         if self.limit_mN <= 0:
             raise PlannerInputError(f"max_force {self.max_force} mN leaves no room after reserve and "
                                     f"noise margin (limit {self.limit_mN:.1f} mN)")
-        self._reason = ""
-        self._stopped = False
-        self._faults_in_row = 0
-        self._held_in_row = 0
-        self._last_seq = None
-        self._offset = np.zeros(3)          # mN: force the sensor may have lost to a tare
-        self._prev_reading = None           # mN: the last good reading, as read
-        self._prev_position = None          # um: this arm's position then, when given
-        self._last_out = np.zeros(3)        # um: the increment the guard let through last
-        self.holds = 0        # steps zeroed by a fault
-        self.scaled = 0       # steps scaled down by the force prediction
-        self.last_scale = 1.0
+        self.state = records(GUARD_STATE)
+        self.state[0]["last_scale"] = 1.0
 
     # -- read-only views ------------------------------------------------------------------
     @property
     def reason(self) -> str:
         """Why the last step was held or the guard stopped ("" when the step passed or was only scaled)."""
-        return self._reason
+        return reason_text(int(self.state[0]["reason"]))
 
     @property
     def offset_mN(self) -> np.ndarray:
         """The suspected offset (mN): force the sensor may have lost to a tare, added to each
         reading before it is judged (zero until a reading falls to near zero)."""
-        return self._offset.copy()
+        return self.state[0]["offset"].copy()
 
     @property
     def stopped(self) -> bool:
         """True once the guard has latched: every later increment is zero."""
-        return self._stopped
+        return bool(self.state[0]["stopped"])
+
+    @property
+    def holds(self) -> int:
+        """Steps zeroed by a fault."""
+        return int(self.state[0]["holds"])
+
+    @property
+    def scaled(self) -> int:
+        """Steps scaled down by the force prediction."""
+        return int(self.state[0]["scaled"])
+
+    @property
+    def last_scale(self) -> float:
+        """The share of the last commanded step let through (1 when it passed whole)."""
+        return float(self.state[0]["last_scale"])
 
     # -- the check ------------------------------------------------------------------------
     def saturated(self, force_mN) -> bool:
@@ -170,122 +541,19 @@ class SafetyGuard:
         Changes nothing: a caller asks it before handing the reading to its planner, so that
         a planner never plans from a reading its guard will refuse.
         """
-        return self._reading_fault(force_mN, sequence, update=False)[0]
+        f, code = as_reading(force_mN)
+        if code:
+            return reason_text(code)
+        return reason_text(_fault_at(self.model, self.state, f, sequence is not None,
+                                     0 if sequence is None else int(sequence)))
 
-    def _reading_fault(self, force, sequence, update: bool = True) -> tuple[str, np.ndarray | None]:
-        if force is None:
-            return "missing_reading", None
-        try:
-            f = np.asarray(force, dtype=float)
-        except (TypeError, ValueError):
-            return "bad_reading", None
-        if f.shape != (3,):
-            return "bad_reading", None
-        if np.isnan(f).all():
-            return "missing_reading", None
-        if np.isnan(f).any():
-            return "nan_reading", None
-        if np.isinf(f).any():
-            return "inf_reading", None
-        if sequence is not None:
-            if self._last_seq is not None and sequence <= self._last_seq:
-                return "stale_reading", f
-            if update:
-                self._last_seq = sequence
-        if self.saturated(f):
-            return "saturated", f
-        if not float(np.abs(f).max()) <= self.max_force:      # cheap first: no overflow in the norm
-            return "over_limit", f
-        if float(np.linalg.norm(f)) > self.max_force:
-            return "over_limit", f
-        return "", f
-
-    def _track_offset(self, reading: np.ndarray, position_um) -> float:
-        """Update the suspected offset from a good ``reading`` (mN); returns how much more
-        force (mN, >= 0) than the reading the wire may carry: ``|reading + offset| - |reading|``."""
-        prev = self._prev_reading
-        moved = None                                             # um: what the stage did, if it says
-        x = None if position_um is None else np.asarray(position_um, float)
-        if x is not None and x.shape == (3,) and np.isfinite(x).all():
-            if self._prev_position is not None:
-                moved = x - self._prev_position
-            self._prev_position = x
-        else:
-            self._prev_position = None                           # no read-back: no move to judge by
-        if prev is not None:
-            before = prev + self._offset                         # the worst force at the last reading
-            nb = float(np.linalg.norm(before))
-            near = max(1.0, self.error_mN)
-            slack = False
-            if np.any(self._offset) and nb > near and moved is not None:
-                # Did this arm lengthen the wire enough that a taut wire would have shown it?
-                # (Judged only by the stage's read-back: a commanded move a stage did not make
-                # would look like a slack wire.)
-                pull = before / nb                               # towards the other arm
-                rise = self.stiffness_low * max(0.0, -float(moved @ pull))   # mN, the least a taut wire gives
-                slack = (0.5 * rise > math.sqrt(2.0) * self.error_mN + 1.0
-                         and float(np.linalg.norm(reading)) <= near
-                         and float(np.linalg.norm(reading - prev)) < 0.5 * rise)
-                if slack:       # slack, and the reading says so: a taut wire would have gained `rise`
-                    left = float(np.linalg.norm(self._offset)) - rise
-                    self._offset = self._offset * (left / (left + rise)) if left > near else np.zeros(3)
-            # The reading turns against the last pull (a wire never pushes, whatever the size of
-            # the reading), or it falls to near zero and the worst force with it: not yet slack.
-            # The force is taken to be what it was, plus what this arm's own move may have added
-            # on the stiffest wire. While an offset is suspected, a new fall does not add to it
-            # (docs/robust.md says what that costs).
-            pn = float(np.linalg.norm(prev))
-            rn = float(np.linalg.norm(reading))
-            fall = nb - float(np.linalg.norm(reading + self._offset))
-            if not slack and pn > 2.0 * near and nb > near and not np.any(self._offset):
-                against = float(reading @ before) / nb < -near
-                if against or (fall > near and rn <= max(near, self.tare_fraction * pn)):
-                    own = np.zeros(3) if moved is None else moved
-                    expected = max(nb, self.predicted_force_norm(before, own))
-                    if moved is None:                            # unknown move: the largest one let through
-                        expected = max(expected, self.predicted_force_norm(before, self._last_out))
-                    self._offset = before * (expected / nb) - reading
-        self._prev_reading = reading
-        # The offset stands for force the reading may have lost: never less than the reading says.
-        return max(0.0, float(np.linalg.norm(reading + self._offset) - np.linalg.norm(reading)))
-
-    def predicted_force_norm(self, force_mN: np.ndarray, step_um: np.ndarray, offset_mN=None) -> float:
-        """The largest ``|F|`` (mN) after this arm moves by ``step_um``, the other arm still.
-
-        By the wire law from the reading, its rise (or fall) taken for the stiffest (or softest)
-        wire of the ``stiffness_margin`` range, plus the reading's error ``e`` and what a direction
-        error of ``e/|F|`` does to the step's stretch (``K |step| e/|F|``). A reading within
-        ``e`` (or 1 mN) has no reliable direction: then ``|F| + e + K |step|`` (the wire can be
-        no longer than ``l0 + (|F| + e)/K``; the step lengthens it by at most ``|step|``).
-
-        With a suspected ``offset_mN`` the force is ``F + offset``, at least ``|F|``, and the
-        wire points somewhere between the reading and the offset (their sum lies in the cone
-        they span): the step's stretch is taken for the worst direction of that cone.
-        """
-        f = np.asarray(force_mN, float)
-        s = np.asarray(step_um, float)
-        fn = float(np.linalg.norm(f))
-        e = self.error_mN
-        sn = float(np.linalg.norm(s))
-        k_high = self.stiffness_high
-        if offset_mN is not None and np.any(offset_mN):
-            worst = max(fn, float(np.linalg.norm(f + offset_mN)))
-            ends = [np.asarray(offset_mN, float)] + ([f] if fn > max(1.0, 2.0 * e) else [])
-            stretch = _largest_component(-s, [v / np.linalg.norm(v) for v in ends])
-            # Above the limit, a step that shortens the wire for every direction of the cone (the
-            # only way down) is credited the softest wire's fall, so that it is not held; below
-            # it a fall is not counted on (a suspected offset has no reliable geometry).
-            if stretch > 0:
-                change = k_high * stretch
-            else:
-                change = self.stiffness_low * stretch if worst >= self.limit_mN else 0.0
-            return max(worst + change, 0.0) + e + k_high * sn * min(1.0, 2.0 * e / max(worst, 1e-9))
-        if fn <= max(1.0, 2.0 * e):
-            return fn + e + k_high * sn
-        d = wire_vector(f, self.stiffness, self.natural_length)
-        rise = float(np.linalg.norm(tension(d - s, self.stiffness, self.natural_length))) - fn
-        rise *= (k_high if rise > 0 else self.stiffness_low) / self.stiffness   # the worst wire of the range
-        return fn + rise + e + k_high * sn * min(1.0, 2.0 * e / fn)
+    def predicted_force_norm(self, force_mN, step_um, offset_mN=None) -> float:
+        """The largest ``|F|`` (mN) after this arm moves by ``step_um``, the other arm still
+        (:func:`predicted_force_norm`)."""
+        f = tuple(float(v) for v in force_mN)
+        s = tuple(float(v) for v in step_um)
+        o = (0.0, 0.0, 0.0) if offset_mN is None else tuple(float(v) for v in offset_mN)
+        return float(_predicted_at(self.model, f, s, o))
 
     def filter(self, step_um, force_mN, sequence: int | None = None, position_um=None) -> np.ndarray:
         """The safe increment (um, shape (3,), always finite) for a commanded ``step_um``.
@@ -293,80 +561,19 @@ class SafetyGuard:
         ``position_um`` (optional): this arm's read-back position (um), so that the offset
         test knows what the stage did rather than what it was told.
         """
-        out = self._filter(step_um, force_mN, sequence, position_um)
-        self._last_out = out
-        return out
-
-    def _filter(self, step_um, force_mN, sequence, position_um) -> np.ndarray:
-        self.last_scale = 1.0
-        if self._stopped:
+        f, code = as_reading(force_mN)
+        s = self.state[0]
+        if code and not s["stopped"]:      # not 3 numbers: held as a fault, as the kernel holds NaN
+            s["last_scale"] = 1.0
+            s["reason"] = code
+            s["holds"] += 1
+            s["faults_in_row"] += 1
+            s["held_in_row"] = 0
+            if s["faults_in_row"] >= self.max_fault_steps:
+                s["stopped"] = True
+            s["last_out"] = 0.0
             return np.zeros(3)
-        fault, f = self._reading_fault(force_mN, sequence)
-        if fault:
-            self._reason = fault
-            self.holds += 1
-            self._faults_in_row += 1
-            self._held_in_row = 0
-            if fault in _LATCHING or self._faults_in_row >= self.max_fault_steps:
-                self._stopped = True
-            return np.zeros(3)
-        self._faults_in_row = 0
-        lost = self._track_offset(f, position_um) if self.tare_watch else 0.0   # mN lost to a tare
-        offset = self._offset if np.any(self._offset) else None
-        try:
-            s = np.asarray(step_um, dtype=float)
-        except (TypeError, ValueError):
-            s = None
-        if s is None or s.shape != (3,) or not np.isfinite(s).all():
-            self._reason = "bad_step"
-            self._held_in_row = 0
-            self.holds += 1
-            return np.zeros(3)
-        self._reason = ""
-        with np.errstate(over="ignore"):                     # a huge step's norm is inf: scaled to zero
-            n = float(np.linalg.norm(s))
-        if self.max_step_um is not None and n > self.max_step_um:
-            s = s * (self.max_step_um / n) if math.isfinite(n) else np.zeros(3)
-        fn = float(np.linalg.norm(f)) + lost + self.error_mN     # the worst true force now
-        target = fn + self.share * (self.limit_mN - fn) if fn < self.limit_mN else fn  # above: no rise
-        if self.predicted_force_norm(f, s, offset) <= target:
-            self._held_in_row = 0
-            return s
-        # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
-        lo, hi = 0.0, 1.0
-        if self.predicted_force_norm(f, np.zeros(3), offset) > target:
-            lo = hi = 0.0
-        for _ in range(40):
-            if hi - lo < 1e-6:
-                break
-            mid = 0.5 * (lo + hi)
-            if self.predicted_force_norm(f, mid * s, offset) <= target:
-                lo = mid
-            else:
-                hi = mid
-        self.scaled += 1
-        self.last_scale = lo
-        near = fn >= self.held_fraction * self.limit_mN
-        self._held_in_row = self._held_in_row + 1 if near else 0
-        if self.max_held_steps is not None and self._held_in_row >= self.max_held_steps:
-            self._stopped, self._reason = True, "held_at_limit"
-            return np.zeros(3)
-        return s * lo
-
-
-def _largest_component(v: np.ndarray, directions: list[np.ndarray]) -> float:
-    """The largest ``v @ u`` over unit vectors ``u`` in the cone of ``directions`` (one or two
-    unit vectors: the arc between them)."""
-    best = max(float(v @ u) for u in directions)
-    if len(directions) == 2:
-        a, b = directions
-        c = float(a @ b)
-        if c <= -1.0 + 1e-9:                      # opposite: the arc between them is any way round
-            return float(np.linalg.norm(v))
-        if c < 1.0 - 1e-12:                       # two distinct directions: v's projection on their plane
-            va, vb = float(v @ a), float(v @ b)
-            alpha = (va - c * vb) / (1.0 - c * c)  # v's plane part = alpha a + beta b
-            beta = (vb - c * va) / (1.0 - c * c)
-            if alpha >= 0 and beta >= 0:
-                best = max(best, float(np.sqrt(max(alpha * va + beta * vb, 0.0))))
-    return best
+        step, ok = as_step(step_um)
+        x, has_x = as_position(position_um)
+        return np.array(_filter_at(self.model, self.state, step, ok, f, sequence is not None,
+                                   0 if sequence is None else int(sequence), has_x, x))
