@@ -1,0 +1,252 @@
+"""Golden episodes: today's behaviour, frozen (tests/golden/README.md says what and how).
+
+Every case of ``tests/golden/index.json`` (a shipped scenario x method x guard x seed, or
+one of the guarded evaluation's random episodes with faults) is run again with the same
+arguments, and every logged signal of every step must equal the frozen one to 1e-9
+(``rtol`` and ``atol``, um, mN, rad; NaN where it was NaN), the text columns exactly,
+with the same number of steps; the metrics the same way, the fault events and the
+guard's reason exactly. A case that raised when it was frozen must raise the same error
+after the same logged steps.
+
+The second test runs the cases :func:`comanip.batch.run_batch` covers (:func:`batch_covers`)
+through it and compares them to the same golden data.
+
+A column or a metric that did not exist when the files were made is not checked (a new
+signal is not a changed one); one that is missing now fails.
+"""
+
+from __future__ import annotations
+
+import functools
+import io
+import json
+import lzma
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from comanip.batch import BATCH_METHODS, check_supported, run_batch
+from comanip.episode import run_episode
+from comanip.evaluate import random_scenario
+from comanip.scenarios import load_scenario
+
+pytestmark = pytest.mark.slow
+
+GOLDEN = Path(__file__).resolve().parent / "golden"
+RTOL = ATOL = 1e-9
+# The batch must log at least these (the batch test must not become vacuous).
+BATCH_CORE_COLUMNS = {"x_a", "x_b", "force_b", "force_b_meas", "force_a_meas", "step_a", "step_b",
+                      "force_norm", "leader_mode", "follower_mode"}
+BATCH_CORE_METRICS = {"peak_force_mN", "steps", "done_step", "final_force_error_mN", "success"}
+
+
+def _index() -> list[tuple[str, str, dict]]:
+    """(file, case, key) of every golden case, from index.json alone (nothing is run or decompressed)."""
+    index = json.loads((GOLDEN / "index.json").read_text())
+    return [(fname, name, key) for fname, entry in sorted(index["files"].items())
+            for name, key in entry["cases"].items()]
+
+
+CASES = _index()
+
+
+def _id(case) -> str:
+    fname, name, _ = case
+    return f"{fname.split('.')[0]}/{name}"
+
+
+@functools.lru_cache(maxsize=2)        # the cases run file by file: one file's arrays at a time
+def _group(fname: str) -> dict[str, np.ndarray]:
+    """A golden file's arrays (xz-compressed uncompressed .npz; nothing is unpickled)."""
+    data = lzma.decompress((GOLDEN / fname).read_bytes())
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        return {name: z[name] for name in z.files}
+
+
+def _scenario(key: dict):
+    """The case's scenario, rebuilt from its key: (scenario, fault kind or None)."""
+    if key["kind"] == "evaluate":
+        return random_scenario(**key["evaluate"])
+    return load_scenario(key["scenario"]), None
+
+
+def _seed_kwargs(key: dict) -> dict:
+    # evaluate.run_one passes no seed: the random scenario's own bench seed.
+    return {} if key["kind"] == "evaluate" else {"seed": key["seed"]}
+
+
+def _rows_to_log(rows: list[dict]) -> dict[str, np.ndarray]:
+    """``on_step``'s rows as run_episode's log (for a case that raises before it returns one)."""
+    log = {}
+    for name, first in (rows[0].items() if rows else ()):
+        values = [row[name] for row in rows]
+        if isinstance(first, str):
+            log[name] = np.asarray(values, dtype=object)
+        elif np.ndim(first) == 1:
+            log[name] = np.asarray(values, float).reshape(-1, 3)
+        else:
+            log[name] = np.asarray(values, float)
+    return log
+
+
+def _first_bad(new: np.ndarray, old: np.ndarray) -> int | None:
+    """The first step (row) at which ``new`` and ``old`` differ beyond the tolerance, over their common steps."""
+    n = min(len(new), len(old))
+    a, b = new[:n], old[:n]
+    if old.dtype.kind in "UO":
+        bad = np.asarray([str(x) != str(y) for x, y in zip(a, b)], bool)
+    else:
+        a = np.asarray(a, float)
+        if a.shape[1:] != b.shape[1:]:
+            return 0
+        bad = ~np.isclose(a, b, rtol=RTOL, atol=ATOL, equal_nan=True)
+        bad = bad.reshape(n, -1).any(axis=1)
+    k = np.flatnonzero(bad)
+    return int(k[0]) if k.size else None
+
+
+def _show(v) -> str:
+    return repr(np.asarray(v).tolist())              # floats in full (shortest round-trip) precision
+
+
+def compare_log(where: str, new_log: dict[str, np.ndarray], old: dict[str, np.ndarray],
+                columns: list[str], n_steps: int, new_steps: int) -> None:
+    """Every golden column of ``old`` (``<column>`` -> array) against ``new_log``; fails naming the
+    case, the earliest differing step and the columns that differ there."""
+    missing = [c for c in columns if c not in new_log]
+    assert not missing, f"{where}: columns no longer logged: {missing}"
+    first = {}
+    for col in columns:
+        k = _first_bad(np.asarray(new_log[col]), old[col])
+        if k is not None:
+            first[col] = k
+    if first:
+        k = min(first.values())
+        cols = sorted(c for c, s in first.items() if s == k)
+        detail = "; ".join(f"{c}: now {_show(new_log[c][k])}, golden {_show(old[c][k])}" for c in cols[:4])
+        later = sorted((s, c) for c, s in first.items() if s > k)
+        msg = (f"{where}: first differs at step {k} (of {n_steps}; follower mode "
+               f"{old['follower_mode'][k] if 'follower_mode' in old else '?'}), in {', '.join(cols)}: {detail}"
+               + (f"; later: {', '.join(f'{c}@{s}' for s, c in later[:6])}" if later else ""))
+        col = cols[0]
+        m = min(len(new_log[col]), len(old[col]))
+        if old[col].dtype.kind in "UO":
+            assert [str(x) for x in new_log[col][:m]] == old[col][:m].tolist(), msg
+        else:
+            np.testing.assert_allclose(np.asarray(new_log[col][:m], float), old[col][:m], rtol=RTOL, atol=ATOL,
+                                       equal_nan=True, err_msg=msg)
+        raise AssertionError(msg)                                       # pragma: no cover
+    assert new_steps == n_steps, (f"{where}: {new_steps} steps, golden {n_steps} "
+                                  f"(every signal agrees over the first {min(new_steps, n_steps)})")
+    for col in columns:                                                 # the stated check, column by column
+        new = new_log[col]
+        if old[col].dtype.kind in "UO":
+            assert [str(x) for x in new] == old[col].tolist(), f"{where}/{col}"
+        else:
+            np.testing.assert_allclose(np.asarray(new, float), old[col], rtol=RTOL, atol=ATOL, equal_nan=True,
+                                       err_msg=f"{where}/{col}")
+
+
+def compare_metrics(where: str, new: dict, old: dict) -> None:
+    """The golden metrics (all of them must still exist) to the tolerance, NaN where NaN."""
+    missing = sorted(set(old) - set(new))
+    assert not missing, f"{where}: metrics no longer computed: {missing}"
+    for name, want in old.items():
+        np.testing.assert_allclose(float(new[name]), want, rtol=RTOL, atol=ATOL, equal_nan=True,
+                                   err_msg=f"{where}: metric {name}")
+
+
+def _golden(fname: str, name: str, key: dict):
+    arrays = _group(fname)
+    old = {c: arrays[f"{name}/{c}"] for c in key["columns"]}
+    metrics = json.loads(str(arrays[f"{name}/metrics"])) if f"{name}/metrics" in arrays else None
+    extras = json.loads(str(arrays[f"{name}/extras"])) if f"{name}/extras" in arrays else None
+    return old, metrics, extras
+
+
+@pytest.mark.parametrize("case", CASES, ids=_id)
+def test_episode_reproduces_golden(case):
+    fname, name, key = case
+    where = _id(case)
+    old, metrics, extras = _golden(fname, name, key)
+    scenario, kind = _scenario(key)
+    assert kind == key.get("fault"), f"{where}: random_scenario draws fault {kind!r}, golden {key.get('fault')!r}"
+    assert scenario.name == key["scenario_name"], where
+    rows = []
+    try:
+        result = run_episode(scenario, key["method"], guard=key["guard"], on_step=lambda k, row: rows.append(row),
+                             **_seed_kwargs(key))
+    except Exception as exc:
+        if "error" not in key:
+            raise AssertionError(f"{where}: raised {type(exc).__name__}: {exc} after {len(rows)} steps; "
+                                 f"golden: finished in {key['n_steps']} steps") from exc
+        compare_log(where, _rows_to_log(rows), old, key["columns"], key["n_steps"], len(rows))
+        assert {"type": type(exc).__name__, "message": str(exc)} == key["error"], f"{where}: another error"
+        return
+    assert "error" not in key, (f"{where}: finished in {result.n_steps} steps; golden raised "
+                                f"{key['error']['type']}: {key['error']['message']} after {key['n_steps']} steps")
+    compare_log(where, result.log, old, key["columns"], key["n_steps"], result.n_steps)
+    compare_metrics(where, result.metrics, metrics)
+    if "fault_events" in extras:
+        events = [[int(k), str(what)] for k, what in result.extras.get("fault_events", [])]
+        assert events == extras["fault_events"], f"{where}: fault events"
+    if "guard_reason" in extras:
+        assert result.extras.get("guard_reason") == extras["guard_reason"], f"{where}: guard reason"
+
+
+def batch_covers(key: dict) -> bool:
+    """Whether :func:`test_batch_reproduces_golden` runs this case through ``run_batch``.
+
+    Today: the cases run_batch accepts: no guard (it has none), a scenario it models
+    (``check_supported`` does not raise), a method it models, an episode that did not raise.
+    The engine rewrite will widen this to every case (guards, every fault, the evaluation's
+    random episodes): this function is then ``return True``, and the test below passes
+    ``guard`` on; nothing else changes.
+    """
+    if key["guard"] or "error" in key or key["method"] not in BATCH_METHODS:
+        return False
+    try:
+        check_supported(_scenario(key)[0])
+    except NotImplementedError:
+        return False
+    return True
+
+
+BATCH_CASES = [case for case in CASES if batch_covers(case[2])]
+
+
+@pytest.mark.parametrize("case", BATCH_CASES, ids=_id)
+def test_batch_reproduces_golden(case):
+    fname, name, key = case
+    where = f"batch {_id(case)}"
+    old, metrics, _ = _golden(fname, name, key)
+    scenario, _ = _scenario(key)
+    seeds = [key["seed"]] if "seed" in key else None          # None: the scenario's own (evaluate.run_one's)
+    res = run_batch([scenario], key["method"], seeds=seeds, keep_log=True)
+    log = res.episode_log(0)
+    common = [c for c in key["columns"] if c in log]          # the batch logs no guard columns, for one
+    assert BATCH_CORE_COLUMNS <= set(common), f"{where}: the batch no longer logs {BATCH_CORE_COLUMNS - set(common)}"
+    compare_log(where, log, old, common, key["n_steps"], int(res.n_steps[0]))
+    got = res.episode_metrics(0)
+    shared = {k: v for k, v in metrics.items() if k in got}
+    assert BATCH_CORE_METRICS <= set(shared), f"{where}: the batch no longer computes {BATCH_CORE_METRICS - set(shared)}"
+    compare_metrics(where, got, shared)
+
+
+def test_the_golden_cases_are_all_there():
+    """The index covers every shipped scenario x method x guard x seed and the evaluation's
+    36 episodes, each file agrees with it, and the batch test covers some cases."""
+    from comanip.scenarios import scenario_names
+    keys = [key for _, _, key in CASES]
+    shipped = {(k["scenario"], k["method"], k["guard"], k["seed"]) for k in keys if k["kind"] == "scenario"}
+    want = {(s, m, g, seed) for s in scenario_names() for m in ("proposed", "comparative", "robust")
+            for g in (False, True) for seed in (0, 1, 2)}
+    assert want <= shipped, (f"not frozen: {sorted(want - shipped)[:5]} (a new scenario: record it with "
+                             "tests/golden/make_golden.py --only <name>, see tests/golden/README.md)")
+    assert sum(k["kind"] == "evaluate" for k in keys) == 36
+    assert len(BATCH_CASES) > 0
+    index = json.loads((GOLDEN / "index.json").read_text())
+    for fname, entry in index["files"].items():
+        inner = json.loads(str(_group(fname)["__index__"]))
+        assert inner == entry, f"{fname}: its __index__ differs from index.json"
