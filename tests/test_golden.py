@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from comanip.batch import BATCH_METHODS, check_supported, run_batch
+from comanip.batch import run_batch
 from comanip.episode import run_episode
 from comanip.evaluate import random_scenario
 from comanip.scenarios import load_scenario
@@ -196,20 +196,8 @@ def test_episode_reproduces_golden(case):
 
 
 def batch_covers(key: dict) -> bool:
-    """Whether :func:`test_batch_reproduces_golden` runs this case through ``run_batch``.
-
-    Today: the cases run_batch accepts: no guard (it has none), a scenario it models
-    (``check_supported`` does not raise), a method it models, an episode that did not raise.
-    The engine rewrite will widen this to every case (guards, every fault, the evaluation's
-    random episodes): this function is then ``return True``, and the test below passes
-    ``guard`` on; nothing else changes.
-    """
-    if key["guard"] or "error" in key or key["method"] not in BATCH_METHODS:
-        return False
-    try:
-        check_supported(_scenario(key)[0])
-    except NotImplementedError:
-        return False
+    """Whether :func:`test_batch_reproduces_golden` runs this case through ``run_batch``: every
+    case (each batched episode is run_episode's compiled loop), guards and faults included."""
     return True
 
 
@@ -223,7 +211,13 @@ def test_batch_reproduces_golden(case):
     old, metrics, _ = _golden(fname, name, key)
     scenario, _ = _scenario(key)
     seeds = [key["seed"]] if "seed" in key else None          # None: the scenario's own (evaluate.run_one's)
-    res = run_batch([scenario], key["method"], seeds=seeds, keep_log=True)
+    if "error" in key:                                          # the batch refuses the reading too
+        with pytest.raises(Exception) as raised:
+            run_batch([scenario], key["method"], seeds=seeds, keep_log=True, guard=key["guard"])
+        assert type(raised.value).__name__ == key["error"]["type"], where
+        assert str(raised.value) == key["error"]["message"], where
+        return
+    res = run_batch([scenario], key["method"], seeds=seeds, keep_log=True, guard=key["guard"])
     log = res.episode_log(0)
     common = [c for c in key["columns"] if c in log]          # the batch logs no guard columns, for one
     assert BATCH_CORE_COLUMNS <= set(common), f"{where}: the batch no longer logs {BATCH_CORE_COLUMNS - set(common)}"

@@ -24,9 +24,10 @@ from typing import Callable
 
 import numpy as np
 
-from comanip.bench import ForceSensor, SimStage, Wire
-from comanip.bench.faults import FaultInjector
 from comanip.config import MAX_STEPS, ConfigError, check_seed
+from comanip.engine import (LOG_SCALARS, LOG_VECTORS, FOLLOWER_BAD_FORCE, FOLLOWER_BAD_POSITION, LEADER_BAD_FORCE, LEADER_BAD_POSITION,
+                            RUNNING, Episode, metrics_of)
+from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, PlannerInputError, vector3
 from comanip.files import atomic_path, write_text
 from comanip.planners.follower import FollowerDiagnostics
 from comanip.planners.guard import SafetyGuard
@@ -36,7 +37,7 @@ from comanip.scenarios import Scenario, load_scenario
 
 __all__ = ["EpisodeResult", "run_episode", "episode_loop", "ExternalFollower", "METHODS", "METHOD_ALIASES",
            "canonical_method", "make_planners", "make_leader", "make_follower", "make_guard", "make_guards",
-           "compute_metrics", "failed_criteria"]
+           "compute_metrics", "failed_criteria", "simulate"]
 
 #: Method name -> (leader method, follower class, follower method).
 METHODS = {
@@ -56,16 +57,9 @@ def canonical_method(method: str) -> str:
         raise ValueError(f"unknown method {method!r} (known: {', '.join((*METHODS, *METHOD_ALIASES))})")
     return m
 
-# Log columns: vectors (n_steps x 3) and scalars (n_steps). comanip.batch logs the same ones.
-LOG_VECTORS = ("x_a", "x_b", "force_b", "force_b_meas", "force_a_meas", "step_a", "step_b",
-               "compensation", "direction_compensation", "magnitude_compensation", "following",
-               "estimate", "reconstructed")
-LOG_SCALARS = ("force_norm", "xi_a", "confidence", "xi_c", "case", "theta", "angle_step",
-               "prediction_error", "leader_done", "follower_done", "slack")
-_VECTORS = LOG_VECTORS
-_TEXT = ("leader_mode", "follower_mode", "guard_reason")
-# Guard columns (run_episode(guard=True)): 1 where a guard zeroed a step on a fault / scaled one.
-_SCALARS = LOG_SCALARS + ("guard_hold", "guard_scaled")
+# Log columns (comanip.engine's): vectors (n_steps x 3), scalars (n_steps; guard_hold and
+# guard_scaled are 1 where a guard zeroed a step on a fault / scaled one) and text.
+LOG_TEXT = ("leader_mode", "follower_mode", "guard_reason")
 
 
 @dataclass
@@ -180,31 +174,6 @@ def make_planners(scenario: Scenario, method: str = "proposed", params: PlannerP
     return make_leader(scenario, method, params), make_follower(scenario, method, params, true_noise)
 
 
-def _bench(scenario: Scenario, seed: int):
-    s = scenario
-    wire = Wire(s.wire.stiffness, s.wire.natural_length)
-    x_a0 = np.asarray(s.leader.start_um, float)
-    if s.follower.initial_slack_um > 0:      # a slack start: |x_a - x_b| = l0 - slack
-        u = np.asarray(s.follower.initial_force_mN, float)
-        x_b0 = x_a0 - (s.wire.natural_length - s.follower.initial_slack_um) * u / np.linalg.norm(u)
-    else:
-        x_b0 = wire.follower_position_for(x_a0, s.follower.initial_force_mN)
-    # The first two streams are those of a bench without faults (SeedSequence children by index).
-    rng_a, rng_b, aux_a, aux_b, rng_f = (np.random.default_rng(ss)
-                                         for ss in np.random.SeedSequence(seed).spawn(5))
-    sens = s.sensor
-    extra = dict(drift_mN=sens.drift_mN, spike_rate=sens.spike_rate, spike_mN=sens.spike_mN,
-                 dropout_rate=sens.dropout_rate, saturation_mN=sens.saturation_mN)
-    sensor_a = ForceSensor(sens.noise_mN, rng_a, sens.quantum_mN, sens.bias_mN, sens.samples,
-                           aux_rng=aux_a, **extra)
-    sensor_b = ForceSensor(sens.noise_mN, rng_b, sens.quantum_mN, sens.bias_mN, sens.samples,
-                           aux_rng=aux_b, **extra)
-    faults = FaultInjector(s.faults, rng_f)
-    stage_a = SimStage(x_a0, s.stage.resolution_um, s.stage.travel_um)
-    stage_b = SimStage(x_b0, s.stage.resolution_um, s.stage.travel_um, origin_um=s.follower.frame_offset_um)
-    return wire, sensor_a, sensor_b, stage_a, stage_b, faults
-
-
 def reading_error_mN(scenario: Scenario) -> float:
     """The error scale (mN per axis) of one reading of the scenario's sensor: noise and rounding
     after averaging, plus, for a spiky sensor, a third of the shift one spike gives a reading."""
@@ -266,13 +235,67 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
     (``metrics["guard_stopped"]``, reason in ``extras["guard_reason"]``). The scenario's
     ``[faults]`` are applied in either case; without a guard a missing reading reaches
     the planner, which refuses it with a :class:`~comanip.planners.PlannerInputError`.
+
+    The loop is :mod:`comanip.engine`'s compiled one (the same as :func:`comanip.batch.run_batch`'s).
     """
-    loop = episode_loop(scenario, method, params, seed, max_steps, settle_steps, on_step, guard)
-    try:
-        next(loop)                      # with the follower planner inside, the loop never yields
-    except StopIteration as end:
-        return end.value
-    raise RuntimeError("episode_loop yielded without an external follower")  # pragma: no cover
+    if on_step is None:
+        ep = simulate(scenario, method, params, seed, max_steps, settle_steps, guard)
+    else:
+        ep = simulate(scenario, method, params, seed, max_steps, settle_steps, guard, run=False)
+        while ep.status == RUNNING and ep.k < ep.max_steps:
+            k = ep.k
+            ep.run(k + 1)
+            if ep.k > k:
+                on_step(k, ep.row(k))
+    refuse_bad_input(ep)
+    metrics, extras = ep.summary()
+    return EpisodeResult(scenario=ep.scenario, method=ep.method, params=ep.params, log=ep.log(), metrics=metrics,
+                         seed=ep.seed, extras=extras)
+
+
+def simulate(scenario: Scenario | str, method: str = "proposed", params: PlannerParams | str | None = None,
+             seed: int | None = None, max_steps: int | None = None, settle_steps: int = 0,
+             guard: bool | dict = False, run: bool = True) -> Episode:
+    """One episode's :class:`~comanip.engine.Episode` (bench, planners, guards, log), run to
+    its end unless ``run`` is false: what :func:`run_episode` and
+    :func:`comanip.batch.run_batch` build their results from. A planner's refusal of a
+    reading is left in ``Episode.status`` (:func:`run_episode` raises it)."""
+    scenario, method, params, seed, max_steps = _episode_arguments(scenario, method, params, seed, max_steps)
+    leader, follower = make_planners(scenario, method, params)
+    guards = make_guards(scenario, guard) if guard else None
+    ep = Episode(scenario, seed, leader, follower, guards, max_steps, settle_steps)
+    ep.method, ep.params, ep.seed = method, params, seed
+    if run:
+        ep.run()
+    return ep
+
+
+def _episode_arguments(scenario, method, params, seed, max_steps):
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    method = canonical_method(method)
+    params = load_params(params)
+    seed = scenario.seed if seed is None else check_seed("seed", seed)
+    if max_steps is None:
+        max_steps = scenario.max_steps
+    elif isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or not 1 <= max_steps <= MAX_STEPS:
+        raise ConfigError(f"max_steps: a whole number within 1..{MAX_STEPS:,} (an episode's log is about "
+                          f"3.2 KB a step), got {max_steps!r}")
+    return scenario, method, params, seed, int(max_steps)
+
+
+def refuse_bad_input(ep: Episode) -> None:
+    """Raise the :class:`PlannerInputError` a planner gives for the reading or position that
+    stopped an unguarded episode."""
+    status = ep.status
+    if status in (LEADER_BAD_FORCE, FOLLOWER_BAD_FORCE):
+        arm = "leader" if status == LEADER_BAD_FORCE else "follower"
+        vector3(ep.reading(arm), "force", "mN", FORCE_LIMIT_MN)
+        raise PlannerInputError(f"force {ep.reading(arm).tolist()} mN cannot be planned from")  # pragma: no cover
+    if status in (LEADER_BAD_POSITION, FOLLOWER_BAD_POSITION):
+        arm = "leader" if status == LEADER_BAD_POSITION else "follower"
+        vector3(ep.position(arm), "position", "um", POSITION_LIMIT_UM)
+        raise PlannerInputError(f"position {ep.position(arm).tolist()} um cannot be planned from")  # pragma: no cover
 
 
 class ExternalFollower:
@@ -302,128 +325,34 @@ def episode_loop(scenario: Scenario | str = "paper", method: str = "proposed",
     trainer's reward (``"true_force_mN"``, ``"leader_done"``), and takes the follower's
     increment (um, (3,)) by ``send``; the guard, if on, filters it as it would the planner's.
     Sending ``None`` ends the episode there.
-    Everything else (bench, faults, leader, log, metrics) is the same code as ``run_episode``.
+    Everything else (bench, faults, leader, log, metrics) is the same compiled code as
+    ``run_episode``'s (:mod:`comanip.engine`: the step's two halves, with the follower's
+    increment supplied between them).
     """
-    if not isinstance(scenario, Scenario):
-        scenario = load_scenario(scenario)
-    method = canonical_method(method)
-    params = load_params(params)
-    seed = scenario.seed if seed is None else check_seed("seed", seed)
-    if max_steps is None:
-        max_steps = scenario.max_steps
-    elif isinstance(max_steps, bool) or not isinstance(max_steps, (int, np.integer)) or not 1 <= max_steps <= MAX_STEPS:
-        raise ConfigError(f"max_steps: a whole number within 1..{MAX_STEPS:,} (an episode's log is about "
-                          f"3.2 KB a step), got {max_steps!r}")
-    wire, sensor_a, sensor_b, stage_a, stage_b, faults = _bench(scenario, seed)
+    if not external_follower:
+        return run_episode(scenario, method, params, seed, max_steps, settle_steps, on_step, guard)
+        yield  # pragma: no cover  (a generator that never yields)
+    scenario, method, params, seed, max_steps = _episode_arguments(scenario, method, params, seed, max_steps)
+    follower = external_follower if isinstance(external_follower, ExternalFollower) else ExternalFollower()
     leader = make_leader(scenario, method, params)
-    if isinstance(external_follower, ExternalFollower):
-        follower = external_follower
-    else:
-        follower = ExternalFollower() if external_follower else make_follower(scenario, method, params)
-    external = isinstance(follower, ExternalFollower)
-    guard_a, guard_b = make_guards(scenario, guard) if guard else (None, None)
-
-    rows: dict[str, list] = {k: [] for k in (*_VECTORS, *_SCALARS, *_TEXT)}
-    both_done_at = None
-    for k in range(max_steps):
-        xa, xb = stage_a.true_position, stage_b.true_position
-        f_b = wire.force_on_follower(xa, xb)
-        faults.before_read(k, sensor_b, sensor_a, f_b)
-        f_b_meas = faults.reading(k, sensor_b.read(f_b))
-        f_a_meas = sensor_a.read(-f_b)
-        hold_a = hold_b = False
-        if guard_a is not None:
-            step_a = _guarded(guard_a, leader, f_a_meas, stage_a.read_position(), sensor_a.sequence)
-        else:
-            step_a = leader.step(f_a_meas, stage_a.read_position())
-        if external:
-            action = yield {"k": k, "force_mN": f_b_meas, "position_um": stage_b.read_position(),
-                            "true_force_mN": f_b, "leader_done": bool(leader.done)}
-            if action is None:          # the caller ends the episode here (steps 0..k-1 logged)
-                break
-            step_b = np.asarray(action, float) if guard_b is None else \
-                _guarded(guard_b, _Given(action), f_b_meas, stage_b.read_position(), sensor_b.sequence)
-        elif guard_b is not None:
-            step_b = _guarded(guard_b, follower, f_b_meas, stage_b.read_position(), sensor_b.sequence)
-        else:
-            step_b = follower.step(f_b_meas, stage_b.read_position())
-        if guard_a is not None:
-            hold_a, hold_b = bool(guard_a.reason), bool(guard_b.reason)
-        ld, fdg = leader.diagnostics, follower.diagnostics
-        row = {
-            "x_a": xa, "x_b": xb, "force_b": f_b, "force_b_meas": f_b_meas, "force_a_meas": f_a_meas,
-            "step_a": step_a, "step_b": step_b, "compensation": fdg.compensation,
-            "direction_compensation": fdg.direction_compensation,
-            "magnitude_compensation": fdg.magnitude_compensation, "following": fdg.following,
-            "estimate": fdg.estimate, "reconstructed": fdg.reconstructed,
-            "force_norm": float(np.linalg.norm(f_b)), "xi_a": ld.xi, "confidence": fdg.confidence,
-            "xi_c": fdg.xi_c, "case": fdg.case, "theta": fdg.theta, "angle_step": fdg.angle_step,
-            "prediction_error": fdg.prediction_error, "leader_done": float(leader.done),
-            "follower_done": float(follower.done), "slack": float(np.linalg.norm(f_b) == 0.0),
-            "leader_mode": ld.mode, "follower_mode": fdg.mode,
-            "guard_hold": float(hold_a or hold_b),
-            "guard_scaled": float(guard_a is not None and (guard_a.last_scale < 1 or guard_b.last_scale < 1)),
-            "guard_reason": _reasons(guard_a, guard_b),
-        }
-        for name, value in row.items():
-            rows[name].append(value)
-        if on_step is not None:
-            on_step(k, row)
-        stage_a.move_by(faults.command(k, "leader", step_a))
-        stage_b.move_by(faults.command(k, "follower", step_b))
-        if guard_a is not None and (guard_a.stopped or guard_b.stopped):
-            break                                          # a latched guard ends the episode
-        if leader.done and follower.done:
-            if both_done_at is None:
-                both_done_at = k
-            if k - both_done_at >= settle_steps:
-                break
-        else:
-            both_done_at = None
-
-    log = {}
-    for name, values in rows.items():
-        if name in _VECTORS:
-            log[name] = np.asarray(values, float).reshape(-1, 3)
-        elif name in _TEXT:
-            log[name] = np.asarray(values, dtype=object)
-        else:
-            log[name] = np.asarray(values, float)
-    metrics = compute_metrics(log, scenario, both_done_at, final_leader_um=stage_a.true_position)
-    extras = {"fault_events": faults.events}
-    if guard_a is not None:
-        metrics["guard_held_steps"] = float(np.count_nonzero(log["guard_hold"]))
-        metrics["guard_scaled_steps"] = float(np.count_nonzero(log["guard_scaled"]))
-        metrics["guard_stopped"] = float(guard_a.stopped or guard_b.stopped)
-        extras["guard_reason"] = _reasons(guard_a, guard_b) if metrics["guard_stopped"] else ""
-    return EpisodeResult(scenario=scenario, method=method, params=params, log=log, metrics=metrics,
-                         seed=seed, extras=extras)
-
-
-class _Given:
-    """A "planner" whose step is the increment it was given (the external follower's)."""
-
-    def __init__(self, step):
-        self._step = step
-
-    def step(self, force, position):
-        return self._step
-
-
-def _guarded(guard: SafetyGuard, planner, force, position, sequence) -> np.ndarray:
-    """The planner's step through its guard; a faulty reading never reaches the planner."""
-    if guard.stopped:
-        return np.zeros(3)
-    if guard.check_reading(force, sequence):                 # held: the guard records why
-        return guard.filter(np.zeros(3), force, sequence, position)
-    return guard.filter(planner.step(force, position), force, sequence, position)
-
-
-def _reasons(guard_a: SafetyGuard | None, guard_b: SafetyGuard | None) -> str:
-    if guard_a is None:
-        return ""
-    parts = [f"{arm}:{g.reason}" for arm, g in (("leader", guard_a), ("follower", guard_b)) if g.reason]
-    return ",".join(parts)
+    guards = make_guards(scenario, guard) if guard else None
+    ep = Episode(scenario, seed, leader, None, guards, max_steps, settle_steps)
+    while ep.status == RUNNING and ep.k < max_steps:
+        k = ep.k
+        ep.begin_external()
+        if ep.status != RUNNING:
+            break
+        action = yield {"k": k, "force_mN": ep.reading("follower"), "position_um": ep.position("follower"),
+                        "true_force_mN": ep.true_force(), "leader_done": bool(leader.done)}
+        if action is None:              # the caller ends the episode here (steps 0..k-1 logged)
+            break
+        ep.end_external(np.asarray(action, float), follower.done)
+        if on_step is not None and ep.k > k:
+            on_step(k, ep.row(k))
+    refuse_bad_input(ep)
+    metrics, extras = ep.summary()
+    return EpisodeResult(scenario=scenario, method=method, params=params, log=ep.log(), metrics=metrics, seed=seed,
+                         extras=extras)
 
 
 def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, both_done_at: int | None,
@@ -437,29 +366,13 @@ def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, both_done_at
     ``settle_step``: the first step from which the force stays within 10 % of the
     desired force (``|F - F_d| <= 0.1 |F_d|``) to the end; ``done_step``: the first
     step at which both planners report done and stay so (NaN if never);
-    ``slack_events``: taut-to-slack transitions of the true wire.
+    ``slack_events``: taut-to-slack transitions of the true wire. Computed by
+    :func:`comanip.engine.episode_metrics`, as every episode's are.
     """
-    fd = np.asarray(scenario.follower.desired_force_mN, float)
-    err = np.linalg.norm(log["force_b"] - fd, axis=1)
-    within = err <= 0.1 * np.linalg.norm(fd)
-    outside = np.flatnonzero(~within)
-    settle = 0 if outside.size == 0 else (int(outside[-1]) + 1 if outside[-1] + 1 < len(err) else np.nan)
-    slack = log["slack"].astype(bool)
     final_x_a = (log["x_a"][-1] + log["step_a"][-1]) if final_leader_um is None else np.asarray(final_leader_um, float)
-    metrics = {
-        "peak_force_mN": float(log["force_norm"].max()),
-        "peak_force_measured_mN": float(np.linalg.norm(log["force_b_meas"], axis=1).max()),
-        "settle_step": float(settle),
-        "done_step": float(both_done_at) if both_done_at is not None else float("nan"),
-        "steps": float(len(err)),
-        "final_force_error_mN": float(err[-1]),
-        "final_position_error_um": float(np.linalg.norm(final_x_a - np.asarray(scenario.leader.goal_um))),
-        "rms_force_error_mN": float(np.sqrt(np.mean(err ** 2))),
-        "slack_events": float(np.count_nonzero(slack[1:] & ~slack[:-1])),
-        "over_limit_steps": float(np.count_nonzero(log["force_norm"] > scenario.max_force_mN)),
-    }
-    metrics["success"] = float(not failed_criteria(metrics, scenario))
-    return metrics
+    return metrics_of(np.asarray(log["force_b"], float), np.asarray(log["force_b_meas"], float),
+                      np.asarray(log["force_norm"], float), np.asarray(log["slack"], float), len(log["force_norm"]),
+                      -1 if both_done_at is None else int(both_done_at), scenario, final_x_a)
 
 
 def failed_criteria(metrics: dict, scenario: Scenario) -> list[str]:

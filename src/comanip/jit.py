@@ -17,14 +17,57 @@ a one-element array of each; a batch holds arrays of ``nbatch``.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import numba
 import numpy as np
+from numba.core import caching
 
 __all__ = ["kernel", "parallel_kernel", "records", "JIT_ENABLED"]
 
 #: False when ``NUMBA_DISABLE_JIT=1``: the kernels then run as plain Python.
 JIT_ENABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
+
+
+_PACKAGE = Path(__file__).resolve().parent
+
+
+def _package_stamp() -> tuple:
+    """The modification time and size of every source file of the package: a kernel's cache
+    entry is valid only for the sources it was compiled from. (numba's own stamp is the
+    kernel's file alone, so a kernel that calls an edited kernel of another module would
+    keep running the old code.)"""
+    return tuple(sorted((str(p.relative_to(_PACKAGE)), p.stat().st_mtime_ns, p.stat().st_size)
+                        for p in _PACKAGE.rglob("*.py")))
+
+
+_STAMP = _package_stamp()
+
+
+class _PackageMixin:
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        if not Path(py_file).resolve().is_relative_to(_PACKAGE):
+            return None
+        return super().from_function(py_func, py_file)
+
+    def get_source_stamp(self):
+        return _STAMP
+
+
+class _UserProvidedLocator(_PackageMixin, caching.UserProvidedCacheLocator):
+    """Caches under ``NUMBA_CACHE_DIR`` when it is set."""
+
+
+class _InTreeLocator(_PackageMixin, caching.InTreeCacheLocator):
+    """Caches next to the sources (a checkout, a writable install)."""
+
+
+class _UserWideLocator(_PackageMixin, caching.UserWideCacheLocator):
+    """Caches in the user's cache directory (a read-only install)."""
+
+
+caching.CacheImpl._locator_classes[:0] = [_UserProvidedLocator, _InTreeLocator, _UserWideLocator]
 
 
 def kernel(fn):

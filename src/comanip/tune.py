@@ -1,10 +1,11 @@
 """``comanip tune``: search the planners' parameters with Optuna over a set of scenarios.
 
 The objective of one parameter set is measured on the scenario "paper" plus
-``n_random`` variants drawn from ``seed`` (:func:`comanip.batch.random_scenario`:
-goal 100-600 um away in a random direction, initial and desired forces of
-30-150 mN within 10 deg of the paper's, sensor noise 0-0.5 mN), all run at once
-by :func:`comanip.batch.run_batch`. It is minimised and lexicographic in effect::
+``n_random`` episodes of ``comanip evaluate`` drawn from ``seed``
+(:func:`comanip.evaluate.random_scenario`, the distribution the evaluation reports on:
+``--noise`` mN of reading noise, Nano-43 counts, and with ``--faults mild`` one fault
+each), all run at once by :func:`comanip.batch.run_batch`, with the safety guard under
+``--guard``. It is minimised and lexicographic in effect::
 
     J = 1000 * (1 - success rate) + mean(peak force / Fm) + 0.1 * mean(steps / max_steps)
 
@@ -37,7 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
-from comanip.batch import BATCH_METHODS, random_scenario, run_batch
+from comanip.batch import BATCH_METHODS, run_batch
+from comanip.evaluate import NANO43_QUANTUM_MN, random_scenario
 from comanip.config import ConfigError, record_to_dict
 from comanip.files import atomic_path
 from comanip.planners.params import PlannerParams, default_params, load_params, params_to_toml, replace
@@ -112,12 +114,20 @@ def suggest(trial, space: dict) -> dict:
 
 
 def tuning_scenarios(n_random: int = 20, seed: int = 0, base: str | Scenario = "paper",
-                     max_steps: int | None = None) -> list[Scenario]:
-    """``base`` plus ``n_random`` variants of it drawn from ``seed`` (see the module docstring)."""
+                     max_steps: int | None = None, noise_mN: float = 0.5, quantum_mN: float = NANO43_QUANTUM_MN,
+                     faults: str = "none") -> list[Scenario]:
+    """``base`` plus ``n_random`` episodes of ``comanip evaluate`` drawn from ``seed``
+    (:func:`comanip.evaluate.random_scenario`, at reading noise ``noise_mN`` mN per axis,
+    counts of ``quantum_mN``, ``faults`` "none" or "mild"): the distribution the evaluation
+    reports on is the one tuned for."""
     base = base if isinstance(base, Scenario) else load_scenario(base)
-    first = base if max_steps is None else base.with_overrides(max_steps=int(max_steps))
-    rng = np.random.default_rng(seed)
-    return [first] + [random_scenario(rng, base, name=f"random{i}", max_steps=max_steps) for i in range(n_random)]
+    out = [base]
+    for i in range(n_random):
+        s, _ = random_scenario(seed, i, noise_mN, quantum_mN, faults)
+        out.append(s.with_overrides(name=f"random{i}"))
+    if max_steps is not None:
+        out = [s.with_overrides(max_steps=int(max_steps)) for s in out]
+    return out
 
 
 def objective(metrics: dict[str, np.ndarray], scenarios: list[Scenario]) -> tuple[float, dict]:
@@ -133,11 +143,12 @@ def objective(metrics: dict[str, np.ndarray], scenarios: list[Scenario]) -> tupl
 
 
 def evaluate_params(params: PlannerParams, scenarios: list[Scenario], method: str = "proposed",
-                    seeds_per_scenario: int = 1) -> tuple[float, dict]:
-    """Run every scenario (``seeds_per_scenario`` seeds each) as one batch; return ``objective``."""
+                    seeds_per_scenario: int = 1, guard: bool = False) -> tuple[float, dict]:
+    """Run every scenario (``seeds_per_scenario`` seeds each) as one batch (with the safety
+    guard when ``guard``); return ``objective``."""
     scen = [s for s in scenarios for _ in range(seeds_per_scenario)]
     seeds = [s.seed + j for s in scenarios for j in range(seeds_per_scenario)]
-    res = run_batch(scen, method, params, seeds)
+    res = run_batch(scen, method, params, seeds, guard=guard, threads=1)
     return objective(res.metrics, scen)
 
 

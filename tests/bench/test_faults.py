@@ -2,6 +2,8 @@
 
 import numpy as np
 
+from comanip.bench.sensor import ForceSensor
+
 from comanip.bench.faults import FaultInjector
 from comanip.scenarios import FaultSpec
 
@@ -27,9 +29,7 @@ def test_dropout_burst_and_freeze():
     assert np.isfinite(fi.reading(0, r)).all()
     assert np.isnan(fi.reading(1, r)).all() and np.isnan(fi.reading(2, r)).all()
 
-    class S:
-        freeze = False
-    s = S()
+    s = ForceSensor(0.0, np.random.default_rng(1))
     fi.before_read(4, s)
     assert s.freeze
     fi.before_read(5, s)
