@@ -165,7 +165,14 @@ def _golden(fname: str, name: str, key: dict):
     return old, metrics, extras
 
 
-@pytest.mark.parametrize("case", CASES, ids=_id)
+def _plain_python(cases):
+    """The cases also run as plain Python (``NUMBA_DISABLE_JIT=1 python -m pytest -m plain_python``,
+    the README's second test command): the paper scenario's, seed 0."""
+    return [pytest.param(c, marks=pytest.mark.plain_python) if c[0] == "paper.npz.xz" and c[2].get("seed") == 0
+            else c for c in cases]
+
+
+@pytest.mark.parametrize("case", _plain_python(CASES), ids=_id)
 def test_episode_reproduces_golden(case):
     fname, name, key = case
     where = _id(case)
@@ -204,7 +211,7 @@ def batch_covers(key: dict) -> bool:
 BATCH_CASES = [case for case in CASES if batch_covers(case[2])]
 
 
-@pytest.mark.parametrize("case", BATCH_CASES, ids=_id)
+@pytest.mark.parametrize("case", _plain_python(BATCH_CASES), ids=_id)
 def test_batch_reproduces_golden(case):
     fname, name, key = case
     where = f"batch {_id(case)}"

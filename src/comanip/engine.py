@@ -378,8 +378,8 @@ class Episode:
         if guards is None:
             self.guard_models, self.guard_states = records(GUARD_MODEL, 2), records(GUARD_STATE, 2)
         else:
-            self.guard_models = np.concatenate([guards[0].model, guards[1].model])
-            self.guard_states = np.concatenate([guards[0].state, guards[1].state])
+            self.guard_models = np.concatenate([guards[0].model, guards[1].model]).view(np.recarray)
+            self.guard_states = np.concatenate([guards[0].state, guards[1].state]).view(np.recarray)
         self.loop = records(LOOP)
         self.loop[0]["both_done_at"] = -1
         self.step = records(STEP)

@@ -82,5 +82,7 @@ def parallel_kernel(fn):
 
 
 def records(dtype: np.dtype, n: int = 1) -> np.ndarray:
-    """``n`` zeroed records of ``dtype`` (a structured array)."""
-    return np.zeros(n, dtype)
+    """``n`` zeroed records of ``dtype``: a structured array, viewed as a ``numpy.recarray`` so
+    that its elements take attribute access (``state.k``) in plain Python too
+    (``NUMBA_DISABLE_JIT=1``), as they do compiled."""
+    return np.zeros(n, dtype).view(np.recarray)

@@ -8,6 +8,8 @@ import pytest
 
 from comanip import CompensationFollower, FollowerPlanner, LeaderPlanner, PlannerInputError
 
+pytestmark = pytest.mark.plain_python   # also run as plain Python (NUMBA_DISABLE_JIT=1)
+
 
 def make():
     leader = LeaderPlanner(goal=[400, 500, 100], stiffness=69.3, max_force=500, max_step=5)

@@ -15,6 +15,8 @@ from comanip.planners.leader import approach_step, initial_step, pace_factor
 from comanip.planners.slack import SLACK_RULES, recovery_step
 from comanip.wire import tension, wire_vector
 
+pytestmark = pytest.mark.plain_python   # also run as plain Python (NUMBA_DISABLE_JIT=1)
+
 
 def test_wire_relation_round_trip():
     # K = 2 mN/um, l0 = 10 um: a 4 mN pull along x is a 2 um stretch.

@@ -7,6 +7,8 @@ from comanip.planners import PlannerInputError
 from comanip.planners.guard import SafetyGuard
 from comanip.wire import tension, wire_vector
 
+pytestmark = pytest.mark.plain_python   # also run as plain Python (NUMBA_DISABLE_JIT=1)
+
 K, L0, FM = 69.3, 3200.0, 500.0
 F = np.array([55.1, 42.8, 37.4])
 

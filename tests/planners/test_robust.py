@@ -9,6 +9,8 @@ from comanip.planners.robust import WireKalmanFilter, measurement_covariance
 from comanip.scenarios import load_scenario
 from comanip.wire import tension, unit, wire_vector
 
+pytestmark = pytest.mark.plain_python   # also run as plain Python (NUMBA_DISABLE_JIT=1)
+
 K, L0 = 69.3, 3200.0
 F0 = np.array([55.1, 42.8, 37.4])
 

@@ -1,9 +1,12 @@
 """The follower's recovery from a slack wire (eqs. 28-31), driven through its public step."""
 
 import numpy as np
+import pytest
 
 from comanip import FollowerPlanner
 from comanip.wire import tension
+
+pytestmark = pytest.mark.plain_python   # also run as plain Python (NUMBA_DISABLE_JIT=1)
 
 
 def follower():
