@@ -80,7 +80,6 @@ def sensor_read(model, state, rng, aux_rng, true_force_mN):
     """
     m, s = model, state
     n = m.averaging
-    noise = rng.standard_normal((n, 3))
     use_aux = m.drift > 0 or m.spike_rate > 0 or m.dropout_rate > 0
     if use_aux:
         spike_u = aux_rng.random(n)
@@ -88,17 +87,19 @@ def sensor_read(model, state, rng, aux_rng, true_force_mN):
         spike_sign = aux_rng.integers(0, 2, n)      # 0: -1, 1: +1 (Generator.choice((-1, 1)) draws so)
         drop_u = aux_rng.random(n)
         drift = aux_rng.standard_normal(3)
-    if s.freeze:
-        return (s.last[0], s.last[1], s.last[2])
-    if use_aux and m.drift > 0:
+    if use_aux and m.drift > 0 and not s.freeze:
         for j in range(3):
             s.bias[j] = s.bias[j] + m.drift * drift[j]
     sx, sy, sz = 0.0, 0.0, 0.0
     kept = 0
-    for i in range(n):
-        x = true_force_mN[0] + s.bias[0] + m.noise * noise[i, 0]
-        y = true_force_mN[1] + s.bias[1] + m.noise * noise[i, 1]
-        z = true_force_mN[2] + s.bias[2] + m.noise * noise[i, 2]
+    if s.freeze:                  # the noise is drawn all the same: the stream does not shift
+        for i in range(3 * n):
+            rng.standard_normal()
+        return (s.last[0], s.last[1], s.last[2])
+    for i in range(n):            # one sample's noise: three normals, as standard_normal((n, 3)) fills them
+        x = true_force_mN[0] + s.bias[0] + m.noise * rng.standard_normal()
+        y = true_force_mN[1] + s.bias[1] + m.noise * rng.standard_normal()
+        z = true_force_mN[2] + s.bias[2] + m.noise * rng.standard_normal()
         if use_aux and m.spike_rate > 0 and m.spike > 0 and spike_u[i] < m.spike_rate:
             spike = m.spike if spike_sign[i] == 1 else -m.spike
             if spike_axis[i] == 0:

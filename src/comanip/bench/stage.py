@@ -1,7 +1,9 @@
 """A motorised stage of the bench: executes increments at a resolution, within travel limits.
 
 :func:`stage_move` is the compiled kernel (a :data:`STAGE_MODEL` and a :data:`STAGE_STATE`
-record); :class:`SimStage` holds one of each.
+record); :class:`SimStage` holds one of each. :func:`round_to_resolution` is the stage's
+rounding of a target to its step grid, the one rounding of every simulated stage (the
+in-process bench's here, the socket bench's :class:`~comanip.hardware.stage.SimulatedStage`).
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ import numpy as np
 
 from comanip.jit import kernel, records
 
-__all__ = ["SimStage", "STAGE_MODEL", "STAGE_STATE", "stage_move", "stage_model"]
+__all__ = ["SimStage", "STAGE_MODEL", "STAGE_STATE", "stage_move", "stage_model", "round_to_resolution"]
 
 #: A stage's constants: where its own zero lies in the bench's frame (um), its resolution
 #: (um; 0: exact) and its travel (um, half-range about its zero).
@@ -21,6 +23,15 @@ STAGE_STATE = np.dtype([("position", "f8", 3), ("blocked", "?")])
 
 
 @kernel
+def round_to_resolution(position_um, resolution_um):
+    """``position_um`` (um: a number, or an array of them) on the stage's step grid: the nearest
+    multiple of ``resolution_um`` (um; ties to even), as it is for a resolution of 0."""
+    if resolution_um > 0:
+        return np.round(position_um / resolution_um) * resolution_um
+    return position_um
+
+
+@kernel
 def stage_move(model, state, increment_um):
     """Execute an increment (um): the target in the stage's own frame, rounded to its
     resolution and clipped to its travel. Returns what was executed (um)."""
@@ -28,9 +39,7 @@ def stage_move(model, state, increment_um):
         return (0.0, 0.0, 0.0)
     executed = [0.0, 0.0, 0.0]
     for i in range(3):
-        own = state.position[i] - model.origin[i] + increment_um[i]
-        if model.resolution > 0:
-            own = np.round(own / model.resolution) * model.resolution
+        own = round_to_resolution(state.position[i] - model.origin[i] + increment_um[i], model.resolution)
         own = min(max(own, -model.travel), model.travel)
         new = own + model.origin[i]
         executed[i] = new - state.position[i]

@@ -77,7 +77,7 @@ FOLLOWER_STATE = np.dtype([
     ("errors_count", "i8"), ("errors_head", "i8"),        # eq. 25's window
     ("slack_active", "?"), ("slack_direction", "f8", 3), ("slack_length", "f8"),
     ("done", "?"),
-    ("filter_x", "f8", 6), ("filter_P", "f8", (6, 6)), ("filter_initialised", "?"), ("innovation", "f8", 3),
+    ("filter_x", "f8", 6), ("filter_P", "f8", (6, 6)), ("filter_work", "f8", (4, 6, 6)), ("filter_initialised", "?"), ("innovation", "f8", 3),
     # the last decision (FollowerDiagnostics)
     ("mode", "i8"), ("compensation", "f8", 3), ("direction_compensation", "f8", 3),
     ("magnitude_compensation", "f8", 3), ("following", "f8", 3), ("reconstructed", "f8", 3),
@@ -292,7 +292,7 @@ def follower_step(model, state, history, errors, force, position):
             if s.filter_initialised:
                 kalman_predict(s.filter_x, s.filter_P, executed, m.leader_accel, m.leader_accel_along,
                                m.stage_noise)
-            _put(s.innovation, kalman_update(s.filter_x, s.filter_P, s.filter_initialised, f,
+            _put(s.innovation, kalman_update(s.filter_x, s.filter_P, s.filter_work, s.filter_initialised, f,
                                              m.filter_force_noise, m.stiffness, m.natural_length))
             s.filter_initialised = True
             f = tension3((s.filter_x[0], s.filter_x[1], s.filter_x[2]), m.stiffness, m.natural_length)

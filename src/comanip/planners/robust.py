@@ -144,7 +144,7 @@ def _solve3(S, b):
 
 
 @kernel
-def kalman_update(x, P, initialised, force_mN, force_noise_mN, stiffness, natural_length):
+def kalman_update(x, P, work, initialised, force_mN, force_noise_mN, stiffness, natural_length):
     """Fuse a taut reading (mN); returns the innovation (um, in the bench frame; zero when the
     filter takes its first reading, ``initialised`` false).
 
@@ -176,29 +176,41 @@ def kalman_update(x, P, initialised, force_mN, force_noise_mN, stiffness, natura
     across = (force_noise_mN * (1.0 / stiffness + natural_length / max(fn, 1e-9))) ** 2
     Rm = (along, across, across)
     innovation = (vec3.norm(z) - vec3.norm((x[0], x[1], x[2])), vec3.dot(e1, z), vec3.dot(e2, z))
-    # PH = P H^T (6 x 3), H = [B, 0]
-    PH = np.empty((6, 3))
+    # Scratch (work: 4 x 6 x 6, kept by the caller so that a step allocates nothing):
+    # PH = P H^T (6 x 3) with H = [B, 0], S = H P H^T + Rm (3 x 3), the gain G = P H^T S^-1
+    # (6 x 3), IKH = I - G H (6 x 6), T = IKH P.
+    PH, S, G, IKH = work[0], work[1], work[2], work[3]
     for i in range(6):
         for r in range(3):
             PH[i, r] = P[i, 0] * B[r][0] + P[i, 1] * B[r][1] + P[i, 2] * B[r][2]
-    S = np.empty((3, 3))
     for r in range(3):
         for c in range(3):
             S[r, c] = B[r][0] * PH[0, c] + B[r][1] * PH[1, c] + B[r][2] * PH[2, c] + (Rm[r] if r == c else 0.0)
-    G = np.linalg.solve(S, np.ascontiguousarray(PH.T)).T    # the gain P H^T S^-1
+    for i in range(6):
+        g = _solve3(S, (PH[i, 0], PH[i, 1], PH[i, 2]))
+        G[i, 0], G[i, 1], G[i, 2] = g[0], g[1], g[2]
     for i in range(6):
         x[i] += G[i, 0] * innovation[0] + G[i, 1] * innovation[1] + G[i, 2] * innovation[2]
-    # Joseph form: (I - G H) P (I - G H)^T + G Rm G^T
-    IKH = np.empty((6, 6))
     for i in range(6):
         for j in range(6):
             h = (G[i, 0] * B[0][j] + G[i, 1] * B[1][j] + G[i, 2] * B[2][j]) if j < 3 else 0.0
             IKH[i, j] = (1.0 if i == j else 0.0) - h
-    T = IKH @ P
-    Pn = T @ IKH.T
+    # Joseph form: P = IKH P IKH^T + G Rm G^T, then symmetrised. T = IKH P goes into PH's slot
+    # (PH is used up), the new P into S's.
+    T = work[0]
     for i in range(6):
         for j in range(6):
-            Pn[i, j] += G[i, 0] * Rm[0] * G[j, 0] + G[i, 1] * Rm[1] * G[j, 1] + G[i, 2] * Rm[2] * G[j, 2]
+            acc = 0.0
+            for m in range(6):
+                acc += IKH[i, m] * P[m, j]
+            T[i, j] = acc
+    Pn = work[1]
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for m in range(6):
+                acc += T[i, m] * IKH[j, m]
+            Pn[i, j] = acc + (G[i, 0] * Rm[0] * G[j, 0] + G[i, 1] * Rm[1] * G[j, 1] + G[i, 2] * Rm[2] * G[j, 2])
     for i in range(6):
         for j in range(6):
             P[i, j] = 0.5 * (Pn[i, j] + Pn[j, i])
@@ -230,6 +242,7 @@ class WireKalmanFilter:
         self._v0 = float(initial_velocity_um)
         self.x = np.zeros(6)
         self.P = np.zeros((6, 6))
+        self._work = np.zeros((4, 6, 6))
         self.reset()
 
     def reset(self, keep_velocity: bool = False) -> None:
@@ -273,7 +286,7 @@ class WireKalmanFilter:
 
     def update(self, force_mN) -> np.ndarray:
         """Fuse a taut reading (mN); return the innovation (um; zero at initialisation)."""
-        out = kalman_update(self.x, self.P, self.initialised, tuple(float(v) for v in force_mN), self.force_noise,
+        out = kalman_update(self.x, self.P, self._work, self.initialised, tuple(float(v) for v in force_mN), self.force_noise,
                             self.stiffness, self.natural_length)
         self.initialised = True
         return np.array(out)
