@@ -1,14 +1,17 @@
-"""Benchmarks of comanip: one planner step, one paper episode, batched throughput, `comanip paper`.
+"""Benchmarks of comanip: one planner step, one paper episode, batched throughput, the compile
+and cache times of the engine, `comanip evaluate` and `comanip paper` end to end.
 
-    python benchmarks/run.py                 # print the table
+    python benchmarks/run.py                 # print the tables
     python benchmarks/run.py --write         # and write benchmarks/RESULTS.md
+    python benchmarks/run.py --evaluate      # with the 4,500-episode guarded evaluation (a minute or more)
 
 Planner steps are timed on the inputs of a whole paper episode (every special
 state in its share): each planner is replayed on the forces and positions it read
 in ``run_episode("paper")`` and every ``step`` call is timed; the median and the
-90th percentile are reported in us. Batched throughput is episode-steps per second
-of :func:`comanip.batch.run_batch` on the paper scenario (leader, follower and bench
-together), wall time including set-up. Not collected by pytest (testpaths = tests).
+90th percentile are reported in us. Batched throughput is episode-steps per second of
+:func:`comanip.batch.run_batch` (leader, follower, guards and bench together), wall time
+including set-up, on the paper scenario and on ``comanip evaluate``'s random episodes with
+the Nano-43 sensor model (50 samples of 1/128 N counts a reading), mild faults and the guard. Not collected by pytest (testpaths = tests).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from comanip.batch import run_batch
@@ -76,25 +80,55 @@ def paper_episode(repeats: int = 7) -> tuple[float, int]:
     return statistics.median(ts) * 1e3, r.n_steps
 
 
-def batched(sizes=(1, 100, 10_000), max_steps: int = 200) -> list[tuple]:
+def batched(n_large: int = 10_000) -> list[tuple]:
+    """(what, method, guard, batch, episode-steps, wall s, steps/s wall, steps/s per CPU-second)."""
+    from comanip.evaluate import random_scenario
     rows = []
-    run_batch("paper", "proposed", seeds=[0], max_steps=10)
-    for n in sizes:
-        for method in ("proposed", "comparative", "robust"):
-            for noise in ("episode", "batch"):
-                if method != "proposed" and n != sizes[-1]:
-                    continue
-                reps = 3 if n < 10_000 else 2
-                best = cpu = None
-                for _ in range(reps):
-                    t, c = time.perf_counter(), time.process_time()
-                    r = run_batch("paper", method, seeds=list(range(n)), max_steps=max_steps, noise=noise)
-                    dt, dc = time.perf_counter() - t, time.process_time() - c
-                    if best is None or dt < best:
-                        best, cpu = dt, dc
-                rows.append((n, method, noise, r.episode_steps, best, r.episode_steps / best,
-                             r.episode_steps / cpu))
+    run_batch("paper", "robust", seeds=[0], max_steps=10, guard=True)
+    evaluation = [random_scenario(0, i, 2.0, faults="mild")[0] for i in range(n_large)]
+    cases = [("paper", "proposed", False, ["paper"] * 100), ("paper", "proposed", False, ["paper"] * n_large),
+             ("paper", "robust", True, ["paper"] * n_large),
+             ("evaluate: Nano-43, 2 mN, mild faults", "robust", True, evaluation)]
+    for what, method, guard, scenarios in cases:
+        seeds = list(range(len(scenarios))) if what == "paper" else None
+        best = cpu = None
+        for _ in range(2):
+            t, c = time.perf_counter(), time.process_time()
+            r = run_batch(scenarios, method, seeds=seeds, guard=guard)
+            dt, dc = time.perf_counter() - t, time.process_time() - c
+            if best is None or dt < best:
+                best, cpu = dt, dc
+        rows.append((what, method, guard, len(scenarios), r.episode_steps, best, r.episode_steps / best,
+                     r.episode_steps / cpu))
     return rows
+
+
+def compile_times() -> tuple[float, float, float]:
+    """(cold import + first episode with an empty cache, s; warm import, s; warm first episode, s), each in a
+    fresh interpreter."""
+    code = ("import time; t = time.perf_counter(); import comanip.episode as e; t1 = time.perf_counter(); "
+            "e.run_episode('paper', 'robust', guard=True); e.run_episode('paper'); "
+            "print(t1 - t, time.perf_counter() - t1)")
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache}
+        cold = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+        warm = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env)
+    c_import, c_first = (float(v) for v in cold.stdout.split())
+    w_import, w_first = (float(v) for v in warm.stdout.split())
+    return c_import + c_first, w_import, w_first
+
+
+def evaluate_command() -> float | None:
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [sys.executable, "-m", "comanip.cli", "evaluate", "--episodes", "500", "--noise", "0.05,0.5,2",
+               "--seed", "0", "--guard", "--faults", "mild", "--out", tmp, "--no-progress"]
+        t = time.perf_counter()
+        p = subprocess.run(cmd, capture_output=True, text=True)
+        dt = time.perf_counter() - t
+        if p.returncode != 0:
+            print(p.stdout[-500:], p.stderr[-1500:], file=sys.stderr)
+            return None
+        return dt
 
 
 def paper_command() -> float | None:
@@ -117,13 +151,14 @@ def machine() -> str:
         model = platform.processor() or "?"
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return (f"{model}, {os.cpu_count()} cores; Linux {platform.release()}; Python {platform.python_version()}, "
-            f"numpy {np.__version__}; load average at start {load:.2f}")
+            f"numpy {np.__version__}, numba {numba.__version__}; load average at start {load:.2f}")
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--write", action="store_true", help="write benchmarks/RESULTS.md")
     ap.add_argument("--skip-paper", action="store_true", help="skip `comanip paper` end to end")
+    ap.add_argument("--evaluate", action="store_true", help="also time the 4,500-episode guarded evaluation")
     args = ap.parse_args(argv)
 
     lines = ["# Benchmarks", "", f"Machine: {machine()}.", "",
@@ -135,17 +170,29 @@ def main(argv=None) -> int:
     for name, med, p90 in planner_steps():
         lines.append(f"| {name} | {med:.1f} | {p90:.1f} |")
     ms, n = paper_episode()
-    lines += ["", "Target (issue 4): a follower step of the paper's method at most 50 us median.", "",
-              "## One paper episode (`run_episode(\"paper\")`: bench, leader, follower, logging)", "",
-              f"{ms:.1f} ms for {n} steps ({ms * 1e3 / n:.0f} us per step).", "",
-              "## Batched episodes (`run_batch`, paper scenario, up to 200 steps, wall time with set-up)", "",
-              "| batch | method | noise | episode-steps | wall s | episode-steps/s (wall) | per CPU-second |",
-              "|---:|---|---|---:|---:|---:|---:|"]
-    for n, method, noise, steps, dt, rate, crate in batched():
-        lines.append(f"| {n} | {method} | {noise} | {steps} | {dt:.3f} | {rate:,.0f} | {crate:,.0f} |")
-    lines += ["", "`noise=episode` draws each episode's noise from its own generators (identical to "
-              "`run_episode`); `noise=batch` from one generator for the batch. Target (issue 4): "
-              ">= 1,000,000 episode-steps/s at batch 10,000.", ""]
+    lines += ["", "Targets (issue 9): the follower of the paper's method at most 8 us median, the robust one 20 us, "
+              "the leader 4 us (input checks included).", "",
+              "## One paper episode (`run_episode(\"paper\")`: bench, leader, follower, full log)", "",
+              f"{ms:.2f} ms for {n} steps ({ms * 1e3 / n:.1f} us per step). Target (issue 9): at most 5 ms.", "",
+              "## Batched episodes (`run_batch`, threads over the compiled loop, wall time with set-up)", "",
+              "| episodes | method | guard | batch | episode-steps | wall s | episode-steps/s (wall) | per CPU-second |",
+              "|---|---|---|---:|---:|---:|---:|---:|"]
+    for what, method, guard, n, steps, dt, rate, crate in batched():
+        lines.append(f"| {what} | {method} | {'on' if guard else 'off'} | {n} | {steps} | {dt:.2f} | {rate:,.0f} | "
+                     f"{crate:,.0f} |")
+    lines += ["", "Target (issue 9): >= 3,000,000 episode-steps/s at batch 10,000, robust, Nano-43 sensor model, "
+              "mild faults, guard on.", ""]
+    cold, warm_import, warm_first = compile_times()
+    lines += ["## The engine's compile and cache", "",
+              f"A fresh interpreter with an empty cache (`NUMBA_CACHE_DIR` a new folder): import and the first "
+              f"two episodes (robust with the guard, then the paper's method) {cold:.1f} s, almost all of it "
+              f"compiling. With the cache written: import {warm_import:.2f} s, the same two episodes "
+              f"{warm_first:.2f} s.", ""]
+    if args.evaluate:
+        dt = evaluate_command()
+        lines += ["## `comanip evaluate --episodes 500 --noise 0.05,0.5,2 --seed 0 --guard --faults mild` "
+                  "(4,500 episodes)", "",
+                  (f"{dt:.1f} s wall. Target (issue 9): at most 60 s." if dt is not None else "failed (see stderr)."), ""]
     if not args.skip_paper:
         dt = paper_command()
         lines += ["## `comanip paper` end to end (episodes, logs, metrics and figures)", "",
