@@ -121,7 +121,7 @@ def compile_times() -> tuple[float, float, float]:
 def evaluate_command() -> float | None:
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [sys.executable, "-m", "comanip.cli", "evaluate", "--episodes", "500", "--noise", "0.05,0.5,2",
-               "--seed", "0", "--guard", "--faults", "mild", "--out", tmp, "--no-progress"]
+               "--seed", "0", "--guard", "--faults", "mild", "--out", tmp]
         t = time.perf_counter()
         p = subprocess.run(cmd, capture_output=True, text=True)
         dt = time.perf_counter() - t
