@@ -1,4 +1,5 @@
-"""comanip tune: a real SQLite study, a kill -9 in the middle and a resume, and the parameter file."""
+"""comanip tune: a real SQLite study, a kill -9 in the middle and a resume, and the parameter file;
+a guarded study over evaluate's episodes with faults; bad options are one line."""
 
 from __future__ import annotations
 
@@ -9,13 +10,16 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 
 import optuna
 import pytest
 from optuna.trial import TrialState
 
+from comanip.evaluate import random_scenario
+from comanip.planners import PlannerInputError
 from comanip.planners.params import default_params, load_params
-from comanip.tune import objective, search_space, tune, tuning_scenarios
+from comanip.tune import evaluate_params, objective, search_space, tune, tuning_scenarios
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
@@ -116,3 +120,55 @@ def test_tune_without_optuna_says_which_extra_in_one_line(monkeypatch, capsys):
     assert main(["tune", "--trials", "1", "--storage", "memory", "--no-progress"]) == 2
     assert capsys.readouterr().err.strip() == ("comanip: comanip tune needs optuna: install the extra 'tune' "
                                                 "(pip install -e '.[tune]' in a checkout)")
+
+
+def test_a_guarded_study_with_faults_runs_and_records_them(tmp_path):
+    storage = f"sqlite:///{tmp_path / 'g.db'}"
+    out = tmp_path / "g.toml"
+    # seed 5: random0 has a dropout, which the unguarded planners refuse; the guard holds through it
+    assert random_scenario(5, 0, 0.5, faults="mild")[1] == "dropout"
+    scen = tuning_scenarios(2, seed=5, max_steps=120, faults="mild")
+    assert scen[1].faults == random_scenario(5, 0, 0.5, faults="mild")[0].faults != scen[0].faults
+    with pytest.raises(PlannerInputError):
+        evaluate_params(default_params(), scen, guard=False)
+    res = tune(trials=3, storage=storage, study_name="g", n_random=2, seed=5, max_steps=120, workers=1,
+               out=out, progress=False, guard=True, faults="mild")
+    assert res.n_trials == 3 and len(_complete(storage, "g")) == 3
+    assert res.best_value <= res.default_value
+    # the defaults' objective is the guarded one on the faulted episodes
+    assert res.default_value == pytest.approx(evaluate_params(default_params(), scen, guard=True)[0])
+    assert load_params(out) == res.best_params
+    meta = tomllib.loads(out.read_text())["meta"]
+    assert meta["guard"] is True and meta["faults"] == "mild"
+    assert meta["noise_mN"] == 0.5 and meta["quantum_mN"] == 7.8125
+    assert (meta["scenarios"], meta["seed"], meta["max_steps"], meta["trials"]) == (2, 5, 120, 3)
+    assert meta["default_objective"] == pytest.approx(res.default_value)
+    assert "guard on" in res.report() and "faults mild" in res.report()
+    # the study remembers the guard, the faults and the noise: a resume with others is refused
+    for other in ({"guard": True, "faults": "none"}, {"guard": True, "faults": "mild", "noise_mN": 0.05},
+                  {"guard": True, "faults": "mild", "quantum_mN": 0.0}):
+        with pytest.raises(ValueError, match="use another --study"):
+            tune(trials=4, storage=storage, study_name="g", n_random=2, seed=5, max_steps=120, workers=1,
+                 progress=False, **other)
+    assert len(_complete(storage, "g")) == 3
+    with pytest.raises(ValueError, match="--faults mild needs --guard"):
+        tune(trials=4, storage=storage, study_name="g", n_random=2, seed=5, max_steps=120, workers=1,
+             progress=False, faults="mild")
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--faults", "bad"], "--faults must be one of none, mild, got 'bad'"),
+    (["--noise", "-1"], "--noise must be finite and >= 0 mN, got -1.0"),
+    (["--noise", "abc"], "--noise must be a number of mN, got 'abc'"),
+    (["--quantum", "nan"], "--quantum must be finite and >= 0 mN, got nan"),
+    (["--faults", "mild"], "--faults mild needs --guard"),
+])
+def test_bad_scenario_options_are_one_line_before_any_trial(tmp_path, capsys, argv, message):
+    from comanip.cli import main
+    db = tmp_path / "never.db"
+    assert main(["tune", "--trials", "1", "--storage", f"sqlite:///{db}", "--out", str(tmp_path / "x.toml"),
+                 "--no-progress", *argv]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and err.startswith("comanip: ") and "Traceback" not in err
+    assert message in err
+    assert not db.exists()

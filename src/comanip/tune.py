@@ -1,11 +1,18 @@
 """``comanip tune``: search the planners' parameters with Optuna over a set of scenarios.
 
-The objective of one parameter set is measured on the scenario "paper" plus
-``n_random`` episodes of ``comanip evaluate`` drawn from ``seed``
-(:func:`comanip.evaluate.random_scenario`, the distribution the evaluation reports on:
-``--noise`` mN of reading noise, Nano-43 counts, and with ``--faults mild`` one fault
-each), all run at once by :func:`comanip.batch.run_batch`, with the safety guard under
-``--guard``. It is minimised and lexicographic in effect::
+The objective of one parameter set is measured on the scenario "paper" (as shipped)
+plus ``--scenarios`` random episodes drawn from ``--seed`` exactly as ``comanip evaluate``
+draws its episodes (:func:`comanip.evaluate.random_scenario`, the distribution the
+evaluation reports on: a start force of 30-150 mN in a random direction, a goal 20-800 um
+away, a desired force of 40-150 mN within 25 deg of the start force, ``--noise`` mN of
+reading noise per axis, sensor counts of ``--quantum`` mN, Nano-43's by default), all
+run at once by :func:`comanip.batch.run_batch`. ``--guard`` runs every episode with the
+safety guard, as ``comanip evaluate --guard`` does, so the parameters are tuned for
+guarded runs; ``--faults mild`` gives each random episode one of evaluate's mild faults
+(missed stage steps, force spikes, a blocked or reversing leader, a short dropout) and
+needs ``--guard``: without it the planners refuse a dropout's missing readings and the
+trial stops. The settings are part of the study (a resume with others is refused) and
+of the parameter file's ``[meta]``. The objective is minimised and lexicographic in effect::
 
     J = 1000 * (1 - success rate) + mean(peak force / Fm) + 0.1 * mean(steps / max_steps)
 
@@ -29,11 +36,12 @@ the best trial is never worse than them. Trials run ``--workers`` at a time on
 from __future__ import annotations
 
 import argparse
+import json
 import math
 import os
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -44,6 +52,9 @@ from comanip.config import ConfigError, record_to_dict
 from comanip.files import atomic_path
 from comanip.planners.params import PlannerParams, default_params, load_params, params_to_toml, replace
 from comanip.scenarios import Scenario, load_scenario, scenario_from_dict
+
+#: the values of ``--faults`` (those of :func:`comanip.evaluate.random_scenario`)
+FAULTS = ("none", "mild")
 
 __all__ = ["tune", "TuneResult", "objective", "tuning_scenarios", "search_space", "suggest",
            "evaluate_params", "add_arguments", "run"]
@@ -159,7 +170,7 @@ def _evaluate_job(job: dict) -> tuple[float, dict]:
         params = replace(default_params(), **job["overrides"])
     except (ConfigError, ValueError) as exc:
         return float("inf"), {"error": str(exc)}
-    return evaluate_params(params, scen, job["method"], job["seeds_per_scenario"])
+    return evaluate_params(params, scen, job["method"], job["seeds_per_scenario"], guard=job.get("guard", False))
 
 
 @dataclass
@@ -176,12 +187,15 @@ class TuneResult:
     default_parts: dict
     best_trial: int
     out: Path | None
+    settings: dict = field(default_factory=dict)    #: the study's config (scenario set, guard, faults)
 
     def report(self) -> str:
         where = "in memory, not kept" if self.storage == "memory" else self.storage
-        lines = [f"study {self.study_name!r} ({where}): {self.n_trials} complete trials",
-                 f"default  J = {self.default_value:.4f}  {_parts(self.default_parts)}",
-                 f"best     J = {self.best_value:.4f}  {_parts(self.best_parts)}  (trial {self.best_trial})"]
+        lines = [f"study {self.study_name!r} ({where}): {self.n_trials} complete trials"]
+        if self.settings:
+            lines.append(_settings(self.settings))
+        lines += [f"default  J = {self.default_value:.4f}  {_parts(self.default_parts)}",
+                  f"best     J = {self.best_value:.4f}  {_parts(self.best_parts)}  (trial {self.best_trial})"]
         if self.best_value < self.default_value:
             lines.append(f"best beats the defaults by {self.default_value - self.best_value:.4f}")
         else:
@@ -192,6 +206,26 @@ class TuneResult:
         if self.out:
             lines.append(f"wrote {self.out}")
         return "\n".join(lines)
+
+
+def _settings(c: dict) -> str:
+    """One line of a study's config: its scenario set and how the episodes run."""
+    steps = "" if c.get("max_steps") is None else f", max_steps {c['max_steps']}"
+    return (f"scenarios: paper + {c['n_random']} random (seed {c['seed']}, noise {c['noise_mN']:g} mN, "
+            f"quantum {c['quantum_mN']:g} mN, faults {c['faults']}){steps}, method {c['method']}, "
+            f"{c['seeds_per_scenario']} seed(s) each, guard {'on' if c['guard'] else 'off'}")
+
+
+def _check_settings(noise_mN: float, quantum_mN: float, faults: str, guard: bool) -> None:
+    """One ``ConfigError`` line for a scenario setting ``tune`` cannot run with."""
+    if faults not in FAULTS:
+        raise ConfigError(f"--faults must be one of {', '.join(FAULTS)}, got {faults!r}")
+    for name, value in (("--noise", noise_mN), ("--quantum", quantum_mN)):
+        if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+            raise ConfigError(f"{name} must be finite and >= 0 mN, got {value!r}")
+    if faults != "none" and not guard:
+        raise ConfigError(f"--faults {faults} needs --guard: without the guard the planners refuse a "
+                          "dropout's missing readings and every trial stops")
 
 
 def _parts(p: dict) -> str:
@@ -231,11 +265,15 @@ def _open_study(optuna, storage: str | None, **kw):
 def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", study_name: str = "comanip",
          n_random: int = 20, seed: int = 0, method: str = "proposed", max_steps: int | None = None,
          seeds_per_scenario: int = 1, scheduler: str | None = None, workers: int | None = None,
-         out: str | Path | None = None, progress: bool = True, sampler_seed: int | None = None) -> TuneResult:
+         out: str | Path | None = None, progress: bool = True, sampler_seed: int | None = None,
+         guard: bool = False, faults: str = "none", noise_mN: float = 0.5,
+         quantum_mN: float = NANO43_QUANTUM_MN) -> TuneResult:
     """Run (or resume) an Optuna study until it holds ``trials`` finished trials.
 
-    ``storage``: any Optuna storage URL (None: in memory). ``n_random``/``seed``: the
-    scenario set (:func:`tuning_scenarios`); ``max_steps`` caps every episode.
+    ``storage``: any Optuna storage URL (None: in memory). ``n_random``/``seed``/``noise_mN``/
+    ``quantum_mN``/``faults``: the scenario set (:func:`tuning_scenarios`; ``faults="mild"``
+    needs ``guard``); ``max_steps`` caps every episode; ``guard``: every episode with the
+    safety guard. All of them are the study's: a resume with others is refused.
     ``workers``/``scheduler``: as :func:`comanip.executors.get_executor`; that many
     trials are evaluated at a time. ``out``: write the best parameters there.
     """
@@ -250,15 +288,20 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
     if method not in BATCH_METHODS:
         raise ConfigError(f"tune: method {method!r} is not modelled by the batched simulator "
                           f"(tunable: {', '.join(BATCH_METHODS)})")
+    guard = bool(guard)
+    _check_settings(noise_mN, quantum_mN, faults, guard)
+    noise_mN, quantum_mN = float(noise_mN), float(quantum_mN)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    scenarios = tuning_scenarios(n_random, seed, max_steps=max_steps)
+    scenarios = tuning_scenarios(n_random, seed, max_steps=max_steps, noise_mN=noise_mN, quantum_mN=quantum_mN,
+                                 faults=faults)
     space = search_space(method)
     sampler = optuna.samplers.TPESampler(seed=sampler_seed if sampler_seed is not None else seed,
                                          n_startup_trials=min(20, max(trials // 5, 5)))
     study = _open_study(optuna, storage, study_name=study_name, direction="minimize", sampler=sampler,
                         load_if_exists=True)
     config = {"n_random": n_random, "seed": seed, "method": method, "max_steps": max_steps,
-              "seeds_per_scenario": seeds_per_scenario}
+              "seeds_per_scenario": seeds_per_scenario, "guard": guard, "faults": faults,
+              "noise_mN": noise_mN, "quantum_mN": quantum_mN}
     if "config" in study.user_attrs and study.user_attrs["config"] != config:
         raise ConfigError(f"study {study_name!r} was run with {study.user_attrs['config']}, not {config}: "
                           "use another --study")
@@ -285,7 +328,7 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
                 n = min(per_round, trials - finished())
                 asked = [study.ask() for _ in range(n)]
                 jobs = [{"overrides": suggest(t, space), "scenarios": scen_dicts, "method": method,
-                         "seeds_per_scenario": seeds_per_scenario} for t in asked]
+                         "seeds_per_scenario": seeds_per_scenario, "guard": guard} for t in asked]
                 for i, (value, parts) in executor.map(_evaluate_job, jobs, progress=False):
                     for key, v in parts.items():
                         asked[i].set_user_attr(key, v)
@@ -306,7 +349,7 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
     best = study.best_trial
     default_trial = next((t for t in done if t.user_attrs.get("defaults")), None)
     if default_trial is None:
-        dv, dp = evaluate_params(default_params(), scenarios, method, seeds_per_scenario)
+        dv, dp = evaluate_params(default_params(), scenarios, method, seeds_per_scenario, guard=guard)
     else:
         dv, dp = default_trial.value, dict(default_trial.user_attrs)
     best_params = replace(default_params(), **{k: v for k, v in best.params.items()})
@@ -314,18 +357,31 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
     if out is not None:
         path = Path(out)
         header = (f"Written by `comanip tune`: study {study_name!r}, {len(done)} trials, best trial {best.number}\n"
-                  f"objective J = {best.value:.6g} (defaults: {dv:.6g}); scenarios: paper + {n_random} random "
-                  f"(seed {seed}), method {method}, max_steps {max_steps}")
+                  f"objective J = {best.value:.6g} (defaults: {dv:.6g}); {_settings(config)}")
         text = params_to_toml(best_params, header)
-        text += (f"\n[meta]\nstudy = \"{study_name}\"\nbest_trial = {best.number}\nobjective = {best.value!r}\n"
-                 f"default_objective = {dv!r}\ntrials = {len(done)}\n")
+        meta = {"study": study_name, "best_trial": best.number, "objective": best.value,
+                "default_objective": dv, "trials": len(done), "method": method, "scenarios": n_random,
+                "seed": seed, "seeds_per_scenario": seeds_per_scenario, "noise_mN": noise_mN,
+                "quantum_mN": quantum_mN, "faults": faults, "guard": guard}
+        if max_steps is not None:
+            meta["max_steps"] = int(max_steps)
+        text += "\n[meta]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in meta.items())
         with atomic_path(path) as tmp:     # a kill, or a file that does not read back, keeps the old one
             tmp.write_text(text)
             load_params(tmp)
     shown = "memory" if storage is None else str(storage)
     return TuneResult(study_name=study_name, storage=shown, n_trials=len(done), best_params=best_params,
                       best_value=best.value, best_parts=dict(best.user_attrs), default_value=dv,
-                      default_parts=dp, best_trial=best.number, out=path)
+                      default_parts=dp, best_trial=best.number, out=path, settings=dict(config))
+
+
+def _toml_value(v) -> str:
+    """A TOML scalar: a string in JSON's escapes (a subset of TOML's basic string), a bool, a number."""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    return repr(v)
 
 
 # -- the CLI ---------------------------------------------------------------------------------
@@ -339,6 +395,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seeds-per-scenario", type=int, default=1, help="noise seeds per scenario")
     parser.add_argument("--method", default="proposed", choices=BATCH_METHODS)
     parser.add_argument("--max-steps", type=int, default=None, help="cap of every episode (default: scenario's)")
+    parser.add_argument("--guard", action="store_true",
+                        help="tune with the safety guard on in every episode (as comanip evaluate --guard)")
+    parser.add_argument("--faults", default="none", metavar="none|mild",
+                        help="mild: one random fault in each random episode, as comanip evaluate (needs --guard)")
+    parser.add_argument("--noise", default=0.5, metavar="MN",
+                        help="reading noise of the random episodes, mN per axis before rounding (default 0.5)")
+    parser.add_argument("--quantum", default=NANO43_QUANTUM_MN, metavar="MN",
+                        help="sensor count of the random episodes in mN (default: Nano-43, 7.8125; 0: none)")
     parser.add_argument("--workers", type=int, default=None, help="trials at a time (local processes; 1: serial)")
     parser.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
     parser.add_argument("--out", default=None, help="parameter file to write (default: tuned-<study>.toml)")
@@ -365,12 +429,24 @@ def run(args: argparse.Namespace) -> int:
                                ("--max-steps", args.max_steps, 1), ("--workers", args.workers, 1)):
         if value is not None and value < least:
             raise ConfigError(f"{name} must be >= {least}, got {value}")
+    noise, quantum = _mN("--noise", args.noise), _mN("--quantum", args.quantum)
+    _check_settings(noise, quantum, args.faults, args.guard)
     storage = None if args.storage in ("memory", "") else args.storage
     out = args.out or f"tuned-{args.study}.toml"
     _check_writable(Path(out))
     res = tune(trials=args.trials, storage=storage, study_name=args.study, n_random=args.scenarios,
                seed=args.seed, method=args.method, max_steps=args.max_steps,
                seeds_per_scenario=args.seeds_per_scenario, scheduler=args.scheduler, workers=args.workers,
-               out=out, progress=not args.no_progress)
+               out=out, progress=not args.no_progress, guard=args.guard, faults=args.faults,
+               noise_mN=noise, quantum_mN=quantum)
     print(res.report())
     return 0
+
+
+def _mN(name: str, text) -> float:
+    """A force option's value as a float (parsed here, not by argparse, so that a bad one is
+    one line): finite and >= 0 is checked by :func:`_check_settings`."""
+    try:
+        return float(text)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{name} must be a number of mN, got {text!r}") from None
