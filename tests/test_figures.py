@@ -300,3 +300,14 @@ def test_bench_run_panels_share_one_time_axis_and_the_bench_trace_is_light(drawn
     # a solid line through every bench row fills the panel: dots, or a hairline
     assert trace[0].get_linestyle() == "None" or trace[0].get_linewidth() <= 0.5
     assert to_rgba(trace[0].get_color(), trace[0].get_alpha())[3] <= 0.8 or np.mean(to_rgb(trace[0].get_color())) >= 0.5
+
+
+def test_a_result_draws_itself(tmp_path):
+    from comanip.batch import run_batch
+    from comanip.episode import run_episode
+    fig = run_episode("paper", max_steps=40).plot(tmp_path / "episode.png")
+    assert (tmp_path / "episode.png").stat().st_size > 10_000 and len(fig.axes) >= 8
+    batch = run_batch("paper", "robust", seeds=range(4), max_steps=60, guard=True)
+    fig = batch.plot(tmp_path / "batch.png")
+    assert (tmp_path / "batch.png").stat().st_size > 10_000 and len(fig.axes) == 3
+    assert "4 episodes" in fig._suptitle.get_text()

@@ -117,6 +117,12 @@ class EpisodeResult:
         return {"scenario": self.scenario.name, "method": self.method, "seed": self.seed,
                 **self.metrics}
 
+    def plot(self, path: str | Path | None = None):
+        """The episode as the paper's Fig. 7 draws it (forces, positions, the follower's parts,
+        confidence); saved to ``path`` when given. Returns the matplotlib figure."""
+        from comanip.figures import episode_figure
+        return episode_figure(self, path)
+
     def save(self, directory: str | Path, stem: str | None = None) -> dict[str, Path]:
         """Write ``<stem>.csv`` (log) and ``<stem>.json`` (metrics, scenario) into ``directory``."""
         directory = Path(directory)

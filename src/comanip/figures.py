@@ -474,3 +474,43 @@ def evaluation_figure(rows: list[dict], max_force_mN: float | None = None, title
         fig.suptitle(title)
     _place_legends(fig)
     return fig
+
+
+def batch_figure(result, path: str | Path | None = None):
+    """A batch's episodes at a glance (a :class:`~comanip.batch.BatchResult`): the peak force
+    over each episode's limit, the steps taken, and the final force error, successes and
+    failures apart. Written to ``path`` (atomically) when given; returns the figure."""
+    m = result.metrics
+    ok = m["success"] == 1.0
+    limit = np.array([s.max_force_mN for s in result.scenarios], float)
+    panels = ((m["peak_force_mN"] / limit, "peak force / max_force"), (m["steps"], "steps"),
+              (m["final_force_error_mN"], "final force error (mN)"))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8), constrained_layout=True)
+    for ax, (values, label) in zip(axes, panels):
+        finite = values[np.isfinite(values)]
+        lo, hi = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+        pad = max(0.05 * (hi - lo), 0.02 * max(abs(hi), 1e-9))       # a batch of equal values still shows
+        bins = np.linspace(lo - pad, hi + pad, 31)
+        ax.hist([values[ok & np.isfinite(values)], values[~ok & np.isfinite(values)]], bins=bins, stacked=True,
+                color=("tab:green", "tab:red"), label=(f"succeeded ({ok.sum()})", f"failed ({(~ok).sum()})"))
+        ax.set_xlabel(label)
+        ax.set_ylabel("episodes")
+    if np.nanmax(panels[0][0], initial=0.0) > 0.8:
+        axes[0].axvline(1.0, color="k", ls="--", lw=0.9, label="the limit")
+    axes[0].legend(**_LEGEND)
+    fig.suptitle(f"{result.nbatch} episodes, method {result.method}: success {100 * ok.mean():.1f} %")
+    if path is not None:
+        save_figure(fig, path, dpi=110)
+    return fig
+
+
+def episode_figure(result, path: str | Path | None = None):
+    """One episode (an :class:`~comanip.episode.EpisodeResult`) as the paper's Fig. 7 draws it;
+    written to ``path`` (atomically) when given; returns the figure."""
+    fig = fig7(result)
+    if path is not None:
+        save_figure(fig, path, dpi=110)
+    return fig
+
+
+__all__ += ["batch_figure", "episode_figure"]
