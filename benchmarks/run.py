@@ -118,10 +118,10 @@ def compile_times() -> tuple[float, float, float]:
     return c_import + c_first, w_import, w_first
 
 
-def evaluate_command() -> float | None:
+def _timed_command(*args: str) -> float | None:
+    """Wall time (s) of ``comanip ARGS --out <a new folder>`` in a fresh interpreter; None if it failed."""
     with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "comanip.cli", "evaluate", "--episodes", "500", "--noise", "0.05,0.5,2",
-               "--seed", "0", "--guard", "--faults", "mild", "--out", tmp]
+        cmd = [sys.executable, "-m", "comanip.cli", *args, "--out", tmp]
         t = time.perf_counter()
         p = subprocess.run(cmd, capture_output=True, text=True)
         dt = time.perf_counter() - t
@@ -129,18 +129,15 @@ def evaluate_command() -> float | None:
             print(p.stdout[-500:], p.stderr[-1500:], file=sys.stderr)
             return None
         return dt
+
+
+def evaluate_command() -> float | None:
+    return _timed_command("evaluate", "--episodes", "500", "--noise", "0.05,0.5,2", "--seed", "0", "--guard",
+                          "--faults", "mild")
 
 
 def paper_command() -> float | None:
-    with tempfile.TemporaryDirectory() as tmp:
-        cmd = [sys.executable, "-m", "comanip.cli", "paper", "--out", tmp]
-        t = time.perf_counter()
-        p = subprocess.run(cmd, capture_output=True, text=True)
-        dt = time.perf_counter() - t
-        if p.returncode != 0:
-            print(p.stdout[-500:], p.stderr[-1500:], file=sys.stderr)
-            return None
-        return dt
+    return _timed_command("paper")
 
 
 def machine() -> str:

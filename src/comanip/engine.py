@@ -64,16 +64,6 @@ _S = {name: i for i, name in enumerate(LOG_SCALARS)}
 
 
 @kernel
-def _get(field):
-    return (field[0], field[1], field[2])
-
-
-@kernel
-def _put(field, v):
-    field[0], field[1], field[2] = v[0], v[1], v[2]
-
-
-@kernel
 def _row(vectors, k, column, v):
     vectors[k, column, 0], vectors[k, column, 1], vectors[k, column, 2] = v[0], v[1], v[2]
 
@@ -94,34 +84,34 @@ def begin_step(parts, guarded, events, count):
     leader = (leader_model, leader_state)
     guards = (guard_models[0], guard_states[0], guard_models[1], guard_states[1])
     k = loop.k
-    x_a, x_b = _get(stage_a.position), _get(stage_b.position)
+    x_a, x_b = vec3.load(stage_a.position), vec3.load(stage_b.position)
     force_b = tension3(vec3.sub(x_a, x_b), wire.stiffness, wire.natural_length)
     faults_before_read(faults, k, sensor_a, sensor_b, force_b, events, count)
     force_b_meas = fault_reading(faults, k, sensor_read(sensor, sensor_b, rng_b, aux_b, force_b))
     force_a_meas = sensor_read(sensor, sensor_a, rng_a, aux_a, vec3.neg(force_b))
-    position_a = vec3.sub(x_a, _get(stage_a_model.origin))
+    position_a = vec3.sub(x_a, vec3.load(stage_a_model.origin))
     _, step_a, status = arm_cycle(leader, guarded, guards[0], guards[1], force_a_meas,
                                   sensor_a.sequence, position_a)
     if status != CYCLE_OK:
         loop.status = LEADER_BAD_FORCE if status == 1 else LEADER_BAD_POSITION
-    _put(step.force_b, force_b)
-    _put(step.force_b_meas, force_b_meas)
-    _put(step.force_a_meas, force_a_meas)
-    _put(step.x_a, x_a)
-    _put(step.x_b, x_b)
-    _put(step.step_a, step_a)
+    vec3.store(step.force_b, force_b)
+    vec3.store(step.force_b_meas, force_b_meas)
+    vec3.store(step.force_a_meas, force_a_meas)
+    vec3.store(step.x_a, x_a)
+    vec3.store(step.x_b, x_b)
+    vec3.store(step.step_a, step_a)
 
 
 @kernel
 def _log_follower_planner(follower, vectors, scalars, codes, k):
     """The follower planner's diagnostics into row ``k`` of the log."""
     s = follower[1]
-    _row(vectors, k, 7, _get(s.compensation))
-    _row(vectors, k, 8, _get(s.direction_compensation))
-    _row(vectors, k, 9, _get(s.magnitude_compensation))
-    _row(vectors, k, 10, _get(s.following))
-    _row(vectors, k, 11, _get(s.diag_estimate))
-    _row(vectors, k, 12, _get(s.reconstructed))
+    _row(vectors, k, 7, vec3.load(s.compensation))
+    _row(vectors, k, 8, vec3.load(s.direction_compensation))
+    _row(vectors, k, 9, vec3.load(s.magnitude_compensation))
+    _row(vectors, k, 10, vec3.load(s.following))
+    _row(vectors, k, 11, vec3.load(s.diag_estimate))
+    _row(vectors, k, 12, vec3.load(s.reconstructed))
     scalars[k, 2], scalars[k, 3], scalars[k, 4] = s.diag_confidence, s.xi_c, s.case
     scalars[k, 5], scalars[k, 6], scalars[k, 7] = s.theta, s.angle_step, s.prediction_error
     scalars[k, 9] = 1.0 if s.done else 0.0
@@ -181,21 +171,21 @@ def end_step(parts, follower, guarded, vectors, scalars, codes, events, count, s
     leader = (leader_model, leader_state)
     guards = (guard_models[0], guard_states[0], guard_models[1], guard_states[1])
     k = loop.k
-    x_b = _get(step.x_b)
-    force_b_meas = _get(step.force_b_meas)
-    position_b = vec3.sub(x_b, _get(stage_b_model.origin))
+    x_b = vec3.load(step.x_b)
+    force_b_meas = vec3.load(step.force_b_meas)
+    position_b = vec3.sub(x_b, vec3.load(stage_b_model.origin))
     _, step_b, status = arm_cycle(follower, guarded, guards[2], guards[3], force_b_meas, sensor_b.sequence,
                                   position_b)
     if status != CYCLE_OK:
         loop.status = FOLLOWER_BAD_FORCE if status == 1 else FOLLOWER_BAD_POSITION
         return
-    force_b = _get(step.force_b)
-    step_a = _get(step.step_a)
-    _row(vectors, k, 0, _get(step.x_a))
+    force_b = vec3.load(step.force_b)
+    step_a = vec3.load(step.step_a)
+    _row(vectors, k, 0, vec3.load(step.x_a))
     _row(vectors, k, 1, x_b)
     _row(vectors, k, 2, force_b)
     _row(vectors, k, 3, force_b_meas)
-    _row(vectors, k, 4, _get(step.force_a_meas))
+    _row(vectors, k, 4, vec3.load(step.force_a_meas))
     _row(vectors, k, 5, step_a)
     _row(vectors, k, 6, step_b)
     log_follower(follower, vectors, scalars, codes, k)

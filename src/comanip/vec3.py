@@ -11,7 +11,7 @@ import math
 
 from comanip.jit import kernel
 
-__all__ = ["ZERO", "add", "sub", "scale", "dot", "cross", "norm", "unit", "neg", "axpy", "as_tuple"]
+__all__ = ["ZERO", "add", "sub", "scale", "dot", "cross", "norm", "unit", "neg", "axpy", "load", "store"]
 
 ZERO = (0.0, 0.0, 0.0)
 
@@ -74,6 +74,12 @@ def unit(a, tiny=1e-12):
 
 
 @kernel
-def as_tuple(v):
-    """The first three entries of an array (or a record's field) as a tuple."""
-    return (float(v[0]), float(v[1]), float(v[2]))
+def load(field):
+    """A record's 3-vector field (or any array of three) as a tuple."""
+    return (field[0], field[1], field[2])
+
+
+@kernel
+def store(field, v):
+    """Write the tuple ``v`` into a record's 3-vector field (or any array of three)."""
+    field[0], field[1], field[2] = v[0], v[1], v[2]

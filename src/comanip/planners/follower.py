@@ -111,30 +111,20 @@ def cap_step(first_um, second_um, max_step):
 
 
 @kernel
-def _put(field, v):
-    field[0], field[1], field[2] = v[0], v[1], v[2]
-
-
-@kernel
-def _get(field):
-    return (field[0], field[1], field[2])
-
-
-@kernel
 def _record(s, mode, compensation, direction, magnitude, following, reconstructed, estimate, xi_c, case,
             theta, dtheta, expected, prediction_error, slack_rule, step):
     s.mode = mode
-    _put(s.compensation, compensation)
-    _put(s.direction_compensation, direction)
-    _put(s.magnitude_compensation, magnitude)
-    _put(s.following, following)
-    _put(s.reconstructed, reconstructed)
-    _put(s.diag_estimate, estimate)
+    vec3.store(s.compensation, compensation)
+    vec3.store(s.direction_compensation, direction)
+    vec3.store(s.magnitude_compensation, magnitude)
+    vec3.store(s.following, following)
+    vec3.store(s.reconstructed, reconstructed)
+    vec3.store(s.diag_estimate, estimate)
     s.diag_confidence = s.confidence
     s.xi_c, s.case, s.theta, s.angle_step = xi_c, case, theta, dtheta
-    _put(s.expected, expected)
+    vec3.store(s.expected, expected)
     s.prediction_error, s.slack_rule = prediction_error, slack_rule
-    _put(s.step, step)
+    vec3.store(s.step, step)
 
 
 @kernel
@@ -142,13 +132,13 @@ def _leader_estimate(m, s):
     """The current estimate of the leader's step (um): eq. 14's, or the robust filter's."""
     if m.robust:
         return (s.filter_x[3], s.filter_x[4], s.filter_x[5])
-    return _get(s.estimate)
+    return vec3.load(s.estimate)
 
 
 @kernel
 def _taut_step(m, s, history, errors, f, executed):
     K, l0 = m.stiffness, m.natural_length
-    fd = _get(m.desired_force)
+    fd = vec3.load(m.desired_force)
     zero = (0.0, 0.0, 0.0)
     s.slack_active = False
     reconstructed, xi_c, case, expected, prediction_error = zero, math.nan, -1, zero, math.nan
@@ -159,16 +149,16 @@ def _taut_step(m, s, history, errors, f, executed):
         f_prev, theta_prev = f, angle_to_desired(f, fd)    # no P term yet
     else:
         mode = TRACK
-        f_prev, theta_prev = _get(s.force_prev), s.theta_prev
-        follow_prev = _get(s.following_prev)
+        f_prev, theta_prev = vec3.load(s.force_prev), s.theta_prev
+        follow_prev = vec3.load(s.following_prev)
         if m.following and m.robust:
-            reconstructed = _get(s.innovation)
+            reconstructed = vec3.load(s.innovation)
             s.confidence = kalman_confidence(s.filter_x, s.filter_P) if m.filter_confidence else 1.0
             follow = following_motion(s.confidence, _leader_estimate(m, s), follow_prev)
         elif m.following:
             reconstructed = reconstruct_leader_step(executed, f, f_prev, K, l0)                # eq. 13
-            expected = expected_force(f_prev, _get(s.compensation_prev), K, l0, m.expected_force,
-                                      _get(s.estimate), follow_prev)                          # eq. 15
+            expected = expected_force(f_prev, vec3.load(s.compensation_prev), K, l0, m.expected_force,
+                                      vec3.load(s.estimate), follow_prev)                          # eq. 15
             prediction_error = vec3.norm(vec3.sub(expected, f))                                # eq. 16
             xi_c, case = confidence_factor(prediction_error, force_offset(expected, m.desired_norm),
                                            force_offset(f, m.desired_norm), m.eps_confidence, m.k_xi1,
@@ -178,9 +168,9 @@ def _taut_step(m, s, history, errors, f, executed):
             if s.estimated:
                 s.confidence = update_confidence(s.confidence, xi_c, m.min_confidence)
             s.estimated = True
-            estimate, s.history_count = estimator_update(history, s.history_count, _get(s.estimate),
+            estimate, s.history_count = estimator_update(history, s.history_count, vec3.load(s.estimate),
                                                          reconstructed, m.gamma1)              # eq. 14
-            _put(s.estimate, estimate)
+            vec3.store(s.estimate, estimate)
             follow = following_motion(s.confidence, estimate, follow_prev)                    # eq. 12
     direction, magnitude, theta, dtheta = compensate(f, f_prev, theta_prev, fd, K, l0, m.k_p1, m.k_i1,
                                                      m.max_angle_step, m.k_p2, m.k_i2)         # eqs. 6-11
@@ -212,12 +202,12 @@ def _taut_step(m, s, history, errors, f, executed):
         scale = min(1.0, m.max_step / n_first) if n_first > 0 else 1.0
         applied = vec3.add(vec3.scale(magnitude, scale), vec3.scale(direction, share))
         follow = vec3.scale(follow, scale)
-    _put(s.force_prev, f)
+    vec3.store(s.force_prev, f)
     s.has_force_prev = True
-    _put(s.wire_prev, d)
+    vec3.store(s.wire_prev, d)
     s.theta_prev = theta
-    _put(s.compensation_prev, applied)
-    _put(s.following_prev, follow)
+    vec3.store(s.compensation_prev, applied)
+    vec3.store(s.following_prev, follow)
     _record(s, mode, applied, direction, magnitude, follow, reconstructed, _leader_estimate(m, s), xi_c, case,
             theta, dtheta, expected, prediction_error, NO_RULE, step)
     return step
@@ -231,16 +221,16 @@ def _slack_step(m, s):
         if not s.has_force_prev:
             # Slack before any taut reading: nothing to reason from; back away slowly along the
             # desired force's opposite (away from where the leader should be).
-            direction = vec3.scale(_get(m.desired_force), -1.0 / m.desired_norm)
+            direction = vec3.scale(vec3.load(m.desired_force), -1.0 / m.desired_norm)
             length = repeat
             step = vec3.scale(direction, repeat)
             rule = RETREAT
         else:
-            d = _get(s.wire_prev)                     # the wire vector at the last taut reading
+            d = vec3.load(s.wire_prev)                     # the wire vector at the last taut reading
             # A retreat has no geometry behind it: it gets the short repeat length.
-            step, rule, _ = recovery_step(d, _get(s.following_prev), m.natural_length, m.max_step)  # eqs. 28-31
+            step, rule, _ = recovery_step(d, vec3.load(s.following_prev), m.natural_length, m.max_step)  # eqs. 28-31
             if rule == RETREAT:
-                step, rule, _ = recovery_step(d, _get(s.following_prev), m.natural_length, repeat)
+                step, rule, _ = recovery_step(d, vec3.load(s.following_prev), m.natural_length, repeat)
             n = vec3.norm(step)
             nd = vec3.norm(d)
             away = (-d[0] / nd, -d[1] / nd, -d[2] / nd)
@@ -253,20 +243,20 @@ def _slack_step(m, s):
                 direction = away
             length = min(max(n, 1e-3), repeat)
         s.slack_active = True
-        _put(s.slack_direction, direction)
+        vec3.store(s.slack_direction, direction)
         s.slack_length = length
         s.confidence = max(s.confidence * m.slack_confidence, m.min_confidence)
-        _put(s.estimate, (0.0, 0.0, 0.0))             # eq. 14's estimator starts again
+        vec3.store(s.estimate, (0.0, 0.0, 0.0))             # eq. 14's estimator starts again
         s.history_count = 0
         s.estimated = False
     else:
-        step = vec3.scale(_get(s.slack_direction), s.slack_length)
+        step = vec3.scale(vec3.load(s.slack_direction), s.slack_length)
     zero = (0.0, 0.0, 0.0)
     s.has_force_prev = False
-    _put(s.following_prev, zero)
-    _put(s.compensation_prev, zero)
+    vec3.store(s.following_prev, zero)
+    vec3.store(s.compensation_prev, zero)
     s.done = False
-    _record(s, SLACK, zero, zero, zero, zero, zero, _get(s.estimate), math.nan, -1, math.nan, math.nan, zero,
+    _record(s, SLACK, zero, zero, zero, zero, zero, vec3.load(s.estimate), math.nan, -1, math.nan, math.nan, zero,
             math.nan, rule, step)
     return step
 
@@ -280,10 +270,10 @@ def follower_step(model, state, history, errors, force, position):
     f = force
     fn = vec3.norm(f)
     if s.has_position_prev:
-        executed = vec3.sub(position, _get(s.position_prev))
+        executed = vec3.sub(position, vec3.load(s.position_prev))
     else:
         executed = (0.0, 0.0, 0.0)
-    _put(s.position_prev, position)
+    vec3.store(s.position_prev, position)
     s.has_position_prev = True
     slack_level = m.slack_force
     if m.robust:                           # a noise-aware slack test, and the filtered force
@@ -292,7 +282,7 @@ def follower_step(model, state, history, errors, force, position):
             if s.filter_initialised:
                 kalman_predict(s.filter_x, s.filter_P, executed, m.leader_accel, m.leader_accel_along,
                                m.stage_noise)
-            _put(s.innovation, kalman_update(s.filter_x, s.filter_P, s.filter_work, s.filter_initialised, f,
+            vec3.store(s.innovation, kalman_update(s.filter_x, s.filter_P, s.filter_work, s.filter_initialised, f,
                                              m.filter_force_noise, m.stiffness, m.natural_length))
             s.filter_initialised = True
             f = tension3((s.filter_x[0], s.filter_x[1], s.filter_x[2]), m.stiffness, m.natural_length)
@@ -301,7 +291,7 @@ def follower_step(model, state, history, errors, force, position):
             kalman_reset(s.filter_x, s.filter_P, m.initial_velocity, m.leader_accel_along, s.k > 0)
             s.filter_initialised = False
     window = errors.shape[0]
-    errors[s.errors_head] = vec3.norm(vec3.sub(f, _get(m.desired_force)))
+    errors[s.errors_head] = vec3.norm(vec3.sub(f, vec3.load(m.desired_force)))
     s.errors_head = (s.errors_head + 1) % window
     s.errors_count = min(s.errors_count + 1, window)
     if fn <= slack_level:

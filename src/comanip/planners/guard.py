@@ -105,16 +105,6 @@ GUARD_STATE = np.dtype([
 
 
 @kernel
-def _get(field):
-    return (field[0], field[1], field[2])
-
-
-@kernel
-def _put(field, v):
-    field[0], field[1], field[2] = v[0], v[1], v[2]
-
-
-@kernel
 def _nonzero(v):
     return v[0] != 0.0 or v[1] != 0.0 or v[2] != 0.0
 
@@ -234,19 +224,19 @@ def track_offset(model, state, reading, has_position, position):
     moved = zero                                          # um: what the stage did, if it says
     if has_position and math.isfinite(position[0]) and math.isfinite(position[1]) and math.isfinite(position[2]):
         if s.has_prev_position:
-            moved = vec3.sub(position, _get(s.prev_position))
+            moved = vec3.sub(position, vec3.load(s.prev_position))
             has_moved = True
-        _put(s.prev_position, position)
+        vec3.store(s.prev_position, position)
         s.has_prev_position = True
     else:
         s.has_prev_position = False                       # no read-back: no move to judge by
     if s.has_prev_reading:
-        prev = _get(s.prev_reading)
-        before = vec3.add(prev, _get(s.offset))           # the worst force at the last reading
+        prev = vec3.load(s.prev_reading)
+        before = vec3.add(prev, vec3.load(s.offset))           # the worst force at the last reading
         nb = vec3.norm(before)
         near = max(1.0, m.error)
         slack = False
-        if _nonzero(_get(s.offset)) and nb > near and has_moved:
+        if _nonzero(vec3.load(s.offset)) and nb > near and has_moved:
             # Did this arm lengthen the wire enough that a taut wire would have shown it? (Judged
             # only by the stage's read-back: a commanded move a stage did not make would look
             # like a slack wire.)
@@ -255,8 +245,8 @@ def track_offset(model, state, reading, has_position, position):
             slack = (0.5 * rise > math.sqrt(2.0) * m.error + 1.0 and vec3.norm(reading) <= near
                      and vec3.norm(vec3.sub(reading, prev)) < 0.5 * rise)
             if slack:      # slack, and the reading says so: a taut wire would have gained `rise`
-                left = vec3.norm(_get(s.offset)) - rise
-                _put(s.offset, vec3.scale(_get(s.offset), left / (left + rise)) if left > near else zero)
+                left = vec3.norm(vec3.load(s.offset)) - rise
+                vec3.store(s.offset, vec3.scale(vec3.load(s.offset), left / (left + rise)) if left > near else zero)
         # The reading turns against the last pull (a wire never pushes, whatever the size of the
         # reading), or it falls to near zero and the worst force with it: not yet slack. The force
         # is taken to be what it was, plus what this arm's own move may have added on the
@@ -264,18 +254,18 @@ def track_offset(model, state, reading, has_position, position):
         # (docs/robust.md says what that costs).
         pn = vec3.norm(prev)
         rn = vec3.norm(reading)
-        fall = nb - vec3.norm(vec3.add(reading, _get(s.offset)))
-        if not slack and pn > 2.0 * near and nb > near and not _nonzero(_get(s.offset)):
+        fall = nb - vec3.norm(vec3.add(reading, vec3.load(s.offset)))
+        if not slack and pn > 2.0 * near and nb > near and not _nonzero(vec3.load(s.offset)):
             against = vec3.dot(reading, before) / nb < -near
             if against or (fall > near and rn <= max(near, m.tare_fraction * pn)):
                 expected = max(nb, predicted_force_norm(m, before, moved, zero))
                 if not has_moved:                         # unknown move: the largest one let through
-                    expected = max(expected, predicted_force_norm(m, before, _get(s.last_out), zero))
-                _put(s.offset, vec3.sub(vec3.scale(before, expected / nb), reading))
-    _put(s.prev_reading, reading)
+                    expected = max(expected, predicted_force_norm(m, before, vec3.load(s.last_out), zero))
+                vec3.store(s.offset, vec3.sub(vec3.scale(before, expected / nb), reading))
+    vec3.store(s.prev_reading, reading)
     s.has_prev_reading = True
     # The offset stands for force the reading may have lost: never less than the reading says.
-    return max(0.0, vec3.norm(vec3.add(reading, _get(s.offset))) - vec3.norm(reading))
+    return max(0.0, vec3.norm(vec3.add(reading, vec3.load(s.offset))) - vec3.norm(reading))
 
 
 @kernel
@@ -296,7 +286,7 @@ def _filter(model, state, step, step_ok, force, has_sequence, sequence, has_posi
         return zero
     s.faults_in_row = 0
     lost = track_offset(m, s, force, has_position, position) if m.tare_watch else 0.0   # mN lost to a tare
-    offset = _get(s.offset)
+    offset = vec3.load(s.offset)
     if not (step_ok and math.isfinite(step[0]) and math.isfinite(step[1]) and math.isfinite(step[2])):
         s.reason = BAD_STEP
         s.held_in_row = 0
@@ -344,7 +334,7 @@ def guard_filter(model, state, step, step_ok, force, has_sequence, sequence, has
     read-back (um), so that the offset test knows what the stage did.
     """
     out = _filter(model, state, step, step_ok, force, has_sequence, sequence, has_position, position)
-    _put(state.last_out, out)
+    vec3.store(state.last_out, out)
     return out
 
 

@@ -144,6 +144,17 @@ def _solve3(S, b):
 
 
 @kernel
+def _product(A, B, out, transpose_b):
+    """``out = A B`` (``A B^T`` when ``transpose_b``) for 6 x 6 matrices, each sum in index order."""
+    for i in range(6):
+        for j in range(6):
+            acc = 0.0
+            for m in range(6):
+                acc += A[i, m] * (B[j, m] if transpose_b else B[m, j])
+            out[i, j] = acc
+
+
+@kernel
 def kalman_update(x, P, work, initialised, force_mN, force_noise_mN, stiffness, natural_length):
     """Fuse a taut reading (mN); returns the innovation (um, in the bench frame; zero when the
     filter takes its first reading, ``initialised`` false).
@@ -198,19 +209,12 @@ def kalman_update(x, P, work, initialised, force_mN, force_noise_mN, stiffness, 
     # Joseph form: P = IKH P IKH^T + G Rm G^T, then symmetrised. T = IKH P goes into PH's slot
     # (PH is used up), the new P into S's.
     T = work[0]
-    for i in range(6):
-        for j in range(6):
-            acc = 0.0
-            for m in range(6):
-                acc += IKH[i, m] * P[m, j]
-            T[i, j] = acc
+    _product(IKH, P, T, False)
     Pn = work[1]
+    _product(T, IKH, Pn, True)
     for i in range(6):
         for j in range(6):
-            acc = 0.0
-            for m in range(6):
-                acc += T[i, m] * IKH[j, m]
-            Pn[i, j] = acc + (G[i, 0] * Rm[0] * G[j, 0] + G[i, 1] * Rm[1] * G[j, 1] + G[i, 2] * Rm[2] * G[j, 2])
+            Pn[i, j] += G[i, 0] * Rm[0] * G[j, 0] + G[i, 1] * Rm[1] * G[j, 1] + G[i, 2] * Rm[2] * G[j, 2]
     for i in range(6):
         for j in range(6):
             P[i, j] = 0.5 * (Pn[i, j] + Pn[j, i])
