@@ -77,17 +77,18 @@ def _seed_kwargs(key: dict) -> dict:
 
 
 def _rows_to_log(rows: list[dict]) -> dict[str, np.ndarray]:
-    """``on_step``'s rows as run_episode's log (for a case that raises before it returns one)."""
-    log = {}
-    for name, first in (rows[0].items() if rows else ()):
-        values = [row[name] for row in rows]
-        if isinstance(first, str):
-            log[name] = np.asarray(values, dtype=object)
-        elif np.ndim(first) == 1:
-            log[name] = np.asarray(values, float).reshape(-1, 3)
-        else:
-            log[name] = np.asarray(values, float)
-    return log
+    """``on_step``'s rows as run_episode's log (for a case that raises before it returns one):
+    the recorder's own function, so that both read the rows alike."""
+    return _recorder().rows_to_log(rows)
+
+
+@functools.lru_cache(maxsize=1)
+def _recorder():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("make_golden", GOLDEN / "make_golden.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _first_bad(new: np.ndarray, old: np.ndarray) -> int | None:
