@@ -64,11 +64,6 @@ _S = {name: i for i, name in enumerate(LOG_SCALARS)}
 
 
 @kernel
-def _row(vectors, k, column, v):
-    vectors[k, column, 0], vectors[k, column, 1], vectors[k, column, 2] = v[0], v[1], v[2]
-
-
-@kernel
 def begin_step(parts, guarded, events, count):
     """Step ``loop.k``'s first half: the true force, the faults before the readings, both
     readings, and the leader's arm cycle; its results go into the ``step`` record.
@@ -106,12 +101,12 @@ def begin_step(parts, guarded, events, count):
 def _log_follower_planner(follower, vectors, scalars, codes, k):
     """The follower planner's diagnostics into row ``k`` of the log."""
     s = follower[1]
-    _row(vectors, k, 7, vec3.load(s.compensation))
-    _row(vectors, k, 8, vec3.load(s.direction_compensation))
-    _row(vectors, k, 9, vec3.load(s.magnitude_compensation))
-    _row(vectors, k, 10, vec3.load(s.following))
-    _row(vectors, k, 11, vec3.load(s.diag_estimate))
-    _row(vectors, k, 12, vec3.load(s.reconstructed))
+    vec3.store(vectors[k, 7], vec3.load(s.compensation))
+    vec3.store(vectors[k, 8], vec3.load(s.direction_compensation))
+    vec3.store(vectors[k, 9], vec3.load(s.magnitude_compensation))
+    vec3.store(vectors[k, 10], vec3.load(s.following))
+    vec3.store(vectors[k, 11], vec3.load(s.diag_estimate))
+    vec3.store(vectors[k, 12], vec3.load(s.reconstructed))
     scalars[k, 2], scalars[k, 3], scalars[k, 4] = s.diag_confidence, s.xi_c, s.case
     scalars[k, 5], scalars[k, 6], scalars[k, 7] = s.theta, s.angle_step, s.prediction_error
     scalars[k, 9] = 1.0 if s.done else 0.0
@@ -124,7 +119,7 @@ def _log_follower_external(follower, vectors, scalars, codes, k):
     is the caller's (``follower[1]``)."""
     zero = (0.0, 0.0, 0.0)
     for column in range(7, 13):
-        _row(vectors, k, column, zero)
+        vec3.store(vectors[k, column], zero)
     scalars[k, 2], scalars[k, 3], scalars[k, 4] = math.nan, math.nan, -1.0
     scalars[k, 5], scalars[k, 6], scalars[k, 7] = math.nan, math.nan, math.nan
     scalars[k, 9] = 1.0 if follower[1] else 0.0
@@ -181,13 +176,13 @@ def end_step(parts, follower, guarded, vectors, scalars, codes, events, count, s
         return
     force_b = vec3.load(step.force_b)
     step_a = vec3.load(step.step_a)
-    _row(vectors, k, 0, vec3.load(step.x_a))
-    _row(vectors, k, 1, x_b)
-    _row(vectors, k, 2, force_b)
-    _row(vectors, k, 3, force_b_meas)
-    _row(vectors, k, 4, vec3.load(step.force_a_meas))
-    _row(vectors, k, 5, step_a)
-    _row(vectors, k, 6, step_b)
+    vec3.store(vectors[k, 0], vec3.load(step.x_a))
+    vec3.store(vectors[k, 1], x_b)
+    vec3.store(vectors[k, 2], force_b)
+    vec3.store(vectors[k, 3], force_b_meas)
+    vec3.store(vectors[k, 4], vec3.load(step.force_a_meas))
+    vec3.store(vectors[k, 5], step_a)
+    vec3.store(vectors[k, 6], step_b)
     log_follower(follower, vectors, scalars, codes, k)
     ls = leader[1]
     norm = vec3.norm(force_b)
