@@ -14,6 +14,7 @@ from comanip.hardware.agent import EXIT_SENSOR, Agent, timing_report
 from comanip.hardware.benchd import Bench
 from comanip.hardware.netft import NetFTClient
 from comanip.hardware.stage import LineStageDriver
+from comanip.scenarios import load_scenario
 
 
 def _agent(bench, role, **kw):
@@ -420,3 +421,52 @@ def test_a_stream_the_box_restarted_does_not_hold_the_guard():
                   sleep=clock.sleep)
     assert agent.run(start_at_monotonic=100.0) == 0, agent.reason
     assert agent.guard.holds == 0 and stage.moves == 8
+
+
+def _reading(force, seq, status=0):
+    from comanip.hardware.netft import Reading
+    f = np.asarray(force, float)
+    f.setflags(write=False)
+    return Reading(force_mN=f, torque=np.zeros(3), rdt_sequence=seq, ft_sequence=seq, status=status,
+                   t_received=0.0)
+
+
+@pytest.mark.parametrize("role", ["leader", "follower"])
+def test_agent_runs_the_one_arm_cycle(role):
+    """The agent's cycle is comanip.cycle.cycle, the simulated episode's: a twin planner and
+    guard stepped by it give the same increments and end in the same state, through good
+    readings, a flagged one, missing and partly missing ones, a stale one and one above the
+    limit (which latches the guard)."""
+    import copy
+
+    from comanip.cycle import cycle
+    from comanip.engine import initial_positions
+    s = load_scenario("paper")
+    agent = Agent(role, s, sensor=None, stage=None)
+    planner, guard = copy.deepcopy(agent.planner), copy.deepcopy(agent.guard)
+    x_a, x_b = initial_positions(s)
+    position = x_a if role == "leader" else x_b - np.asarray(s.follower.frame_offset_um)
+    f0 = np.asarray(s.follower.initial_force_mN, float) * (1.0 if role == "follower" else -1.0)
+    readings = [(f0, 1, 0), (f0 * 1.01, 2, 0), (f0, 3, 1), ([np.nan] * 3, 4, 0), ([1.0, np.inf, 2.0], 5, 0),
+                ([np.nan, 1.0, 2.0], 6, 0), (f0, 7, 0), (f0, 7, 0), (f0 * 0.99, 8, 0), (f0 * 20, 9, 0), (f0, 10, 0)]
+    reasons = []
+    for force, seq, status in readings:
+        planned, safe = agent._step(_reading(force, seq, status), position)
+        bad = status != 0 or not np.isfinite(force).all()
+        want = cycle(planner, guard, np.full(3, np.nan) if bad else force, seq, position)
+        np.testing.assert_array_equal(planned, want[0])
+        np.testing.assert_array_equal(safe, want[1])
+        reasons.append(agent.guard.reason)
+        position = position + safe
+    assert agent.guard.state.tobytes() == guard.state.tobytes()
+    assert agent.planner.state.tobytes() == planner.state.tobytes()
+    assert reasons[2:6] == ["missing_reading"] * 4 and reasons[7] == "stale_reading"
+    assert agent.guard.stopped and reasons[-2:] == ["over_limit", "over_limit"]
+
+
+@pytest.mark.parametrize("guard", [True, False])
+def test_warm_up_leaves_the_arm_as_it_was(guard):
+    agent = Agent("follower", load_scenario("paper"), sensor=None, stage=None, guard=guard)
+    before = (agent.planner.state.tobytes(), agent.guard.state.tobytes() if guard else b"")
+    agent.warm_up()
+    assert (agent.planner.state.tobytes(), agent.guard.state.tobytes() if guard else b"") == before

@@ -67,6 +67,33 @@ def test_follower_stage_reads_its_own_frame():
         np.testing.assert_allclose(own + s.follower.frame_offset_um, xb, atol=s.stage.resolution_um)
 
 
+@pytest.mark.parametrize("name", ["paper", "fault-slack-start", "fault-spikes"])
+def test_bench_is_built_as_the_in_process_episode_is(name):
+    """One bench builder: the start, the sensor records and the seeded streams of the engine's
+    episode (comanip.engine), so that a seed gives the same readings in both."""
+    from comanip.bench.sensor import sensor_read
+    from comanip.engine import bench_generators, initial_positions, sensor_records
+    s = load_scenario(name)
+    bench = Bench(s, seed=11)                     # not started: nothing listens
+    x_a0, x_b0 = initial_positions(s)
+    xa, xb = bench.true_positions()
+    np.testing.assert_array_equal(xa, x_a0)
+    np.testing.assert_allclose(xb, x_b0, rtol=0, atol=1e-9)
+    own = bench.stages["follower"].get_position()
+    np.testing.assert_allclose(own, np.round((x_b0 - s.follower.frame_offset_um) / s.stage.resolution_um)
+                               * s.stage.resolution_um, rtol=0, atol=1e-9)      # on its step grid
+    model, state = sensor_records(s)
+    rng_a, rng_b, aux_a, aux_b, _ = bench_generators(11)
+    f = bench.true_force()
+    for arm, rng, aux, sign in (("leader", rng_a, aux_a, -1.0), ("follower", rng_b, aux_b, 1.0)):
+        sensor = bench.sensors[arm]
+        assert sensor.model.tobytes() == model.tobytes()
+        st = state.copy()
+        for _ in range(3):
+            expected = sensor_read(model[0], st[0], rng, aux, tuple(sign * f))
+            np.testing.assert_array_equal(sensor.read(sign * f), expected)
+
+
 def test_bench_process_prints_ports_and_stops_on_sigterm(tmp_path):
     ports_file = tmp_path / "ports.json"
     p = subprocess.Popen([sys.executable, "-m", "comanip.cli", "bench", "--ports-file", str(ports_file),

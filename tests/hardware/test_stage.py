@@ -12,7 +12,7 @@ import threading
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from comanip.hardware.stage import (
@@ -100,6 +100,21 @@ def test_any_target_is_reached_within_half_a_step_or_refused(target):
         with pytest.raises(TravelLimitError):
             stage.move_to(target)
         assert stage.get_position().tolist() == [0, 0, 0]
+
+
+@settings(deadline=None)        # the first example loads the stage's kernels
+@given(st.lists(st.floats(-90, 90), min_size=3, max_size=3), st.sampled_from([0.05, 0.1, 0.3, 1e-3]))
+def test_simulated_stage_rounds_as_the_benchs_stage_does(target, resolution):
+    """One stage model rounds: a target inside travel lands where the in-process bench's
+    stage (comanip.bench.stage.stage_move) puts it, to the 1e-9 um of the read-back."""
+    from comanip.bench.stage import SimStage, round_to_resolution
+    target = np.asarray(target, float) * [1.0, 1.0, 0.25] + [0.0, 0.0, 25.0]   # inside TRAVEL
+    stage = SimulatedStage(travel_um=TRAVEL, resolution_um=resolution)
+    stage.move_to(target)
+    sim = SimStage((0.0, 0.0, 0.0), resolution_um=resolution, travel_um=1e3)
+    sim.move_by(target)
+    np.testing.assert_array_equal(stage.get_position(), np.round(sim.read_position(), 9))
+    np.testing.assert_array_equal(sim.read_position(), round_to_resolution(target, resolution))
 
 
 # --------------------------------------------------------------------------- driver vs server over TCP

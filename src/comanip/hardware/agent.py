@@ -13,8 +13,10 @@ that period, a fresher reading):
 
 1. read the newest sensor record (:class:`~comanip.hardware.netft.SensorTimeout` after
    ``--sensor-timeout`` s stops the stage and ends the run);
-2. read the stage position, plan one increment with the arm's planner, pass it through the
-   :class:`~comanip.planners.guard.SafetyGuard` (force limit, sensor faults);
+2. read the stage position and run the arm cycle the in-process episode runs
+   (:func:`comanip.cycle.cycle`): the :class:`~comanip.planners.guard.SafetyGuard` judges
+   the reading (force limit, sensor faults), the arm's planner plans one increment from a
+   reading it accepts, and the guard lets through what is safe of it;
 3. command the move (``MOVA`` to position + increment) and wait until the stage reports it
    has stopped, then discard every sensor record already queued, so the next planning step
    uses a record sampled after the move: the timeline read, plan, execute, read of the
@@ -58,6 +60,7 @@ from pathlib import Path
 
 import numpy as np
 
+from comanip.cycle import cycle
 from comanip.episode import HELD_STEPS
 from comanip.hardware.netft import NetFTClient, SensorTimeout
 from comanip.hardware.stage import LineStageDriver, StageError
@@ -138,6 +141,9 @@ def timing_report(starts: list[float], scheduled: list[float], works: list[float
 
 def _vec(v) -> list[float]:
     return [round(float(x), 6) for x in v]
+
+
+_NAN3 = np.full(3, np.nan)     # what the guard is handed for a flagged or non-finite reading
 
 
 class Agent:
@@ -279,22 +285,28 @@ class Agent:
         return seq + self._seq_offset
 
     def _step(self, reading, position) -> tuple[np.ndarray, np.ndarray]:
-        """(planned, safe) increments (um) for one reading."""
+        """(planned, safe) increments (um) for one reading: the arm cycle of the simulated
+        episode (:func:`comanip.cycle.cycle`: a latched guard gives zero steps, a reading the
+        guard holds never reaches the planner, the planned step passes through the guard). A
+        reading the box flags (status) or that is not finite reaches the guard as a missing one."""
         force = np.asarray(reading.force_mN, float)
         bad = (not reading.ok) or not np.isfinite(force).all()
-        g = self.guard
-        if g is None:
+        if self.guard is None:
             planned = np.zeros(3) if bad else self.planner.step(force, position)
             return planned, planned
-        if g.stopped:
-            return np.zeros(3), np.zeros(3)
-        seq = self._guard_sequence(reading)
-        if bad:   # a faulty reading never reaches the planner
-            return np.zeros(3), g.filter(np.zeros(3), np.full(3, np.nan), seq, position)
-        if g.check_reading(force, seq):      # nor one the guard will hold
-            return np.zeros(3), g.filter(np.zeros(3), force, seq, position)
-        planned = self.planner.step(force, position)
-        return planned, g.filter(planned, force, seq, position)
+        return cycle(self.planner, self.guard, _NAN3 if bad else force, self._guard_sequence(reading), position)
+
+    def warm_up(self) -> None:
+        """Load (or compile) the compiled arm cycle before tick 0: one cycle on copies of the
+        planner and the guard, so that nothing of this arm's state changes. Without it the first
+        cycle carries the load (half a second from numba's cache, seconds when it compiles)."""
+        import copy
+        force, position = np.ones(3), np.zeros(3)
+        planner = copy.deepcopy(self.planner)
+        if self.guard is None:
+            planner.step(force, position)
+        else:
+            cycle(planner, copy.deepcopy(self.guard), force, 1, position)
 
     def run(self, start_at_monotonic: float | None = None) -> int:
         """Run until done, ``max_steps``, a stop request or a fault; returns the exit code.
@@ -653,6 +665,7 @@ def run(args) -> int:
 
         old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
+            agent.warm_up()
             sensor.start()
             try:
                 sensor.read(args.startup_timeout)

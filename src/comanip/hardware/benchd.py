@@ -13,8 +13,12 @@ that. Each sensor record is computed when the box samples it (``--sensor-rate``,
 by default) from the stages' positions at that instant, so a record sampled after a
 stage move has completed reflects it; noise, rounding, bias, drift, spikes, dropouts and
 saturation come from the scenario's ``[sensor]`` table through
-:class:`~comanip.bench.sensor.ForceSensor`, seeded like the in-process episode. The
-stages round to ``stage.resolution_um`` and refuse moves beyond ``stage.travel_um``.
+:class:`~comanip.bench.sensor.ForceSensor`. The bench is set up by the in-process
+episode's builders (:func:`comanip.engine.initial_positions`,
+:func:`~comanip.engine.bench_generators`, :func:`~comanip.engine.sensor_records`): the
+same start and, for a seed, the same sensor streams. The stages round to
+``stage.resolution_um`` as the episode's do (:func:`comanip.bench.stage.round_to_resolution`)
+and, as a controller does, refuse moves beyond ``stage.travel_um``.
 The scenario's ``[faults]`` (step-indexed) are not applied here.
 
 Every stage move updates the true force at once and the bench keeps the peak of ``|F|``
@@ -43,6 +47,8 @@ import numpy as np
 
 from comanip.bench import Wire
 from comanip.bench.sensor import ForceSensor
+from comanip.bench.stage import round_to_resolution
+from comanip.engine import bench_generators, initial_positions, sensor_records
 from comanip.hardware.netft import NetFTServer
 from comanip.hardware.stage import SimulatedStage, StageServer
 from comanip.scenarios import Scenario, load_scenario
@@ -50,6 +56,19 @@ from comanip.scenarios import Scenario, load_scenario
 __all__ = ["Bench", "WatchedStage", "add_arguments", "run"]
 
 ARMS = ("leader", "follower")
+
+
+def record_sensor(model: np.ndarray, state: np.ndarray, rng: np.random.Generator,
+                  aux_rng: np.random.Generator) -> ForceSensor:
+    """A :class:`ForceSensor` holding a sensor's records (one-element
+    :data:`~comanip.bench.sensor.SENSOR_MODEL` and :data:`~comanip.bench.sensor.SENSOR_STATE`
+    arrays, as :func:`comanip.engine.sensor_records` makes them) and its two generators: a
+    bench box then reads as the in-process episode's sensor does."""
+    m, st = model[0], state[0]
+    sensor = ForceSensor(m["noise"], rng, m["quantum"], st["bias"], m["averaging"], m["drift"], m["spike_rate"],
+                         m["spike"], m["dropout_rate"], m["saturation"], aux_rng=aux_rng)
+    sensor.model, sensor.state = model, state
+    return sensor
 
 
 class WatchedStage(SimulatedStage):
@@ -214,36 +233,25 @@ class Bench:
         self._ports = ports or {}
         self.sensor_processes = bool(sensor_processes)
         self._shared: _SharedPositions | None = None
+        # The bench of an episode, built as comanip.engine builds it (Episode): the grippers'
+        # start, the generators of SeedSequence(seed) and the scenario's sensor records.
         self.wire = Wire(s.wire.stiffness, s.wire.natural_length)
-        self.offset_b = np.asarray(s.follower.frame_offset_um, float)
-        x_a0 = np.asarray(s.leader.start_um, float)
-        if s.follower.initial_slack_um > 0:      # as comanip.episode._bench
-            u = np.asarray(s.follower.initial_force_mN, float)
-            x_b0 = x_a0 - (s.wire.natural_length - s.follower.initial_slack_um) * u / np.linalg.norm(u)
-        else:
-            x_b0 = self.wire.follower_position_for(x_a0, s.follower.initial_force_mN)
+        x_a0, x_b0 = initial_positions(s)
         travel = [[-s.stage.travel_um, s.stage.travel_um]] * 3
         res = max(s.stage.resolution_um, 1e-6)
         self._lock = threading.Lock()
         # The follower's stage starts on its step grid; the sub-step remainder goes into where its
         # zero lies, so the bench starts at exactly the scenario's initial force.
-        own_b0 = np.round((x_b0 - self.offset_b) / res) * res
+        own_b0 = round_to_resolution(x_b0 - np.asarray(s.follower.frame_offset_um, float), res)
         self.offset_b = x_b0 - own_b0
         self.stages = {
             "leader": WatchedStage(x_a0, travel, res, on_move=self._on_move),
             "follower": WatchedStage(own_b0, travel, res, on_move=self._on_move),
         }
-        rng_a, rng_b, aux_a, aux_b, _rng_f = (np.random.default_rng(ss)
-                                              for ss in np.random.SeedSequence(self.seed).spawn(5))
-        sens = s.sensor
-        extra = dict(drift_mN=sens.drift_mN, spike_rate=sens.spike_rate, spike_mN=sens.spike_mN,
-                     dropout_rate=sens.dropout_rate, saturation_mN=sens.saturation_mN)
-        self.sensors = {
-            "leader": ForceSensor(sens.noise_mN, rng_a, sens.quantum_mN, sens.bias_mN, sens.samples,
-                                  aux_rng=aux_a, **extra),
-            "follower": ForceSensor(sens.noise_mN, rng_b, sens.quantum_mN, sens.bias_mN, sens.samples,
-                                    aux_rng=aux_b, **extra),
-        }
+        rng_a, rng_b, aux_a, aux_b, _rng_faults = bench_generators(self.seed)   # no faults here
+        model, state = sensor_records(s)
+        self.sensors = {"leader": record_sensor(model, state, rng_a, aux_a),
+                        "follower": record_sensor(model, state.copy(), rng_b, aux_b)}
         f0 = self.true_force()
         self._peak = float(np.linalg.norm(f0))
         self._peak_since_row = self._peak

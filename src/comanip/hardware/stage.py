@@ -58,6 +58,8 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from comanip.bench.stage import round_to_resolution
+
 __all__ = [
     "AXES",
     "MAX_LINE_BYTES",
@@ -215,8 +217,10 @@ class SimulatedStage:
         return self._travel.copy()
 
     def _quantise(self, target: np.ndarray) -> np.ndarray:
-        # rounding to 1e-9 um drops the float noise of k * resolution (0.15000000000000002)
-        q = np.round(np.round(target / self.resolution_um) * self.resolution_um, 9)
+        # the bench's stage rounding (comanip.bench.stage, as the in-process episode's stages
+        # round); the read-back to 1e-9 um, as a controller reports it, drops the float noise
+        # of k * resolution (0.15000000000000002)
+        q = np.round(round_to_resolution(np.asarray(target, dtype=float), self.resolution_um), 9)
         # a limit need not sit on the step grid: never round past it
         return np.clip(q, self._travel[:, 0], self._travel[:, 1])
 
