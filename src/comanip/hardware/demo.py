@@ -159,7 +159,6 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
         "peak_vs_sim_pct": 100.0 * (float(peak) - sim["peak_force_mN"]) / sim["peak_force_mN"],
         "read_peak_force_mN": read_peak,
         "sim_read_peak_force_mN": sim["peak_force_measured_mN"],
-        "read_peak_vs_sim_pct": 100.0 * (read_peak - sim["peak_force_measured_mN"]) / sim["peak_force_measured_mN"],
         "sim_guarded_read_peak_force_mN": sim_g["peak_force_measured_mN"],
         "sim_guarded_steps": sim_g["steps"],
         "agents": {role: {k: t.get(k) for k in ("code", "reason", "steps", "rate_hz", "late_cycles", "late_pct",
@@ -167,6 +166,12 @@ def outcome(scenario, bench_rows: list[dict], timings: dict, codes: dict, seed: 
                    for role, t in timings.items()},
         "exit_codes": codes,
     }
+    # The agents' read peak against the in-process episode run as they run: behind the same guard
+    # when they are guarded (the guard lowers the peak), else without one.
+    guarded = bool(timings) and all(t.get("guard") for t in timings.values())
+    ref = sim_g["peak_force_measured_mN"] if guarded else sim["peak_force_measured_mN"]
+    out["read_peak_reference"] = "guarded simulation" if guarded else "simulation"
+    out["read_peak_vs_sim_pct"] = 100.0 * (read_peak - ref) / ref
     rates = [t.get("rate_hz") or 0.0 for t in timings.values()]
     lates = [t.get("late_pct", 100.0) for t in timings.values()]
     out["criteria"] = {
@@ -224,8 +229,10 @@ def _print_human(o: dict) -> None:
     print(f"  leader's final error to goal   {o['leader_position_error_um']:.3f} um")
     print(f"  final force                    {o['final_force_mN']} mN (desired {o['desired_force_mN']}, "
           f"error {o['final_force_error_mN']:.2f} mN)")
-    print(f"  peak force read by the arms    {o['read_peak_force_mN']:.1f} mN; in-process simulation "
-          f"{o['sim_read_peak_force_mN']:.1f} mN ({o['read_peak_vs_sim_pct']:+.1f} %)")
+    ref = o["sim_guarded_read_peak_force_mN"] if o["read_peak_reference"] == "guarded simulation" \
+        else o["sim_read_peak_force_mN"]
+    print(f"  peak force read by the arms    {o['read_peak_force_mN']:.1f} mN; in-process {o['read_peak_reference']} "
+          f"{ref:.1f} mN ({o['read_peak_vs_sim_pct']:+.1f} %; unguarded {o['sim_read_peak_force_mN']:.1f} mN)")
     steps = {r: a.get("steps") for r, a in o["agents"].items()}
     print(f"  cycles                         leader {steps.get('leader')}, follower {steps.get('follower')}; "
           f"in-process simulation {o['sim_steps']:.0f} steps, {o['sim_guarded_steps']:.0f} with the agents' guard "
