@@ -2,6 +2,8 @@
 
 import json
 
+import pytest
+
 from comanip.cli import main
 from comanip.evaluate import evaluate, random_scenario
 
@@ -45,3 +47,87 @@ def test_resume_refuses_other_options(tmp_path):
     with pytest.raises(ValueError, match="seed"):
         evaluate(episodes=1, noise=(0.05,), methods=("comparative",), seed=1, out=tmp_path, workers=1,
                  progress=False, resume=True)
+
+
+def _record_of_run_episode(seed, index, method, noise, guard, faults):
+    """Episode ``index``'s record as one run_episode of its random scenario gives it (what run_one wrote)."""
+    import math
+
+    from comanip.episode import run_episode
+    from comanip.evaluate import METHOD_ALIASES
+    scenario, kind = random_scenario(seed, index, noise, faults=faults)
+    rec = {"index": index, "method": method, "noise_mN": noise, "fault": kind,
+           "reading_noise_mN": scenario.sensor.reading_noise_mN, "guard": guard}
+    try:
+        res = run_episode(scenario, METHOD_ALIASES[method], guard=guard)
+        m = {**res.metrics, "guard_reason": res.extras.get("guard_reason", ""), "error": ""}
+    except Exception as exc:
+        m = {"success": 0.0, "error": f"{type(exc).__name__}: {exc}"}
+    rec.update({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in m.items()})
+    return rec
+
+
+@pytest.mark.parametrize("guard, split", [(True, True), (False, True), (False, False)])
+def test_chunked_records_equal_one_run_episode_each(tmp_path, monkeypatch, guard, split):
+    """The chunks (run_batch on threads) write, key for key and value for value, what one run_episode of
+    each random scenario gives; unguarded, a dropout is refused by its planner and recorded in that
+    episode alone: it runs on its own (``split``), or its chunk's batch raises and the chunk falls back
+    to its episodes one by one."""
+    import comanip.evaluate
+    from comanip.evaluate import CHUNK_MAX
+    if not split:
+        monkeypatch.setattr(comanip.evaluate, "_may_be_refused", lambda scenario: False)
+    alone, one_by_one = [], comanip.evaluate._one_by_one
+    monkeypatch.setattr(comanip.evaluate, "_one_by_one",
+                        lambda job, indices: alone.append((job, indices)) or one_by_one(job, indices))
+    episodes, noise, methods = 7, (0.5, 2.0), ("paper", "robust", "comparative")
+    evaluate(episodes=episodes, noise=noise, methods=methods, seed=4, guard=guard, faults="mild", out=tmp_path,
+             workers=1, progress=False)
+    lines = (tmp_path / "episodes.jsonl").read_text().splitlines()
+    assert len(lines) == episodes * len(noise) * len(methods) and CHUNK_MAX >= 2
+    got = {(r["index"], r["method"], r["noise_mN"]): r for r in map(json.loads, lines)}
+    for (i, m, n), rec in got.items():
+        want = _record_of_run_episode(4, i, m, n, guard, "mild")
+        assert json.dumps(rec) == json.dumps(want), (i, m, n)       # same keys, order and values
+    faults = {r["fault"] for r in got.values()}
+    assert {"dropout", "blocked"} <= faults
+    errors = [r for r in got.values() if r["error"]]
+    if guard:
+        assert not errors and all("guard_held_steps" in r for r in got.values())
+    else:
+        assert errors and all(r["fault"] == "dropout" and r["error"].startswith("PlannerInputError")
+                              for r in errors)
+        assert len(errors) < len(got)                              # the others of its chunk kept
+        if split:       # only the episodes with a dropout ran alone
+            assert {(i, j["method"], j["noise"]) for j, ix in alone for i in ix} == \
+                {k for k, r in got.items() if r["fault"] == "dropout"}
+        else:           # whole chunks fell back
+            assert any(ix == j["indices"] and len(ix) > 1 for j, ix in alone)
+    if guard:
+        assert not alone
+
+
+def test_chunks_cover_the_todo_once_one_method_and_level_each():
+    from comanip.evaluate import CHUNK_MAX, _chunks
+    methods, noise = ("paper", "robust"), (0.05, 2.0)
+    todo = [{"index": i, "method": m, "noise": n, "seed": 0} for i in range(1000) for n in noise for m in methods
+            if (i + len(m)) % 7]                                   # a resumed run: some done already
+    for parallel in (1, 2):
+        chunks = _chunks(todo, methods, noise, parallel)
+        assert len(chunks) >= 8 * parallel and all(1 <= len(c["indices"]) <= CHUNK_MAX for c in chunks)
+        assert all("index" not in c and c["seed"] == 0 for c in chunks)
+        flat = sorted((i, c["method"], c["noise"]) for c in chunks for i in c["indices"])
+        assert flat == sorted((j["index"], j["method"], j["noise"]) for j in todo)
+        assert chunks[0]["indices"][0] <= 1 and chunks[-1]["indices"][-1] == 999   # in the order of the indices
+    assert _chunks([], methods, noise, 2) == []
+
+
+def test_process_workers_write_the_records_of_this_process(tmp_path):
+    """--workers 2 (a chunk a process, one thread each) and --workers 1 (this process, threads) agree."""
+    kw = dict(episodes=4, noise=(0.5,), methods=("robust", "comparative"), seed=2, guard=True, faults="mild",
+              progress=False)
+    evaluate(out=tmp_path / "one", workers=1, **kw)
+    evaluate(out=tmp_path / "two", workers=2, **kw)
+    a, b = (sorted((tmp_path / d / "episodes.jsonl").read_text().splitlines()) for d in ("one", "two"))
+    assert len(a) == 8 and a == b
+    assert (tmp_path / "one" / "summary.json").read_bytes() == (tmp_path / "two" / "summary.json").read_bytes()

@@ -64,3 +64,30 @@ def test_comparative_has_larger_forces(runs):
     assert c["peak_force_mN"] > p["peak_force_mN"]
     assert c["rms_force_error_mN"] > p["rms_force_error_mN"]
     assert c["slack_events"] == 0                           # no prejudgement, no slack
+
+
+def test_seed_runs_are_each_seeds_run_episode():
+    """`comanip paper --seeds N` runs its seeds in batches: the metrics of one run_episode each, and a
+    refused episode raises the error the episodes one by one would have raised first."""
+    from comanip.commands.paper import seed_metrics, seed_table
+    from comanip.planners import PlannerInputError
+
+    def same(a, b):          # bit for bit, NaN (never done) included
+        return list(a) == list(b) and all(x == y or (np.isnan(x) and np.isnan(y))
+                                          for x, y in zip(a.values(), b.values()))
+
+    scenario = load_scenario("paper").with_overrides(max_steps=300)
+    got = seed_metrics(scenario, None, 3)
+    for seed, (p, c) in enumerate(got):
+        assert same(p, run_episode(scenario, "proposed", seed=seed).metrics)
+        assert same(c, run_episode(scenario, "comparative", seed=seed).metrics)
+    for (p, c), (p2, c2) in zip(got, seed_metrics(scenario, None, 3, threads=2)):
+        assert same(p, p2) and same(c, c2)
+    table, _ = seed_table(scenario, None, 3)
+    assert len(table.splitlines()) == 4 and table.splitlines()[1].split()[0] == "0"
+    faulty = scenario.with_overrides(**{"faults.dropout_start": 20, "faults.dropout_steps": 3})
+    with pytest.raises(PlannerInputError) as one_by_one:
+        run_episode(faulty, "proposed", seed=0)
+    with pytest.raises(PlannerInputError) as batched:
+        seed_metrics(faulty, None, 2)
+    assert str(batched.value) == str(one_by_one.value)

@@ -9,20 +9,27 @@ each sample has ``level * sqrt(50)`` of noise, and every sample is rounded to
 Nano-43 counts (``--quantum``, 7.8125 mN). The column ``reading_noise_mN`` gives
 the resulting error of a reading, rounding included.
 
-Results are appended to ``<out>/episodes.jsonl`` one line per episode as they
-finish (flushed line by line, never rewritten during a run), so a killed run keeps
-every episode it finished; ``--resume`` skips the episodes already there, dropping a
-last line cut by the kill (the log is then compacted through a temporary file and a
-rename). A run without ``--resume`` refuses a folder that holds results, unless
-``--overwrite``. The summary table (one row per method and noise level) is printed
-and written to ``summary.csv``, ``summary.json`` and ``summary.png``; every file but
-the log is written whole (:mod:`comanip.files`).
+The episodes run in chunks (one method and noise level, up to :data:`CHUNK_MAX`
+episode indices), each chunk one :func:`comanip.batch.run_batch`: one chunk a process on
+``--workers`` local processes (default: one a core) or a Dask cluster (``--scheduler``),
+or, with ``--workers 1``, in this process on a thread a core. Every record is the one
+:func:`run_one` (one :func:`comanip.episode.run_episode`) gives for that episode.
+
+Results are appended to ``<out>/episodes.jsonl`` one line per episode as each chunk
+finishes (flushed line by line, never rewritten during a run), so a killed run keeps
+every episode it finished (it loses at most the chunks that were running); ``--resume``
+skips the episodes already there, dropping a last line cut by the kill (the log is then
+compacted through a temporary file and a rename). A run without ``--resume`` refuses
+a folder that holds results, unless ``--overwrite``. The summary table (one row per
+method and noise level) is printed and written to ``summary.csv``, ``summary.json`` and
+``summary.png``; every file but the log is written whole (:mod:`comanip.files`).
 """
 
 from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import json
 import math
 import os
@@ -33,13 +40,15 @@ import numpy as np
 
 from comanip.files import atomic_path, save_figure, write_text
 
-__all__ = ["random_scenario", "run_one", "evaluate", "read_episodes", "summarise", "add_arguments", "run"]
+__all__ = ["random_scenario", "run_one", "run_chunk", "evaluate", "read_episodes", "summarise", "add_arguments", "run"]
 
 SAMPLE_RATE_HZ = 1000.0
 PLANNING_RATE_HZ = 20.0
 NANO43_QUANTUM_MN = 1000.0 / 128.0
 METHOD_ALIASES = {"paper": "proposed", "proposed": "proposed", "robust": "robust",
                   "comparative": "comparative"}
+#: The most episodes a chunk of an evaluation runs (one run_batch); smaller for short runs.
+CHUNK_MAX = 100
 
 
 def _unit(rng) -> np.ndarray:
@@ -64,7 +73,6 @@ def random_scenario(seed: int, index: int, noise_mN: float, quantum_mN: float = 
     force's direction. ``faults="mild"`` adds one random fault to each episode
     (missed stage steps, spikes, a blocked or reversing leader, a short dropout).
     """
-    from comanip.scenarios import load_scenario
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
     u0 = _unit(rng)
     f0 = rng.uniform(30.0, 150.0) * u0
@@ -92,8 +100,15 @@ def random_scenario(seed: int, index: int, noise_mN: float, quantum_mN: float = 
         }[kind])
     elif faults != "none":
         raise ValueError(f"faults must be none or mild, got {faults!r}")
-    s = load_scenario("paper").with_overrides(**over)
+    s = _paper_scenario().with_overrides(**over)
     return s, kind
+
+
+@functools.lru_cache(maxsize=1)
+def _paper_scenario():
+    """The shipped scenario ``paper`` (read once a process: a :class:`Scenario` is frozen)."""
+    from comanip.scenarios import load_scenario
+    return load_scenario("paper")
 
 
 def run_one(job: dict) -> dict:
@@ -110,8 +125,103 @@ def run_one(job: dict) -> dict:
         m["error"] = ""
     except Exception as exc:   # recorded, not raised: one bad episode must not end the run
         m = {"success": 0.0, "error": f"{type(exc).__name__}: {exc}"}
-    rec.update({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in m.items()})
+    return _record(rec, m)
+
+
+def _record(rec: dict, metrics: dict) -> dict:
+    rec.update({k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in metrics.items()})
     return rec
+
+
+def run_chunk(job: dict) -> list[dict]:
+    """A chunk of episodes (a job of the executor): one method and noise level, the episode
+    indices ``job["indices"]``, run by one :func:`comanip.batch.run_batch` on
+    ``job["threads"]`` threads. Returns their records in that order, each equal to
+    :func:`run_one`'s for that episode. Never raises.
+
+    An episode that ``run_episode`` refuses (an unguarded planner given a missing reading)
+    makes ``run_batch`` raise for the whole batch, so the episodes that may be refused (no
+    guard, a sensor dropout) run one by one through :func:`run_one`, which records a refusal
+    in that episode alone, and so do all the chunk's episodes if the batch of the others
+    raises all the same.
+    """
+    from comanip.batch import run_batch
+    episodes = [random_scenario(job["seed"], i, job["noise"], job["quantum"], job["faults"]) for i in job["indices"]]
+    alone = [k for k, (s, _) in enumerate(episodes) if not job["guard"] and _may_be_refused(s)]
+    batched = sorted(set(range(len(episodes))) - set(alone))
+    records: list = [None] * len(episodes)
+    if batched:
+        try:
+            res = run_batch([episodes[k][0] for k in batched], METHOD_ALIASES[job["method"]],
+                            params=job.get("params"), guard=job["guard"], threads=job.get("threads", 1))
+        except Exception:           # refused after all: every episode on its own, as run_one does
+            return _one_by_one(job, job["indices"])
+        reasons = res.extras.get("guard_reason")
+        for b, k in enumerate(batched):
+            scenario, kind = episodes[k]
+            rec = {"index": job["indices"][k], "method": job["method"], "noise_mN": job["noise"], "fault": kind,
+                   "reading_noise_mN": scenario.sensor.reading_noise_mN, "guard": bool(job["guard"])}
+            m = {name: float(v[b]) for name, v in res.metrics.items()}
+            m["guard_reason"] = reasons[b] if reasons is not None else ""
+            m["error"] = ""
+            records[k] = _record(rec, m)
+    if alone:
+        for k, rec in zip(alone, _one_by_one(job, [job["indices"][k] for k in alone])):
+            records[k] = rec
+    return records
+
+
+def _may_be_refused(scenario) -> bool:
+    """Whether an unguarded episode of ``scenario`` may hand a planner a missing reading."""
+    return scenario.faults.dropout_steps > 0 or scenario.sensor.dropout_rate > 0
+
+
+def _one_by_one(job: dict, indices: list[int]) -> list[dict]:
+    """:func:`run_one` on the episodes ``indices`` of the chunk ``job``, ``job["threads"]`` at once."""
+    singles = [{**job, "index": i} for i in indices]
+    threads = max(1, min(int(job.get("threads", 1)), len(singles)))
+    if threads == 1:
+        return [run_one(j) for j in singles]
+    from concurrent.futures import ThreadPoolExecutor
+    with ThreadPoolExecutor(threads) as pool:
+        return list(pool.map(run_one, singles))
+
+
+def _cpus() -> int:
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+
+
+def _chunks(todo: list[dict], methods, noise, parallel: int) -> list[dict]:
+    """The chunks of the episodes ``todo``: one method and noise level, up to :data:`CHUNK_MAX`
+    indices each, and at least 8 chunks for each of the ``parallel`` that run at once (so that
+    they all stay busy and the progress moves); ordered by episode index, then level and method,
+    as the episodes were, so that a run killed midway has every method at every level as far."""
+    if not todo:
+        return []
+    size = max(1, min(CHUNK_MAX, math.ceil(len(todo) / (8 * max(1, parallel)))))
+    groups: dict[tuple, tuple[dict, list[int]]] = {}
+    for j in todo:
+        groups.setdefault((j["noise"], j["method"]), ({k: v for k, v in j.items() if k != "index"}, []))[1].append(
+            j["index"])
+    order = {(float(n), m): (a, b) for a, n in enumerate(noise) for b, m in enumerate(methods)}
+    chunks = []
+    for key, (common, indices) in groups.items():
+        indices.sort()
+        for c, lo in enumerate(range(0, len(indices), size)):
+            chunks.append(((c, *order[key]), {**common, "indices": indices[lo:lo + size]}))
+    return [job for _, job in sorted(chunks, key=lambda t: t[0])]
+
+
+def _executor(scheduler: str | None, workers: int | None):
+    """The executor of an evaluation, the threads of each chunk and how many chunks run at once:
+    one chunk a process, single-threaded so that the cores are not oversubscribed (local
+    processes, by default one a core, or a Dask cluster); with ``--workers 1`` every chunk in
+    this process, on a thread a core."""
+    from comanip.executors import SerialExecutor, get_executor
+    ex = get_executor(scheduler, workers)
+    if type(ex) is SerialExecutor:
+        return ex, _cpus(), 1
+    return ex, 1, max(1, int(ex.workers))
 
 
 def _key(rec) -> tuple:
@@ -193,7 +303,7 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
     options are required) or ``overwrite`` (start again, deleting them).
     """
     from comanip.config import ConfigError, record_to_dict
-    from comanip.executors import get_executor
+    from comanip.executors import progress_bar
     from comanip.planners.params import load_params
     out = Path(out)
     log = out / "episodes.jsonl"
@@ -225,17 +335,22 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
              "params": p, "faults": faults, "quantum": float(quantum)}
             for i in range(episodes) for n in noise for m in methods]
     todo = [j for j in jobs if (j["index"], j["method"], j["noise"]) not in done]
-    ex = get_executor(scheduler, workers) if todo else None      # a bad --scheduler fails before any write
+    # a bad --scheduler fails before any write
+    ex, threads, parallel = _executor(scheduler, workers) if todo else (None, 1, 1)
     try:
         write_text(config_path, json.dumps(config, indent=2))
         if not resume:
             write_text(log, "")                                  # --overwrite: a new, empty log
         if todo:
-            with log.open("a") as fh:          # append-only: a kill loses at most the episodes running
-                for _, rec in ex.map(run_one, todo, desc="episodes", progress=progress):
-                    fh.write(json.dumps(rec) + "\n")
-                    fh.flush()
-                    done[_key(rec)] = rec
+            chunks = [{**c, "threads": threads} for c in _chunks(todo, methods, noise, parallel)]
+            # append-only: a kill loses at most the chunks running
+            with log.open("a") as fh, progress_bar(total=len(todo), desc="episodes", progress=progress) as bar:
+                for _, recs in ex.map(run_chunk, chunks, desc="episodes", progress=False):
+                    for rec in recs:
+                        fh.write(json.dumps(rec) + "\n")
+                        fh.flush()
+                        done[_key(rec)] = rec
+                    bar.update(len(recs))
     finally:
         if ex is not None:
             ex.close()
@@ -337,7 +452,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sensor count in mN (default: Nano-43, 7.8125; 0: none)")
     parser.add_argument("--params", default=None, help="a parameter file (load_params)")
     parser.add_argument("--out", default="evaluation", help="output directory")
-    parser.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="local processes (default: all cores); 1: this process, a thread a core")
     parser.add_argument("--scheduler", default=None, help="a Dask scheduler address")
     parser.add_argument("--resume", action="store_true", help="skip the episodes already in --out")
     parser.add_argument("--overwrite", action="store_true",

@@ -66,14 +66,41 @@ def _staged(out: Path):
                 shutil.copyfile(src, tmp)
 
 
+#: Seeds a :func:`~comanip.batch.run_batch` of :func:`seed_table` runs (its memory stays small).
+SEED_CHUNK = 200
+
+
+def seed_metrics(scenario, params, n: int, threads: int | None = 1) -> list[tuple[dict, dict]]:
+    """The metrics of both methods on seeds 0..n-1, ``(proposed, comparative)`` a seed: each the
+    ``run_episode(scenario, method, params=params, seed=seed).metrics``, run in chunks of
+    :data:`SEED_CHUNK` seeds by :func:`~comanip.batch.run_batch` on ``threads`` threads (None:
+    every core). The default is one: the paper's episodes are short (a few hundred steps), so
+    most of an episode is setting it up in Python, which holds the GIL, and a second thread only
+    contends for it (1000 seeds: 1.6 s on one thread, 2.2 s on two, on 2 cores). An episode a
+    planner refuses raises the error the episodes one by one (proposed, then comparative, seed
+    after seed) would have raised first."""
+    from comanip.batch import run_batch
+    out: list[tuple[dict, dict]] = []
+    for lo in range(0, n, SEED_CHUNK):
+        seeds = list(range(lo, min(n, lo + SEED_CHUNK)))
+        try:
+            runs = [run_batch(scenario, m, params=params, seeds=seeds, threads=threads)
+                    for m in ("proposed", "comparative")]
+        except Exception:       # the first refusal in the order of the episodes one by one
+            for seed in seeds:
+                out.append(tuple(run_episode(scenario, m, params=params, seed=seed).metrics
+                                 for m in ("proposed", "comparative")))
+            continue
+        out.extend((runs[0].episode_metrics(i), runs[1].episode_metrics(i)) for i in range(len(seeds)))
+    return out
+
+
 def seed_table(scenario, params, n: int) -> tuple[str, bool]:
     """Both methods on seeds 0..n-1: one line a seed; and whether every proposed run succeeded."""
     head = (f"{'seed':>4} {'ok':>3} {'peak':>7} {'done':>5} {'F err':>6} {'x err':>6} {'RMS':>6} {'slack':>5}"
             f" | {'comp peak':>9} {'comp RMS':>8} | {'peak x':>6} {'RMS x':>6}")
     lines, all_ok = [head], True
-    for seed in range(n):
-        p = run_episode(scenario, "proposed", params=params, seed=seed).metrics
-        c = run_episode(scenario, "comparative", params=params, seed=seed).metrics
+    for seed, (p, c) in enumerate(seed_metrics(scenario, params, n)):
         all_ok &= bool(p["success"])
         lines.append(f"{seed:>4} {'yes' if p['success'] else 'NO':>3} {p['peak_force_mN']:>7.1f} "
                      f"{p['done_step']:>5.0f} {p['final_force_error_mN']:>6.2f} {p['final_position_error_um']:>6.2f} "
