@@ -23,7 +23,7 @@ import numba
 import numpy as np
 from numba.core import caching
 
-__all__ = ["kernel", "parallel_kernel", "records", "JIT_ENABLED"]
+__all__ = ["kernel", "records", "JIT_ENABLED"]
 
 #: False when ``NUMBA_DISABLE_JIT=1``: the kernels then run as plain Python.
 JIT_ENABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
@@ -71,14 +71,11 @@ caching.CacheImpl._locator_classes[:0] = [_UserProvidedLocator, _InTreeLocator, 
 
 
 def kernel(fn):
-    """Compile ``fn`` in nopython mode, cached, with IEEE floating point (no fastmath: the
-    golden logs are reproduced to 1e-9, and the order of sums is part of the result)."""
-    return numba.njit(cache=True, nogil=True)(fn)
-
-
-def parallel_kernel(fn):
-    """:func:`kernel` with ``prange`` loops run on numba's threads (``NUMBA_NUM_THREADS``)."""
-    return numba.njit(cache=True, nogil=True, parallel=True)(fn)
+    """Compile ``fn`` in nopython mode, cached, with IEEE floating point as numpy has it: no
+    fastmath (the golden logs are reproduced to 1e-9, and the order of sums is part of the
+    result), and a division by zero gives inf or NaN, as it did on numpy arrays, instead of
+    raising (``error_model="numpy"``; the guard and the planners' input checks judge the result)."""
+    return numba.njit(cache=True, nogil=True, error_model="numpy")(fn)
 
 
 def records(dtype: np.dtype, n: int = 1) -> np.ndarray:
