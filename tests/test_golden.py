@@ -182,9 +182,11 @@ def test_episode_reproduces_golden(case):
     assert kind == key.get("fault"), f"{where}: random_scenario draws fault {kind!r}, golden {key.get('fault')!r}"
     assert scenario.name == key["scenario_name"], where
     rows = []
+    # A case that raised is run row by row (on_step), to compare the steps before the error;
+    # the others in one call (the rows would be the log's, one kernel call each).
+    watch = {"on_step": lambda k, row: rows.append(row)} if "error" in key else {}
     try:
-        result = run_episode(scenario, key["method"], guard=key["guard"], on_step=lambda k, row: rows.append(row),
-                             **_seed_kwargs(key))
+        result = run_episode(scenario, key["method"], guard=key["guard"], **watch, **_seed_kwargs(key))
     except Exception as exc:
         if "error" not in key:
             raise AssertionError(f"{where}: raised {type(exc).__name__}: {exc} after {len(rows)} steps; "
@@ -212,28 +214,56 @@ def batch_covers(key: dict) -> bool:
 BATCH_CASES = [case for case in CASES if batch_covers(case[2])]
 
 
-@pytest.mark.parametrize("case", _plain_python(BATCH_CASES), ids=_id)
-def test_batch_reproduces_golden(case):
-    fname, name, key = case
-    where = f"batch {_id(case)}"
-    old, metrics, _ = _golden(fname, name, key)
-    scenario, _ = _scenario(key)
-    seeds = [key["seed"]] if "seed" in key else None          # None: the scenario's own (evaluate.run_one's)
-    if "error" in key:                                          # the batch refuses the reading too
-        with pytest.raises(Exception) as raised:
-            run_batch([scenario], key["method"], seeds=seeds, keep_log=True, guard=key["guard"])
-        assert type(raised.value).__name__ == key["error"]["type"], where
-        assert str(raised.value) == key["error"]["message"], where
+def _batches(cases):
+    """The batch test's groups: a golden file's cases of one method and one guard setting, run
+    as one ``run_batch`` (each case's scenario and seed an episode of it); the paper file's
+    groups also run as plain Python."""
+    groups: dict = {}
+    for case in cases:
+        fname, _, key = case
+        groups.setdefault((fname, key["method"], key["guard"]), []).append(case)
+    out = []
+    for (fname, method, guard), members in groups.items():
+        label = f"{fname.split('.')[0]}/{method}-{'guard' if guard else 'noguard'}"
+        marks = (pytest.mark.plain_python,) if fname == "paper.npz.xz" else ()
+        out.append(pytest.param(members, id=label, marks=marks))
+    return out
+
+
+@pytest.mark.parametrize("cases", _batches(BATCH_CASES))
+def test_batch_reproduces_golden(cases):
+    """Every case through ``run_batch``: the cases of one file, method and guard setting as one
+    batch (on threads); a case that raised raises in the batch too."""
+    runnable = []
+    for case in cases:
+        fname, name, key = case
+        scenario, _ = _scenario(key)
+        seeds = [key["seed"]] if "seed" in key else None      # None: the scenario's own (evaluate.run_one's)
+        if "error" in key:                                      # the batch refuses the reading too
+            where = f"batch {_id(case)}"
+            with pytest.raises(Exception) as raised:
+                run_batch([scenario], key["method"], seeds=seeds, keep_log=True, guard=key["guard"])
+            assert type(raised.value).__name__ == key["error"]["type"], where
+            assert str(raised.value) == key["error"]["message"], where
+        else:
+            runnable.append((case, scenario, key.get("seed", scenario.seed)))
+    if not runnable:
         return
-    res = run_batch([scenario], key["method"], seeds=seeds, keep_log=True, guard=key["guard"])
-    log = res.episode_log(0)
-    common = [c for c in key["columns"] if c in log]          # the batch logs no guard columns, for one
-    assert BATCH_CORE_COLUMNS <= set(common), f"{where}: the batch no longer logs {BATCH_CORE_COLUMNS - set(common)}"
-    compare_log(where, log, old, common, key["n_steps"], int(res.n_steps[0]))
-    got = res.episode_metrics(0)
-    shared = {k: v for k, v in metrics.items() if k in got}
-    assert BATCH_CORE_METRICS <= set(shared), f"{where}: the batch no longer computes {BATCH_CORE_METRICS - set(shared)}"
-    compare_metrics(where, got, shared)
+    key0 = runnable[0][0][2]
+    res = run_batch([r[1] for r in runnable], key0["method"], seeds=[r[2] for r in runnable], keep_log=True,
+                    guard=key0["guard"])
+    for i, (case, _, _) in enumerate(runnable):
+        fname, name, key = case
+        where = f"batch {_id(case)}"
+        old, metrics, _ = _golden(fname, name, key)
+        log = res.episode_log(i)
+        common = [c for c in key["columns"] if c in log]
+        assert BATCH_CORE_COLUMNS <= set(common), f"{where}: the batch no longer logs {BATCH_CORE_COLUMNS - set(common)}"
+        compare_log(where, log, old, common, key["n_steps"], int(res.n_steps[i]))
+        got = res.episode_metrics(i)
+        shared = {k: v for k, v in metrics.items() if k in got}
+        assert BATCH_CORE_METRICS <= set(shared), f"{where}: the batch no longer computes {BATCH_CORE_METRICS - set(shared)}"
+        compare_metrics(where, got, shared)
 
 
 def test_the_golden_cases_are_all_there():
