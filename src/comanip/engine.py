@@ -30,7 +30,7 @@ from comanip.bench.stage import stage_move
 from comanip.cycle import CYCLE_OK, arm_cycle
 from numba.extending import overload
 
-from comanip.jit import kernel, records
+from comanip.jit import as_records, kernel, records
 from comanip.planners.follower import FOLLOWER_MODES
 from comanip.wire import tension3
 
@@ -363,8 +363,8 @@ class Episode:
         if guards is None:
             self.guard_models, self.guard_states = records(GUARD_MODEL, 2), records(GUARD_STATE, 2)
         else:
-            self.guard_models = np.concatenate([guards[0].model, guards[1].model]).view(np.recarray)
-            self.guard_states = np.concatenate([guards[0].state, guards[1].state]).view(np.recarray)
+            self.guard_models = as_records(np.concatenate([guards[0].model, guards[1].model]))
+            self.guard_states = as_records(np.concatenate([guards[0].state, guards[1].state]))
         self.loop = records(LOOP)
         self.loop[0]["both_done_at"] = -1
         self.step = records(STEP)

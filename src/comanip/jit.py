@@ -23,7 +23,7 @@ import numba
 import numpy as np
 from numba.core import caching
 
-__all__ = ["kernel", "records", "JIT_ENABLED"]
+__all__ = ["kernel", "records", "as_records", "JIT_ENABLED"]
 
 #: False when ``NUMBA_DISABLE_JIT=1``: the kernels then run as plain Python.
 JIT_ENABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
@@ -79,7 +79,13 @@ def kernel(fn):
 
 
 def records(dtype: np.dtype, n: int = 1) -> np.ndarray:
-    """``n`` zeroed records of ``dtype``: a structured array, viewed as a ``numpy.recarray`` so
-    that its elements take attribute access (``state.k``) in plain Python too
-    (``NUMBA_DISABLE_JIT=1``), as they do compiled."""
-    return np.zeros(n, dtype).view(np.recarray)
+    """``n`` zeroed records of ``dtype`` (a structured array; :func:`as_records`)."""
+    return as_records(np.zeros(n, dtype))
+
+
+def as_records(array: np.ndarray) -> np.ndarray:
+    """A structured array as the kernels take it: itself when compiled (numba types a plain
+    ndarray at C speed, a subclass in Python at every call), a ``numpy.recarray`` view when
+    they run as plain Python (``NUMBA_DISABLE_JIT=1``), whose elements take attribute access
+    (``state.k``) as compiled records do."""
+    return array if JIT_ENABLED else array.view(np.recarray)
