@@ -12,14 +12,14 @@ Units: um, mN, mN/um, rad.
 
 from __future__ import annotations
 
-import os
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field as _field
 from typing import Iterable, Sequence
 
 import numpy as np
 
-from comanip.engine import LOG_CODES, LOG_FOLLOWER_MODES, LOG_SCALARS, LOG_VECTORS
+from comanip.engine import LOG_CODES, LOG_FOLLOWER_MODES, LOG_SCALARS, LOG_VECTORS, LogBuffers
 from comanip.episode import METHODS, EpisodeResult, canonical_method, compute_metrics, refuse_bad_input, simulate
 from comanip.planners.leader import LEADER_MODES
 from comanip.planners.params import PlannerParams, load_params
@@ -137,7 +137,11 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
     ``max_steps``: for all (default: each scenario's own). ``params``: one
     :class:`PlannerParams` for the whole batch. ``guard``: as ``run_episode``'s. ``keep_log``
     keeps the per-step log (``nbatch x nstep x 3``; memory grows with both). ``threads``:
-    episodes run at once (default: the CPUs this process may use).
+    episodes run at once (default 1). The compiled loop releases the GIL, but an episode's
+    set-up (planners, guards, records: about half a millisecond) is Python and holds it, so a
+    second thread pays off only for long episodes; on the paper scenario two threads were
+    slower than one (0.20 against 0.43 M episode-steps/s). Processes scale: :func:`sweep`,
+    ``comanip evaluate --workers``.
 
     An episode whose planner refuses a reading (an unguarded run through a dropout) raises
     :class:`~comanip.planners.PlannerInputError` here as ``run_episode`` does.
@@ -146,12 +150,18 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
     scenarios, seeds = _as_list(scenarios, seeds)
     params = load_params(params)
     n = len(scenarios)
-    if threads is None:
-        threads = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-    threads = max(1, min(int(threads), n))
+    threads = max(1, min(1 if threads is None else int(threads), n))
+
+    local = threading.local()
 
     def one(i: int):
-        ep = simulate(scenarios[i], method, params, seeds[i], max_steps, settle_steps, guard)
+        # Without keep_log the log is read (metrics) and forgotten: each thread logs into its own
+        # reused buffers.
+        buffers = None
+        if not keep_log:
+            buffers = getattr(local, "buffers", None) or LogBuffers()
+            local.buffers = buffers
+        ep = simulate(scenarios[i], method, params, seeds[i], max_steps, settle_steps, guard, log=buffers)
         refuse_bad_input(ep)
         metrics, extras = ep.summary()
         return metrics, extras, (ep if keep_log else None)

@@ -35,7 +35,7 @@ from comanip.planners.follower import FOLLOWER_MODES
 from comanip.wire import tension3
 
 __all__ = ["LOG_VECTORS", "LOG_SCALARS", "LOG_CODES", "LOG_FOLLOWER_MODES", "WIRE", "STEP", "LOOP", "Episode",
-           "begin_step", "end_step", "run_steps", "RUNNING", "SETTLED", "GUARD_STOPPED", "LEADER_BAD_FORCE",
+           "LogBuffers", "begin_step", "end_step", "run_steps", "RUNNING", "SETTLED", "GUARD_STOPPED", "LEADER_BAD_FORCE",
            "LEADER_BAD_POSITION", "FOLLOWER_BAD_FORCE", "FOLLOWER_BAD_POSITION", "episode_metrics"]
 
 #: Log columns: vectors (n_steps x 3), scalars (n_steps) and codes (modes, guard reasons).
@@ -335,13 +335,33 @@ def sensor_records(scenario) -> tuple[np.ndarray, np.ndarray]:
     return model, state
 
 
+class LogBuffers:
+    """The arrays an episode logs into, grown as needed and reused by the next episode given
+    the same buffers (a batch keeps one per thread: a fresh log of a thousand rows is half a
+    MB that the system maps and unmaps each time, and threads contend for that)."""
+
+    def __init__(self):
+        self._rows = -1
+
+    def take(self, rows: int):
+        """(vectors, scalars, codes, events) views for ``rows`` rows (their contents undefined)."""
+        if rows > self._rows:
+            self._vectors = np.empty((rows, len(LOG_VECTORS), 3))
+            self._scalars = np.empty((rows, len(LOG_SCALARS)))
+            self._codes = np.empty((rows, len(LOG_CODES)), np.int64)
+            self._events = np.empty((3 * rows + 4, 2), np.int64)
+            self._rows = rows
+        return self._vectors[:rows], self._scalars[:rows], self._codes[:rows], self._events[: 3 * rows + 4]
+
+
 class Episode:
     """One episode's records and log, for the kernels above: the bench (true wire, sensors,
     stages, faults, generators seeded from ``seed``), the leader, the follower (``None``:
     played from outside), the two guards (``None``: unguarded) and the log of up to
     ``max_steps`` rows."""
 
-    def __init__(self, scenario, seed: int, leader, follower, guards, max_steps: int, settle_steps: int = 0):
+    def __init__(self, scenario, seed: int, leader, follower, guards, max_steps: int, settle_steps: int = 0,
+                 log: "LogBuffers | None" = None):
         from comanip.bench.faults import fault_model
         from comanip.bench.stage import STAGE_STATE, stage_model
         from comanip.planners.guard import GUARD_MODEL, GUARD_STATE
@@ -368,11 +388,8 @@ class Episode:
         self.loop = records(LOOP)
         self.loop[0]["both_done_at"] = -1
         self.step = records(STEP)
-        n = self.max_steps
-        self.vectors = np.empty((n, len(LOG_VECTORS), 3))
-        self.scalars = np.empty((n, len(LOG_SCALARS)))
-        self.codes = np.empty((n, len(LOG_CODES)), np.int64)
-        self.events = np.zeros((3 * n + 4, 2), np.int64)
+        log = LogBuffers() if log is None else log
+        self.vectors, self.scalars, self.codes, self.events = log.take(self.max_steps)
         self.count = np.zeros(1, np.int64)
         self._parts = (self.wire, self.sensor, self.sensor_a, self.sensor_b, self.stage_a_model, self.stage_a,
                        self.stage_b_model, self.stage_b, self.faults, *self.rngs, leader.model, leader.state,

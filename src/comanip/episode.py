@@ -261,15 +261,16 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
 
 def simulate(scenario: Scenario | str, method: str = "proposed", params: PlannerParams | str | None = None,
              seed: int | None = None, max_steps: int | None = None, settle_steps: int = 0,
-             guard: bool | dict = False, run: bool = True) -> Episode:
+             guard: bool | dict = False, run: bool = True, log=None) -> Episode:
     """One episode's :class:`~comanip.engine.Episode` (bench, planners, guards, log), run to
     its end unless ``run`` is false: what :func:`run_episode` and
-    :func:`comanip.batch.run_batch` build their results from. A planner's refusal of a
+    :func:`comanip.batch.run_batch` build their results from. ``log``: the
+    :class:`~comanip.engine.LogBuffers` to log into (default: new ones). A planner's refusal of a
     reading is left in ``Episode.status`` (:func:`run_episode` raises it)."""
     scenario, method, params, seed, max_steps = _episode_arguments(scenario, method, params, seed, max_steps)
     leader, follower = make_planners(scenario, method, params)
     guards = make_guards(scenario, guard) if guard else None
-    ep = Episode(scenario, seed, leader, follower, guards, max_steps, settle_steps)
+    ep = Episode(scenario, seed, leader, follower, guards, max_steps, settle_steps, log)
     ep.method, ep.params, ep.seed = method, params, seed
     if run:
         ep.run()
