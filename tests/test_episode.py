@@ -93,3 +93,29 @@ def test_a_save_that_fails_midway_leaves_the_old_log_whole(tmp_path, monkeypatch
         r.to_csv(paths["log"])
     assert paths["log"].read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["paper-proposed.csv", "paper-proposed.json"]
+
+
+def _drive_external(scenario, guard, action, max_steps=80):
+    from comanip.episode import episode_loop
+    loop = episode_loop(scenario, "proposed", None, 0, max_steps, 0, None, guard, True)
+    observation = next(loop)
+    try:
+        while True:
+            observation = loop.send(action(observation))
+    except StopIteration as end:
+        return end.value
+
+
+def test_an_unguarded_external_follower_is_handed_a_missing_reading_not_refused():
+    # The policy sees the dropout's NaN reading and answers; nothing plans from it here.
+    seen = []
+    result = _drive_external("fault-dropout", False, lambda o: seen.append(o["force_mN"]) or np.zeros(3))
+    assert result.n_steps == 80 and any(np.isnan(f).all() for f in seen)
+
+
+def test_an_external_increment_that_is_not_three_numbers_is_held_by_the_guard_or_refused():
+    for bad in ([1.0, 2.0], "abc", 1.0):
+        result = _drive_external("paper", True, lambda o, bad=bad: bad, max_steps=20)
+        assert "follower:bad_step" in result.log["guard_reason"][0]
+        with pytest.raises(ValueError, match="3 numbers in um"):
+            _drive_external("paper", False, lambda o, bad=bad: bad, max_steps=20)

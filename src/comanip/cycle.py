@@ -57,6 +57,19 @@ def _plan_by_type(planner, force, position):
     return lambda planner, force, position: leader_step(planner[0], planner[1], force, position)
 
 
+def checks_inputs(planner):
+    """Whether an unguarded arm's reading and position are checked before planning: yes for a
+    planner (it would refuse them), no for an increment planned elsewhere (whoever planned it
+    saw the reading; nothing here plans from it)."""
+    return not (len(planner) == 2 and isinstance(planner[0], tuple))
+
+
+@overload(checks_inputs, jit_options={"cache": True})
+def _checks_inputs_by_type(planner):
+    given = len(planner) == 2 and isinstance(planner[0], types.BaseTuple)
+    return lambda planner: not given
+
+
 @kernel
 def _within(v, limit):
     return abs(v[0]) <= limit and abs(v[1]) <= limit and abs(v[2]) <= limit     # false for NaN
@@ -69,13 +82,17 @@ def arm_cycle(planner, guarded, guard_model, guard_state, force, sequence, posit
     Without a guard (``guarded`` false) the planner plans from any reading it can take; a
     reading or position that is not finite (or beyond any bench) gives ``status``
     :data:`CYCLE_BAD_FORCE` / :data:`CYCLE_BAD_POSITION` and zero steps, and the caller
-    refuses it as a planner would. With a guard, a latched guard gives zero steps; a reading
+    refuses it as a planner would; an increment planned elsewhere passes unchecked
+    (:func:`checks_inputs`). With a guard, a latched guard gives zero steps; a reading
     the guard would hold never reaches the planner (the guard records why); otherwise the
     planner's step passes through :func:`~comanip.planners.guard.guard_filter`.
     ``sequence`` is the reading's sequence number (stale readings).
     """
     zero = (0.0, 0.0, 0.0)
     if not guarded:
+        if not checks_inputs(planner):
+            planned = plan(planner, force, position)
+            return planned, planned, CYCLE_OK
         if not _within(force, FORCE_LIMIT_MN):
             return zero, zero, CYCLE_BAD_FORCE
         if not _within(position, POSITION_LIMIT_UM):

@@ -28,6 +28,7 @@ from comanip.config import MAX_STEPS, ConfigError, check_seed
 from comanip.engine import (LOG_SCALARS, LOG_VECTORS, FOLLOWER_BAD_FORCE, FOLLOWER_BAD_POSITION, LEADER_BAD_FORCE, LEADER_BAD_POSITION,
                             RUNNING, Episode, metrics_of)
 from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, PlannerInputError, vector3
+from comanip.planners.guard import as_step
 from comanip.files import atomic_path, write_text
 from comanip.planners.follower import FollowerDiagnostics
 from comanip.planners.guard import SafetyGuard
@@ -353,7 +354,12 @@ def episode_loop(scenario: Scenario | str = "paper", method: str = "proposed",
                         "true_force_mN": ep.true_force(), "leader_done": bool(leader.done)}
         if action is None:              # the caller ends the episode here (steps 0..k-1 logged)
             break
-        ep.end_external(np.asarray(action, float), follower.done)
+        step, ok = as_step(action)
+        if not ok:
+            if guards is None:
+                raise ValueError(f"the follower's increment must be 3 numbers in um, got {action!r}")
+            step = (math.nan, math.nan, math.nan)      # the guard holds it: bad_step
+        ep.end_external(step, follower.done)
         if on_step is not None and ep.k > k:
             on_step(k, ep.row(k))
     refuse_bad_input(ep)
