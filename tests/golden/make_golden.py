@@ -10,7 +10,7 @@ JSON-able ``result.extras`` (fault events, guard reason) and the case's key. An 
 that raises today (an unguarded planner refusing a missing reading) is frozen as its error
 (type and message, in the key) and the log of the steps before it (``on_step``'s rows).
 
-One file per group, ``<scenario>.npz.xz`` and ``evaluate-mild.npz.xz``: an uncompressed
+One file per group, ``<scenario>.npz.xz`` and ``evaluate-mild-n<noise>.npz.xz``: an uncompressed
 ``.npz`` (``np.savez``: the float64 bytes as they are) compressed with xz (``lzma``), which
 is about 20 % smaller than ``np.savez_compressed`` here (``xz -dc f.npz.xz > f.npz`` gives a
 plain .npz). Members: ``__index__`` (JSON: format, group, the commit and path of the comanip
@@ -119,10 +119,11 @@ def groups() -> dict[str, list[dict]]:
     for scenario in scenario_names():
         out[scenario] = [{"kind": "scenario", "scenario": scenario, "method": m, "guard": g, "seed": s}
                          for m in METHODS for g in GUARDS for s in SEEDS]
-    out[EVAL_GROUP] = [{"kind": "evaluate", "method": m, "guard": True,
-                        "evaluate": {"seed": EVAL_SEED, "index": i, "noise_mN": n,
-                                     "quantum_mN": EVAL_QUANTUM, "faults": EVAL_FAULTS}}
-                       for i in EVAL_INDICES for n in EVAL_NOISE for m in EVAL_METHODS]
+    for n in EVAL_NOISE:            # one file a noise level: each stays below 5 MB
+        out[f"{EVAL_GROUP}-n{n:g}"] = [{"kind": "evaluate", "method": m, "guard": True,
+                                        "evaluate": {"seed": EVAL_SEED, "index": i, "noise_mN": n,
+                                                     "quantum_mN": EVAL_QUANTUM, "faults": EVAL_FAULTS}}
+                                       for i in EVAL_INDICES for m in EVAL_METHODS]
     return out
 
 
@@ -291,7 +292,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", type=Path, default=HERE, help="folder of the golden files (default: %(default)s)")
     ap.add_argument("--check", action="store_true", help="write nothing; print the files' sizes and cases")
     ap.add_argument("--only", nargs="+", metavar="GROUP", help="record only these groups (scenario names, "
-                                                               f"{EVAL_GROUP})")
+                                                               f"{EVAL_GROUP}-n<noise>)")
     args = ap.parse_args(argv)
     if args.check:
         return check(args.out)
