@@ -19,9 +19,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-from comanip.engine import LOG_CODES, LOG_FOLLOWER_MODES, LOG_SCALARS, LOG_VECTORS, LogBuffers
+from comanip.engine import LOG_CODES, LOG_SCALARS, LOG_VECTORS, LogBuffers, log_text
 from comanip.episode import METHODS, EpisodeResult, canonical_method, compute_metrics, refuse_bad_input, simulate
-from comanip.planners.leader import LEADER_MODES
 from comanip.planners.params import PlannerParams, load_params
 from comanip.scenarios import Scenario, load_scenario
 
@@ -77,10 +76,7 @@ class BatchResult:
             raise ValueError("run_batch(..., keep_log=True) keeps the log")
         n = int(self.n_steps[i])
         out = {name: self.log[name][i, :n].copy() for name in (*LOG_VECTORS, *LOG_SCALARS)}
-        codes = self.log["codes"][i, :n]
-        out["leader_mode"] = np.asarray(LEADER_MODES, dtype=object)[codes[:, 0]]
-        out["follower_mode"] = np.asarray(LOG_FOLLOWER_MODES, dtype=object)[codes[:, 1]]
-        out["guard_reason"] = np.asarray(self.extras["guard_reason_text"][i], dtype=object)
+        out.update(log_text(self.log["codes"][i, :n]))
         return out
 
     def episode(self, i: int) -> EpisodeResult:
@@ -184,7 +180,6 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
         log = {name: np.full((n, nstep, 3), np.nan) for name in LOG_VECTORS}
         log.update({name: np.full((n, nstep), np.nan) for name in LOG_SCALARS})
         log["codes"] = np.full((n, nstep, len(LOG_CODES)), -1, np.int64)
-        text = []
         for i, (_, _, ep) in enumerate(outcomes):
             k = ep.k
             for j, name in enumerate(LOG_VECTORS):
@@ -192,9 +187,7 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
             for j, name in enumerate(LOG_SCALARS):
                 log[name][i, :k] = ep.scalars[:k, j]
             log["codes"][i, :k] = ep.codes[:k]
-            text.append(ep.log()["guard_reason"])
         result.log = log
-        result.extras["guard_reason_text"] = text
         result.extras["both_done_at"] = np.array([o[2].loop[0]["both_done_at"] for o in outcomes])
         result.extras["final_x_a"] = np.array([o[2].final_leader_um() for o in outcomes])
     return result

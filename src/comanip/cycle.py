@@ -13,8 +13,6 @@ increment planned elsewhere (a learned policy). Forces in mN, positions and incr
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from numba import types
@@ -22,7 +20,7 @@ from numba.extending import overload
 
 from comanip.jit import kernel
 from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM
-from comanip.planners.follower import follower_step
+from comanip.planners.follower import FollowerPlanner, follower_step
 from comanip.planners.guard import NO_FAULT, guard_filter, reading_fault
 from comanip.planners.leader import leader_step
 
@@ -135,8 +133,8 @@ def cycle(planner, guard, force, sequence: int, position) -> tuple[np.ndarray, n
     safe)`` increments (um). ``force`` must be 3 numbers (NaN where missing)."""
     f = tuple(float(v) for v in force)
     x = tuple(float(v) for v in position)
-    if hasattr(planner, "_history"):
-        planned, safe, _ = follower_cycle(planner.model, planner.state, planner._history, planner._errors,
+    if isinstance(planner, FollowerPlanner):
+        planned, safe, _ = follower_cycle(planner.model, planner.state, planner.history, planner.errors,
                                           guard.model, guard.state, f, int(sequence), x)
     else:
         planned, safe, _ = leader_cycle(planner.model, planner.state, guard.model, guard.state, f, int(sequence), x)

@@ -19,24 +19,26 @@ step reads the new state. Units: um, mN, mN/um, rad.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
-
-from comanip import vec3
-from comanip.bench.faults import fault_command, fault_reading, faults_before_read
-from comanip.bench.sensor import sensor_read
-from comanip.bench.stage import stage_move
-from comanip.cycle import CYCLE_OK, arm_cycle
 from numba.extending import overload
 
+from comanip import vec3
+from comanip.bench.faults import FAULT_EVENTS, fault_command, fault_model, fault_reading, faults_before_read
+from comanip.bench.sensor import SENSOR_STATE, sensor_model, sensor_read
+from comanip.bench.stage import STAGE_STATE, stage_model, stage_move
+from comanip.bench.wire import Wire
+from comanip.cycle import CYCLE_OK, arm_cycle
 from comanip.jit import as_records, kernel, records
 from comanip.planners.follower import FOLLOWER_MODES
+from comanip.planners.guard import GUARD_MODEL, GUARD_STATE, reason_text
+from comanip.planners.leader import LEADER_MODES
 from comanip.wire import tension3
 
 __all__ = ["LOG_VECTORS", "LOG_SCALARS", "LOG_CODES", "LOG_FOLLOWER_MODES", "WIRE", "STEP", "LOOP", "Episode",
            "LogBuffers", "begin_step", "end_step", "run_steps", "RUNNING", "SETTLED", "GUARD_STOPPED", "LEADER_BAD_FORCE",
-           "LEADER_BAD_POSITION", "FOLLOWER_BAD_FORCE", "FOLLOWER_BAD_POSITION", "episode_metrics"]
+           "LEADER_BAD_POSITION", "FOLLOWER_BAD_FORCE", "FOLLOWER_BAD_POSITION", "episode_metrics", "log_text",
+           "reasons_text"]
 
 #: Log columns: vectors (n_steps x 3), scalars (n_steps) and codes (modes, guard reasons).
 LOG_VECTORS = ("x_a", "x_b", "force_b", "force_b_meas", "force_a_meas", "step_a", "step_b", "compensation",
@@ -44,6 +46,12 @@ LOG_VECTORS = ("x_a", "x_b", "force_b", "force_b_meas", "force_a_meas", "step_a"
 LOG_SCALARS = ("force_norm", "xi_a", "confidence", "xi_c", "case", "theta", "angle_step", "prediction_error",
                "leader_done", "follower_done", "slack", "guard_hold", "guard_scaled")
 LOG_CODES = ("leader_mode", "follower_mode", "leader_guard", "follower_guard")
+# Their indices, as the kernels write them (compile-time constants).
+(X_A, X_B, FORCE_B, FORCE_B_MEAS, FORCE_A_MEAS, STEP_A, STEP_B, COMPENSATION, DIRECTION_COMPENSATION,
+ MAGNITUDE_COMPENSATION, FOLLOWING, ESTIMATE, RECONSTRUCTED) = range(len(LOG_VECTORS))
+(FORCE_NORM, XI_A, CONFIDENCE, XI_C, CASE, THETA, ANGLE_STEP, PREDICTION_ERROR, LEADER_DONE, FOLLOWER_DONE, SLACK,
+ GUARD_HOLD, GUARD_SCALED) = range(len(LOG_SCALARS))
+LEADER_MODE, FOLLOWER_MODE, LEADER_GUARD, FOLLOWER_GUARD = range(len(LOG_CODES))
 #: The follower modes of the log: a planner's, and "external" for a follower played from outside.
 LOG_FOLLOWER_MODES = FOLLOWER_MODES + ("external",)
 EXTERNAL_MODE = len(FOLLOWER_MODES)
@@ -55,13 +63,9 @@ STEP = np.dtype([("force_b", "f8", 3), ("force_b_meas", "f8", 3), ("force_a_meas
                  ("x_a", "f8", 3), ("x_b", "f8", 3), ("step_a", "f8", 3)])
 #: The loop's own state: the next step, the step since which both planners are done (-1:
 #: not both), and why it ended (``status``, one of the codes below).
-LOOP = np.dtype([("k", "i8"), ("both_done_at", "i8"), ("status", "i8"), ("events", "i8")])
+LOOP = np.dtype([("k", "i8"), ("both_done_at", "i8"), ("status", "i8")])
 (RUNNING, SETTLED, GUARD_STOPPED, LEADER_BAD_FORCE, LEADER_BAD_POSITION, FOLLOWER_BAD_FORCE,
  FOLLOWER_BAD_POSITION) = range(7)
-
-_V = {name: i for i, name in enumerate(LOG_VECTORS)}
-_S = {name: i for i, name in enumerate(LOG_SCALARS)}
-
 
 @kernel
 def begin_step(parts, guarded, events, count):
@@ -72,7 +76,7 @@ def begin_step(parts, guarded, events, count):
     generators, in :class:`Episode`'s order (a compiled function may not return a record,
     so each kernel takes its records from the arrays itself)."""
     wire, sensor, sensor_a, sensor_b = parts[0][0], parts[1][0], parts[2][0], parts[3][0]
-    stage_a_model, stage_a, stage_b_model, stage_b = parts[4][0], parts[5][0], parts[6][0], parts[7][0]
+    stage_a_model, stage_a, stage_b = parts[4][0], parts[5][0], parts[7][0]
     faults, rngs, leader_model, leader_state = parts[8][0], parts[9], parts[10][0], parts[11][0]
     guard_models, guard_states, loop, step = parts[12], parts[13], parts[14][0], parts[15][0]
     rng_a, rng_b, aux_a, aux_b, rng_faults = rngs
@@ -101,16 +105,16 @@ def begin_step(parts, guarded, events, count):
 def _log_follower_planner(follower, vectors, scalars, codes, k):
     """The follower planner's diagnostics into row ``k`` of the log."""
     s = follower[1]
-    vec3.store(vectors[k, 7], vec3.load(s.compensation))
-    vec3.store(vectors[k, 8], vec3.load(s.direction_compensation))
-    vec3.store(vectors[k, 9], vec3.load(s.magnitude_compensation))
-    vec3.store(vectors[k, 10], vec3.load(s.following))
-    vec3.store(vectors[k, 11], vec3.load(s.diag_estimate))
-    vec3.store(vectors[k, 12], vec3.load(s.reconstructed))
-    scalars[k, 2], scalars[k, 3], scalars[k, 4] = s.diag_confidence, s.xi_c, s.case
-    scalars[k, 5], scalars[k, 6], scalars[k, 7] = s.theta, s.angle_step, s.prediction_error
-    scalars[k, 9] = 1.0 if s.done else 0.0
-    codes[k, 1] = s.mode
+    vec3.store(vectors[k, COMPENSATION], vec3.load(s.compensation))
+    vec3.store(vectors[k, DIRECTION_COMPENSATION], vec3.load(s.direction_compensation))
+    vec3.store(vectors[k, MAGNITUDE_COMPENSATION], vec3.load(s.magnitude_compensation))
+    vec3.store(vectors[k, FOLLOWING], vec3.load(s.following))
+    vec3.store(vectors[k, ESTIMATE], vec3.load(s.diag_estimate))
+    vec3.store(vectors[k, RECONSTRUCTED], vec3.load(s.reconstructed))
+    scalars[k, CONFIDENCE], scalars[k, XI_C], scalars[k, CASE] = s.diag_confidence, s.xi_c, s.case
+    scalars[k, THETA], scalars[k, ANGLE_STEP], scalars[k, PREDICTION_ERROR] = s.theta, s.angle_step, s.prediction_error
+    scalars[k, FOLLOWER_DONE] = 1.0 if s.done else 0.0
+    codes[k, FOLLOWER_MODE] = s.mode
 
 
 @kernel
@@ -118,12 +122,12 @@ def _log_follower_external(follower, vectors, scalars, codes, k):
     """An external follower has no diagnostics: zeros and NaN, mode "external"; its ``done``
     is the caller's (``follower[1]``)."""
     zero = (0.0, 0.0, 0.0)
-    for column in range(7, 13):
+    for column in range(COMPENSATION, RECONSTRUCTED + 1):
         vec3.store(vectors[k, column], zero)
-    scalars[k, 2], scalars[k, 3], scalars[k, 4] = math.nan, math.nan, -1.0
-    scalars[k, 5], scalars[k, 6], scalars[k, 7] = math.nan, math.nan, math.nan
-    scalars[k, 9] = 1.0 if follower[1] else 0.0
-    codes[k, 1] = EXTERNAL_MODE
+    scalars[k, CONFIDENCE], scalars[k, XI_C], scalars[k, CASE] = math.nan, math.nan, -1.0
+    scalars[k, THETA], scalars[k, ANGLE_STEP], scalars[k, PREDICTION_ERROR] = math.nan, math.nan, math.nan
+    scalars[k, FOLLOWER_DONE] = 1.0 if follower[1] else 0.0
+    codes[k, FOLLOWER_MODE] = EXTERNAL_MODE
 
 
 def log_follower(follower, vectors, scalars, codes, k):
@@ -158,7 +162,7 @@ def end_step(parts, follower, guarded, vectors, scalars, codes, events, count, s
     ``(increment, done)`` for one played from outside), the
     log's row, both stages' moves, and the end test (both planners done for ``settle_steps``
     more steps, or a latched guard); ``loop.k`` then moves on."""
-    wire, sensor, sensor_a, sensor_b = parts[0][0], parts[1][0], parts[2][0], parts[3][0]
+    sensor_b = parts[3][0]
     stage_a_model, stage_a, stage_b_model, stage_b = parts[4][0], parts[5][0], parts[6][0], parts[7][0]
     faults, rngs, leader_model, leader_state = parts[8][0], parts[9], parts[10][0], parts[11][0]
     guard_models, guard_states, loop, step = parts[12], parts[13], parts[14][0], parts[15][0]
@@ -176,28 +180,28 @@ def end_step(parts, follower, guarded, vectors, scalars, codes, events, count, s
         return
     force_b = vec3.load(step.force_b)
     step_a = vec3.load(step.step_a)
-    vec3.store(vectors[k, 0], vec3.load(step.x_a))
-    vec3.store(vectors[k, 1], x_b)
-    vec3.store(vectors[k, 2], force_b)
-    vec3.store(vectors[k, 3], force_b_meas)
-    vec3.store(vectors[k, 4], vec3.load(step.force_a_meas))
-    vec3.store(vectors[k, 5], step_a)
-    vec3.store(vectors[k, 6], step_b)
+    vec3.store(vectors[k, X_A], vec3.load(step.x_a))
+    vec3.store(vectors[k, X_B], x_b)
+    vec3.store(vectors[k, FORCE_B], force_b)
+    vec3.store(vectors[k, FORCE_B_MEAS], force_b_meas)
+    vec3.store(vectors[k, FORCE_A_MEAS], vec3.load(step.force_a_meas))
+    vec3.store(vectors[k, STEP_A], step_a)
+    vec3.store(vectors[k, STEP_B], step_b)
     log_follower(follower, vectors, scalars, codes, k)
     ls = leader[1]
     norm = vec3.norm(force_b)
-    scalars[k, 0], scalars[k, 1] = norm, ls.xi
-    scalars[k, 8] = 1.0 if ls.done else 0.0
-    scalars[k, 10] = 1.0 if norm == 0.0 else 0.0
-    codes[k, 0] = ls.mode
+    scalars[k, FORCE_NORM], scalars[k, XI_A] = norm, ls.xi
+    scalars[k, LEADER_DONE] = 1.0 if ls.done else 0.0
+    scalars[k, SLACK] = 1.0 if norm == 0.0 else 0.0
+    codes[k, LEADER_MODE] = ls.mode
     if guarded:
         ga, gb = guards[1], guards[3]
-        scalars[k, 11] = 1.0 if (ga.reason != 0 or gb.reason != 0) else 0.0
-        scalars[k, 12] = 1.0 if (ga.last_scale < 1 or gb.last_scale < 1) else 0.0
-        codes[k, 2], codes[k, 3] = ga.reason, gb.reason
+        scalars[k, GUARD_HOLD] = 1.0 if (ga.reason != 0 or gb.reason != 0) else 0.0
+        scalars[k, GUARD_SCALED] = 1.0 if (ga.last_scale < 1 or gb.last_scale < 1) else 0.0
+        codes[k, LEADER_GUARD], codes[k, FOLLOWER_GUARD] = ga.reason, gb.reason
     else:
-        scalars[k, 11] = scalars[k, 12] = 0.0
-        codes[k, 2] = codes[k, 3] = 0
+        scalars[k, GUARD_HOLD] = scalars[k, GUARD_SCALED] = 0.0
+        codes[k, LEADER_GUARD] = codes[k, FOLLOWER_GUARD] = 0
     stage_move(stage_a_model, stage_a, fault_command(faults, rng_faults, k, True, step_a, events, count))
     stage_move(stage_b_model, stage_b, fault_command(faults, rng_faults, k, False, step_b, events, count))
     loop.k = k + 1
@@ -230,8 +234,9 @@ def episode_metrics(force_b, force_b_meas, force_norm, slack_log, n, desired_for
                     final_x_a):
     """The metrics of an episode's log (its first ``n`` rows of the true force, the follower's
     reading, the true force's norm and the slack flag): peak true and measured force
-    (mN), the settle step (the first from which ``|F - F_d| <= 0.1 |F_d|`` holds to the end;
-    -1 when it never does, ``n`` never happens), the final force error (mN), the leader's
+    (mN), the settle step (the first from which ``|F - F_d| <= 0.1 |F_d|`` holds to the end:
+    0 when it always holds, NaN when it fails at the last step), the number of steps, the final
+    force error (mN), the leader's
     distance to its goal (um), the RMS force error (mN), the slack events (taut-to-slack
     transitions of the true wire) and the steps above ``max_force_mN``."""
     tol = 0.1 * vec3.norm(desired_force_mN)
@@ -307,14 +312,11 @@ def initial_positions(scenario) -> tuple[np.ndarray, np.ndarray]:
     ``l0 - initial_slack_um`` from the leader along that force."""
     s = scenario
     x_a0 = np.asarray(s.leader.start_um, float)
-    u = np.asarray(s.follower.initial_force_mN, float)
-    n = float(np.linalg.norm(u))
-    if not n > 0:
-        raise ValueError("an initial force of zero does not fix the follower's position")
-    if s.follower.initial_slack_um > 0:
-        return x_a0, x_a0 - (s.wire.natural_length - s.follower.initial_slack_um) * u / n
-    from comanip.wire import wire_vector
-    return x_a0, x_a0 - wire_vector(u, s.wire.stiffness, s.wire.natural_length)
+    x_b0 = Wire(s.wire.stiffness, s.wire.natural_length).follower_position_for(x_a0, s.follower.initial_force_mN)
+    if s.follower.initial_slack_um > 0:       # a slack start: |x_a - x_b| = l0 - slack along that force
+        u = np.asarray(s.follower.initial_force_mN, float)
+        return x_a0, x_a0 - (s.wire.natural_length - s.follower.initial_slack_um) * u / np.linalg.norm(u)
+    return x_a0, x_b0
 
 
 def bench_generators(seed: int) -> tuple:
@@ -325,7 +327,6 @@ def bench_generators(seed: int) -> tuple:
 
 def sensor_records(scenario) -> tuple[np.ndarray, np.ndarray]:
     """The scenario's sensor model (one element) and a fresh sensor state (one element)."""
-    from comanip.bench.sensor import SENSOR_STATE, sensor_model
     sens = scenario.sensor
     model = sensor_model(sens.noise_mN, sens.quantum_mN, sens.samples, sens.drift_mN, sens.spike_rate,
                          sens.spike_mN, sens.dropout_rate, sens.saturation_mN)
@@ -333,6 +334,23 @@ def sensor_records(scenario) -> tuple[np.ndarray, np.ndarray]:
     state[0]["bias"] = np.asarray(sens.bias_mN, float)
     state[0]["last"] = np.nan
     return model, state
+
+
+def reasons_text(leader_code: int, follower_code: int) -> str:
+    """``"leader:<reason>,follower:<reason>"`` of two guards' reason codes ("" for none):
+    the log's ``guard_reason`` and an episode's ``extras["guard_reason"]``."""
+    return ",".join(f"{arm}:{reason_text(c)}" for arm, c in (("leader", leader_code), ("follower", follower_code)) if c)
+
+
+def log_text(codes: np.ndarray) -> dict[str, np.ndarray]:
+    """The log's text columns (``leader_mode``, ``follower_mode``, ``guard_reason``) of its
+    code rows (n x :data:`LOG_CODES`)."""
+    column = np.empty(len(codes), dtype=object)
+    for k in range(len(codes)):
+        column[k] = reasons_text(int(codes[k, LEADER_GUARD]), int(codes[k, FOLLOWER_GUARD]))
+    return {"leader_mode": np.asarray(LEADER_MODES, dtype=object)[codes[:, LEADER_MODE]],
+            "follower_mode": np.asarray(LOG_FOLLOWER_MODES, dtype=object)[codes[:, FOLLOWER_MODE]],
+            "guard_reason": column}
 
 
 class LogBuffers:
@@ -358,15 +376,14 @@ class Episode:
     """One episode's records and log, for the kernels above: the bench (true wire, sensors,
     stages, faults, generators seeded from ``seed``), the leader, the follower (``None``:
     played from outside), the two guards (``None``: unguarded) and the log of up to
-    ``max_steps`` rows."""
+    ``max_steps`` rows (into ``log``'s buffers when given). ``method`` and ``params`` are the
+    planners' names for the result."""
 
     def __init__(self, scenario, seed: int, leader, follower, guards, max_steps: int, settle_steps: int = 0,
-                 log: "LogBuffers | None" = None):
-        from comanip.bench.faults import fault_model
-        from comanip.bench.stage import STAGE_STATE, stage_model
-        from comanip.planners.guard import GUARD_MODEL, GUARD_STATE
+                 log: "LogBuffers | None" = None, *, method: str = "", params=None):
         s = scenario
         self.scenario, self.leader, self.follower, self.max_steps = scenario, leader, follower, int(max_steps)
+        self.seed, self.method, self.params = int(seed), method, params      # what the result names
         self.settle_steps = int(settle_steps)
         x_a0, x_b0 = initial_positions(s)
         self.wire = records(WIRE)
@@ -409,7 +426,7 @@ class Episode:
     def run(self, k_stop: int | None = None) -> None:
         """Run the follower planner's episode up to step ``k_stop`` (default: ``max_steps``) or its end."""
         f = self.follower
-        _run_at(*self._parts, f.model, f.state, f._history, f._errors, self.guarded, self.vectors, self.scalars,
+        _run_at(*self._parts, f.model, f.state, f.history, f.errors, self.guarded, self.vectors, self.scalars,
                 self.codes, self.events, self.count, self.settle_steps,
                 self.max_steps if k_stop is None else min(int(k_stop), self.max_steps))
 
@@ -443,55 +460,36 @@ class Episode:
 
     def guard_reasons(self) -> str:
         """``"leader:<reason>,follower:<reason>"`` for the guards' current reasons ("" for none)."""
-        from comanip.planners.guard import reason_text
         if not self.guarded:
             return ""
-        return ",".join(f"{arm}:{reason_text(int(self.guard_states[i]['reason']))}"
-                        for i, arm in enumerate(("leader", "follower")) if self.guard_states[i]["reason"])
+        return reasons_text(int(self.guard_states[0]["reason"]), int(self.guard_states[1]["reason"]))
 
     def guard_stopped(self) -> bool:
         return self.guarded and bool(self.guard_states["stopped"].any())
 
     def fault_events(self) -> list[tuple[int, str]]:
-        from comanip.bench.faults import FAULT_EVENTS
         return [(int(k), FAULT_EVENTS[c]) for k, c in self.events[: self.count[0]]]
 
     def log(self, n: int | None = None) -> dict[str, np.ndarray]:
         """The first ``n`` rows (default: every step run) as an episode log: vectors (n x 3),
         scalars (n), and the modes and guard reasons as text."""
-        from comanip.planners.guard import FAULT_REASONS
-        from comanip.planners.leader import LEADER_MODES
         n = self.k if n is None else n
         out: dict[str, np.ndarray] = {}
         for i, name in enumerate(LOG_VECTORS):
             out[name] = self.vectors[:n, i, :].copy()
         for i, name in enumerate(LOG_SCALARS):
             out[name] = self.scalars[:n, i].copy()
-        codes = self.codes[:n]
-        out["leader_mode"] = np.asarray(LEADER_MODES, dtype=object)[codes[:, 0]]
-        out["follower_mode"] = np.asarray(LOG_FOLLOWER_MODES, dtype=object)[codes[:, 1]]
-        reasons = ("",) + FAULT_REASONS
-        text = {}
-        column = np.empty(n, dtype=object)
-        for k in range(n):
-            key = (codes[k, 2], codes[k, 3])
-            if key not in text:
-                text[key] = ",".join(f"{arm}:{reasons[c]}" for arm, c in zip(("leader", "follower"), key) if c)
-            column[k] = text[key]
-        out["guard_reason"] = column
+        out.update(log_text(self.codes[:n]))
         return out
 
     def row(self, k: int) -> dict:
         """Row ``k`` of the log, as ``run_episode``'s ``on_step`` hands it."""
-        from comanip.planners.guard import reason_text
-        from comanip.planners.leader import LEADER_MODES
         row: dict = {name: self.vectors[k, i, :].copy() for i, name in enumerate(LOG_VECTORS)}
         row.update({name: float(self.scalars[k, i]) for i, name in enumerate(LOG_SCALARS)})
         codes = self.codes[k]
-        row["leader_mode"] = LEADER_MODES[codes[0]]
-        row["follower_mode"] = LOG_FOLLOWER_MODES[codes[1]]
-        row["guard_reason"] = ",".join(f"{arm}:{reason_text(int(c))}" for arm, c in zip(("leader", "follower"), codes[2:])
-                                       if c)
+        row["leader_mode"] = LEADER_MODES[codes[LEADER_MODE]]
+        row["follower_mode"] = LOG_FOLLOWER_MODES[codes[FOLLOWER_MODE]]
+        row["guard_reason"] = reasons_text(int(codes[LEADER_GUARD]), int(codes[FOLLOWER_GUARD]))
         return row
 
     def summary(self) -> tuple[dict, dict]:
@@ -500,7 +498,7 @@ class Episode:
         metrics = self.metrics()
         extras = {"fault_events": self.fault_events()}
         if self.guarded:
-            hold, scaled = self.scalars[: self.k, 11], self.scalars[: self.k, 12]
+            hold, scaled = self.scalars[: self.k, GUARD_HOLD], self.scalars[: self.k, GUARD_SCALED]
             metrics["guard_held_steps"] = float(np.count_nonzero(hold))
             metrics["guard_scaled_steps"] = float(np.count_nonzero(scaled))
             metrics["guard_stopped"] = float(self.guard_stopped())
@@ -509,7 +507,8 @@ class Episode:
 
     def metrics(self) -> dict[str, float]:
         """:func:`episode_metrics` of the log, with success (``comanip.episode.failed_criteria``)."""
-        return metrics_of(self.vectors[:, 2, :], self.vectors[:, 3, :], self.scalars[:, 0], self.scalars[:, 10],
+        return metrics_of(self.vectors[:, FORCE_B, :], self.vectors[:, FORCE_B_MEAS, :], self.scalars[:, FORCE_NORM],
+                          self.scalars[:, SLACK],
                           self.k, self.loop[0]["both_done_at"], self.scenario, self.final_leader_um())
 
 

@@ -25,7 +25,7 @@ from typing import Callable
 import numpy as np
 
 from comanip.config import MAX_STEPS, ConfigError, check_seed
-from comanip.engine import (LOG_SCALARS, LOG_VECTORS, FOLLOWER_BAD_FORCE, FOLLOWER_BAD_POSITION, LEADER_BAD_FORCE, LEADER_BAD_POSITION,
+from comanip.engine import (FOLLOWER_BAD_FORCE, FOLLOWER_BAD_POSITION, LEADER_BAD_FORCE, LEADER_BAD_POSITION,
                             RUNNING, Episode, metrics_of)
 from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, PlannerInputError, vector3
 from comanip.planners.guard import as_step
@@ -57,11 +57,6 @@ def canonical_method(method: str) -> str:
     if m not in METHODS:
         raise ValueError(f"unknown method {method!r} (known: {', '.join((*METHODS, *METHOD_ALIASES))})")
     return m
-
-# Log columns (comanip.engine's): vectors (n_steps x 3), scalars (n_steps; guard_hold and
-# guard_scaled are 1 where a guard zeroed a step on a fault / scaled one) and text.
-LOG_TEXT = ("leader_mode", "follower_mode", "guard_reason")
-
 
 @dataclass
 class EpisodeResult:
@@ -254,6 +249,12 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
             ep.run(k + 1)
             if ep.k > k:
                 on_step(k, ep.row(k))
+    return episode_result(ep)
+
+
+def episode_result(ep: Episode) -> EpisodeResult:
+    """The :class:`EpisodeResult` of a run :class:`~comanip.engine.Episode`; raises the
+    :class:`PlannerInputError` of a planner that refused a reading (:func:`refuse_bad_input`)."""
     refuse_bad_input(ep)
     metrics, extras = ep.summary()
     return EpisodeResult(scenario=ep.scenario, method=ep.method, params=ep.params, log=ep.log(), metrics=metrics,
@@ -271,8 +272,7 @@ def simulate(scenario: Scenario | str, method: str = "proposed", params: Planner
     scenario, method, params, seed, max_steps = _episode_arguments(scenario, method, params, seed, max_steps)
     leader, follower = make_planners(scenario, method, params)
     guards = make_guards(scenario, guard) if guard else None
-    ep = Episode(scenario, seed, leader, follower, guards, max_steps, settle_steps, log)
-    ep.method, ep.params, ep.seed = method, params, seed
+    ep = Episode(scenario, seed, leader, follower, guards, max_steps, settle_steps, log, method=method, params=params)
     if run:
         ep.run()
     return ep
@@ -344,7 +344,7 @@ def episode_loop(scenario: Scenario | str = "paper", method: str = "proposed",
     follower = external_follower if isinstance(external_follower, ExternalFollower) else ExternalFollower()
     leader = make_leader(scenario, method, params)
     guards = make_guards(scenario, guard) if guard else None
-    ep = Episode(scenario, seed, leader, None, guards, max_steps, settle_steps)
+    ep = Episode(scenario, seed, leader, None, guards, max_steps, settle_steps, method=method, params=params)
     while ep.status == RUNNING and ep.k < max_steps:
         k = ep.k
         ep.begin_external()
@@ -362,10 +362,7 @@ def episode_loop(scenario: Scenario | str = "paper", method: str = "proposed",
         ep.end_external(step, follower.done)
         if on_step is not None and ep.k > k:
             on_step(k, ep.row(k))
-    refuse_bad_input(ep)
-    metrics, extras = ep.summary()
-    return EpisodeResult(scenario=scenario, method=method, params=params, log=ep.log(), metrics=metrics, seed=seed,
-                         extras=extras)
+    return episode_result(ep)
 
 
 def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, both_done_at: int | None,

@@ -417,7 +417,8 @@ class FollowerPlanner:
         self.model = follower_model(self.desired_force, self.stiffness, self.natural_length, self.max_force,
                                     self.max_step, base, self.following)
         self.state, history, errors = follower_state(base)
-        self._history, self._errors = history[0], errors[0]
+        # the eq. 14 error history (n1 x 3, um) and the eq. 25 window of force errors (n2 + 1, mN)
+        self.history, self.errors = history[0], errors[0]
 
     # -- read-only views -------------------------------------------------------------------
     @property
@@ -440,7 +441,7 @@ class FollowerPlanner:
         """Plan one increment (um) from the follower's own force (mN) and position (um)."""
         f = vector3_tuple(force, "force", "mN", FORCE_LIMIT_MN)
         x = vector3_tuple(position, "position", "um", POSITION_LIMIT_UM)
-        return np.array(_follower_step_at(self.model, self.state, self._history, self._errors, f, x))
+        return np.array(_follower_step_at(self.model, self.state, self.history, self.errors, f, x))
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(desired_force={self.desired_force.tolist()}, "
