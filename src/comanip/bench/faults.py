@@ -133,28 +133,24 @@ class FaultInjector:
         return bool(s.block_steps or s.reverse_steps or s.missed_step_rate or s.freeze_steps
                     or s.dropout_steps or s.tare_step)
 
-    def _drain(self) -> None:
+    def _drain(self, skip: tuple[str, ...] = ()) -> None:
         for k, code in self._events[: self._count[0]]:
-            self.events.append((int(k), FAULT_EVENTS[code]))
+            if FAULT_EVENTS[code] not in skip:
+                self.events.append((int(k), FAULT_EVENTS[code]))
         self._count[0] = 0
 
     def before_read(self, k: int, sensor_b, sensor_a=None, force_b_mN=None) -> None:
         """Set the sensors' state for step ``k``: stale readings (the follower's), a stray tare
         just before this step's readings (``force_b_mN``: the true force on the follower, mN)."""
-        spare = records(SENSOR_STATE)
-        a = sensor_a.state if sensor_a is not None else spare
-        f = (0.0, 0.0, 0.0) if force_b_mN is None else tuple(float(v) for v in force_b_mN)
         model = self.model
         if force_b_mN is None:                     # no true force given: no tare
             model = model.copy()
             model[0]["tare_step"] = 0
-        if sensor_a is None and model[0]["tare_arm"] != 1:
-            model = model.copy()
-            model[0]["tare_arm"] = 1 if model[0]["tare_arm"] == 2 else model[0]["tare_arm"]
-            if model[0]["tare_arm"] == 0:
-                model[0]["tare_step"] = 0
+        f = (0.0, 0.0, 0.0) if force_b_mN is None else tuple(float(v) for v in force_b_mN)
+        # Without the leader's sensor, its tare falls on a spare state and is not an event.
+        a = sensor_a.state if sensor_a is not None else records(SENSOR_STATE)
         _before_read_at(model, k, a, sensor_b.state, f, self._events, self._count)
-        self._drain()
+        self._drain(skip=() if sensor_a is not None else ("leader_tared",))
 
     def reading(self, k: int, reading_mN) -> np.ndarray:
         """The follower's reading at step ``k`` after a dropout burst (NaN while it lasts)."""
