@@ -70,6 +70,7 @@ def _checks_inputs_by_type(planner):
 
 @kernel
 def _within(v, limit):
+    """Whether every component of ``v`` is within ``limit`` in magnitude (false for NaN)."""
     return abs(v[0]) <= limit and abs(v[1]) <= limit and abs(v[2]) <= limit     # false for NaN
 
 

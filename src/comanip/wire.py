@@ -57,6 +57,8 @@ def tension3(wire_um, stiffness, natural_length):
 
 @kernel
 def _rows(kind, v, stiffness, natural_length, out):
+    """Row by row into ``out``: kind 0 :func:`wire_vector3`, 1 :func:`tension3`, 2 ``unit``
+    (``natural_length`` is then its ``tiny``)."""
     for i in range(v.shape[0]):
         r = (v[i, 0], v[i, 1], v[i, 2])
         if kind == 0:

@@ -39,6 +39,7 @@ TARE_ARMS = ("leader", "follower", "both")
 
 @kernel
 def _active(k, start, steps):
+    """Whether a fault of ``steps`` steps from step ``start`` is on at step ``k``."""
     return steps > 0 and start <= k < start + steps
 
 

@@ -113,6 +113,7 @@ def cap_step(first_um, second_um, max_step):
 @kernel
 def _record(s, mode, compensation, direction, magnitude, following, reconstructed, estimate, xi_c, case,
             theta, dtheta, expected, prediction_error, slack_rule, step):
+    """Record the decision in the state (what :class:`FollowerDiagnostics` reads): um, mN, rad."""
     s.mode = mode
     vec3.store(s.compensation, compensation)
     vec3.store(s.direction_compensation, direction)
@@ -137,6 +138,10 @@ def _leader_estimate(m, s):
 
 @kernel
 def _taut_step(m, s, history, errors, f, executed):
+    """The follower's step on a taut wire (um): the leader's move rebuilt and estimated
+    (eqs. 13-14, or the robust filter), the confidence judged (eqs. 15-21), the following motion
+    (eq. 12), the compensation (eqs. 6-11), the done test (eq. 25) and their capped sum (eq. 5).
+    ``f``: the (filtered) force, mN; ``executed``: the follower's last executed move, um."""
     K, l0 = m.stiffness, m.natural_length
     fd = vec3.load(m.desired_force)
     zero = (0.0, 0.0, 0.0)
@@ -215,6 +220,8 @@ def _taut_step(m, s, history, errors, f, executed):
 
 @kernel
 def _slack_step(m, s):
+    """The follower's step on a slack wire (um): the first by eqs. 28-31 (or a retreat), then the
+    same direction again, each at most ``slack_repeat_step`` and ``max_step`` um."""
     rule = REPEAT
     repeat = min(m.slack_repeat_step, m.max_step)     # no step on a slack wire exceeds max_step
     if not s.slack_active:

@@ -106,6 +106,7 @@ GUARD_STATE = np.dtype([
 
 @kernel
 def _nonzero(v):
+    """Whether any component of ``v`` is nonzero."""
     return v[0] != 0.0 or v[1] != 0.0 or v[2] != 0.0
 
 
@@ -270,6 +271,7 @@ def track_offset(model, state, reading, has_position, position):
 
 @kernel
 def _filter(model, state, step, step_ok, force, has_sequence, sequence, has_position, position):
+    """:func:`guard_filter` before the increment it lets through is remembered (um)."""
     m, s = model, state
     zero = (0.0, 0.0, 0.0)
     s.last_scale = 1.0
