@@ -101,9 +101,9 @@ def arm_cycle(planner, guarded, guard_model, guard_state, force, sequence, posit
     if guard_state.stopped:
         return zero, zero, CYCLE_OK
     if reading_fault(guard_model, guard_state, force, True, sequence, False) != NO_FAULT:
-        return zero, guard_filter(guard_model, guard_state, zero, True, force, True, sequence, True, position), CYCLE_OK
+        return zero, guard_filter(guard_model, guard_state, zero, True, force, NO_FAULT, True, sequence, True, position), CYCLE_OK
     planned = plan(planner, force, position)
-    return planned, guard_filter(guard_model, guard_state, planned, True, force, True, sequence, True,
+    return planned, guard_filter(guard_model, guard_state, planned, True, force, NO_FAULT, True, sequence, True,
                                  position), CYCLE_OK
 
 

@@ -270,14 +270,14 @@ def track_offset(model, state, reading, has_position, position):
 
 
 @kernel
-def _filter(model, state, step, step_ok, force, has_sequence, sequence, has_position, position):
+def _filter(model, state, step, step_ok, force, input_fault, has_sequence, sequence, has_position, position):
     """:func:`guard_filter` before the increment it lets through is remembered (um)."""
     m, s = model, state
     zero = (0.0, 0.0, 0.0)
     s.last_scale = 1.0
     if s.stopped:
         return zero
-    fault = reading_fault(m, s, force, has_sequence, sequence, True)
+    fault = input_fault if input_fault != NO_FAULT else reading_fault(m, s, force, has_sequence, sequence, True)
     if fault != NO_FAULT:
         s.reason = fault
         s.holds += 1
@@ -327,15 +327,17 @@ def _filter(model, state, step, step_ok, force, has_sequence, sequence, has_posi
 
 
 @kernel
-def guard_filter(model, state, step, step_ok, force, has_sequence, sequence, has_position, position):
+def guard_filter(model, state, step, step_ok, force, input_fault, has_sequence, sequence, has_position, position):
     """The safe increment (um, a 3-tuple, always finite) for a commanded ``step`` (um).
 
-    ``force``: this arm's reading (mN; NaN where missing). ``step_ok`` false: the planner's
-    step was not 3 finite numbers (``bad_step``). ``has_sequence``/``sequence``: the
+    ``force``: this arm's reading (mN; NaN where missing). ``input_fault``: a fault found in
+    the reading before it became numbers (``missing_reading``, ``bad_reading``), else
+    :data:`NO_FAULT`. ``step_ok`` false: the planner's step was not 3 finite numbers
+    (``bad_step``). ``has_sequence``/``sequence``: the
     reading's sequence number (stale readings). ``has_position``/``position``: this arm's
     read-back (um), so that the offset test knows what the stage did.
     """
-    out = _filter(model, state, step, step_ok, force, has_sequence, sequence, has_position, position)
+    out = _filter(model, state, step, step_ok, force, input_fault, has_sequence, sequence, has_position, position)
     vec3.store(state.last_out, out)
     return out
 
@@ -431,8 +433,9 @@ def as_position(position) -> tuple[tuple[float, float, float], bool]:
 
 
 @kernel
-def _filter_at(models, states, step, step_ok, force, has_sequence, sequence, has_position, position):
-    return guard_filter(models[0], states[0], step, step_ok, force, has_sequence, sequence, has_position, position)
+def _filter_at(models, states, step, step_ok, force, input_fault, has_sequence, sequence, has_position, position):
+    return guard_filter(models[0], states[0], step, step_ok, force, input_fault, has_sequence, sequence, has_position,
+                        position)
 
 
 @kernel
@@ -553,19 +556,8 @@ class SafetyGuard:
         ``position_um`` (optional): this arm's read-back position (um), so that the offset
         test knows what the stage did rather than what it was told.
         """
-        f, code = as_reading(force_mN)
-        s = self.state[0]
-        if code and not s["stopped"]:      # not 3 numbers: held as a fault, as the kernel holds NaN
-            s["last_scale"] = 1.0
-            s["reason"] = code
-            s["holds"] += 1
-            s["faults_in_row"] += 1
-            s["held_in_row"] = 0
-            if s["faults_in_row"] >= self.max_fault_steps:
-                s["stopped"] = True
-            s["last_out"] = 0.0
-            return np.zeros(3)
+        f, code = as_reading(force_mN)        # not 3 numbers: a fault the kernel holds as any other
         step, ok = as_step(step_um)
         x, has_x = as_position(position_um)
-        return np.array(_filter_at(self.model, self.state, step, ok, f, sequence is not None,
+        return np.array(_filter_at(self.model, self.state, step, ok, f, code, sequence is not None,
                                    0 if sequence is None else int(sequence), has_x, x))
