@@ -82,9 +82,10 @@ def field(default: Any = dataclasses.MISSING, *, check: str = "finite", unit: st
 
     ``check`` is one of ``finite``, ``positive``, ``nonneg``, ``unit`` (in [0, 1]),
     ``unit_positive`` (in (0, 1]),
-    ``int_positive``, ``int_nonneg``, ``vec3``, ``vec3_nonneg``, ``str``, ``bool``,
+    ``int_positive``, ``int_nonneg``, ``vec3``, ``vec3_nonneg``, ``vector`` (up to 7 numbers), ``str``, ``bool``,
     ``choice:a|b|c``, ``pair`` (two finite numbers, low < high). ``record`` names a
-    nested record type, filled from a nested table. ``low`` and ``high`` bound a number
+    nested record type, filled from a nested table (with ``default=None``, an optional table:
+    ``None`` when absent, and left out of :func:`record_to_dict`). ``low`` and ``high`` bound a number
     (each component of a vector, in magnitude) more tightly than the defaults
     (:data:`NUMBER_LIMIT`, :data:`POSITIVE_MIN`, :data:`INT_LIMIT`).
     """
@@ -138,6 +139,10 @@ def _check(where: str, check: str, value: Any, low: float | None = None, high: f
         if check == "vec3_nonneg" and min(out) < 0:
             raise ConfigError(f"{where}: every component must be >= 0, got {show(list(value))}")
         return out
+    if check == "vector":                       # up to 7 numbers (an arm's joint angles)
+        if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__len__") or len(value) > 7:
+            raise ConfigError(f"{where}: expected a list of up to 7 numbers, got {show(value)}")
+        return tuple(_number(f"{where}[{i}]", v, high, unit) for i, v in enumerate(value))
     if check == "pair":
         if isinstance(value, (str, bytes, Mapping)) or not hasattr(value, "__len__") or len(value) != 2:
             raise ConfigError(f"{where}: expected [low, high], got {show(value)}")
@@ -189,7 +194,7 @@ def build(cls: type, mapping: Mapping[str, Any] | None, where: str):
         if name not in mapping:
             if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
                 raise ConfigError(f"{key}: missing")
-            if sub is not None:             # a missing table: its required entries are missing
+            if sub is not None and f.default is not None:   # a missing table: its required entries are missing
                 values[name] = build(sub, {}, key)
             continue
         value = mapping[name]
@@ -214,6 +219,8 @@ def record_to_dict(record) -> dict:
     out = {}
     for f in dataclasses.fields(record):
         v = getattr(record, f.name)
+        if v is None:                           # an optional table that is absent
+            continue
         if dataclasses.is_dataclass(v):
             out[f.name] = record_to_dict(v)
         elif isinstance(v, tuple):

@@ -8,6 +8,8 @@ line :class:`~comanip.config.ConfigError` naming the key) and nothing runs befor
 Units: um, mN, mN/um. Frames: the leader's goal is in the bench frame, whose
 origin is the leader's start in the paper; the follower's stage reads positions
 in a frame of its own (``follower.frame_offset_um``), to show it needs none of ours.
+An end carried by an arm (``[leader.arm]``, ``[follower.arm]``: docs/arms.md) reads positions
+from its arm's base, in the bench's axes.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import numpy as np
 
 from comanip.config import ConfigError, build, field, load_toml, record_to_dict
 
-__all__ = ["BeliefSpec", "FaultSpec", "SensorSpec", "Scenario", "load_scenario", "scenario_names", "scenario_from_dict", "ConfigError"]
+__all__ = ["ArmSpec", "ScaleSpec", "BeliefSpec", "FaultSpec", "SensorSpec", "Scenario", "load_scenario", "scenario_names", "scenario_from_dict", "ConfigError"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -43,10 +45,55 @@ class BeliefSpec:
 
 
 @dataclass(frozen=True, kw_only=True)
+class ArmSpec:
+    """A serial arm that carries this end instead of a Cartesian stage (``[leader.arm]``,
+    ``[follower.arm]``; docs/arms.md). The arm's controller turns the planner's increment
+    (um, the bench's axes) into its base frame and joint increments, and reads its position
+    back by forward kinematics of its encoders (um, the bench's axes, from its base)."""
+
+    model: str = field(check="choice:ur5e|panda", doc="a bundled model (comanip.arms)")
+    base_um: tuple = field((0.0, 0.0, 0.0), check="vec3", unit="um", doc="the base's origin in the bench frame")
+    base_rpy_rad: tuple = field((0.0, 0.0, 0.0), check="vec3", unit="rad", high=7.0,
+                                doc="the base's roll, pitch, yaw about the bench's x, y, z")
+    initial_joints_rad: tuple = field((), check="vector", unit="rad", high=7.0,
+                                      doc="the posture the start is reached from (default: the model's home)")
+    unit_um: float = field(1e6, check="positive", unit="um", doc="um per model length unit (m): 1e6 full size")
+    encoder_noise_rad: float = field(0.0, check="nonneg", unit="rad", high=0.1, doc="per joint and reading")
+    period_s: float = field(0.05, check="positive", unit="s", doc="a step's time, for the joints' speed limits")
+    margin_rad: float = field(0.02, check="nonneg", unit="rad", high=1.0, doc="kept from every joint limit")
+    manipulability_floor: float = field(0.005, check="nonneg", high=1.0, doc="no step ends below it (m^3)")
+    damping_threshold: float = field(0.02, check="nonneg", high=1.0, doc="steps are damped below it (m^3)")
+    damping: float = field(0.01, check="nonneg", high=1.0, doc="the largest damping (m)")
+
+    def __post_init__(self):
+        from comanip.arms import ARM_MODELS
+        p = ARM_MODELS[self.model]
+        if self.initial_joints_rad and len(self.initial_joints_rad) != len(p.a):
+            raise ValueError(f"initial_joints_rad: the {self.model} has {len(p.a)} joints, got "
+                              f"{len(self.initial_joints_rad)} angles")
+        for i, (q, lo, hi) in enumerate(zip(self.initial_joints_rad, p.lower, p.upper)):
+            if not lo + self.margin_rad <= q <= hi - self.margin_rad:
+                raise ValueError(f"initial_joints_rad[{i}]: {q:g} rad is not within the joint's limits "
+                                  f"[{lo:g}, {hi:g}] rad less margin_rad {self.margin_rad:g}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScaleSpec:
+    """The bench's size against the paper's (``[scale]``): the planners' parameters in mN are
+    multiplied by ``force``, those in um by ``length`` (1/mN divided by ``force``), and so are
+    the success tolerances (10 mN, 1 um). The parameter file's values were chosen on the paper's
+    bench (F_m 500 mN, x_am 5 um). Absent: 1 and 1."""
+
+    force: float = field(1.0, check="positive", high=1e6)
+    length: float = field(1.0, check="positive", high=1e6)
+
+
+@dataclass(frozen=True, kw_only=True)
 class LeaderSpec:
     start_um: tuple = field((0.0, 0.0, 0.0), check="vec3")
     goal_um: tuple = field(check="vec3")
     max_step_um: float = field(5.0, check="positive")
+    arm: ArmSpec | None = field(None, record=ArmSpec, doc="absent: a Cartesian stage")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -59,6 +106,7 @@ class FollowerSpec:
     initial_slack_um: float = field(0.0, check="nonneg", unit="um",
                                     doc="> 0: start slack, |x_a - x_b| = l0 - this, along initial_force's "
                                         "direction (then only that direction is used)")
+    arm: ArmSpec | None = field(None, record=ArmSpec, doc="absent: a Cartesian stage")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -142,6 +190,22 @@ class Scenario:
     stage: StageSpec = field(record=StageSpec)
     faults: FaultSpec = field(record=FaultSpec)
     belief: BeliefSpec = field(record=BeliefSpec)
+    scale: ScaleSpec | None = field(None, record=ScaleSpec, doc="absent: the paper's bench")
+
+    @property
+    def force_scale(self) -> float:
+        """``[scale].force`` (1 without the table)."""
+        return 1.0 if self.scale is None else self.scale.force
+
+    @property
+    def length_scale(self) -> float:
+        """``[scale].length`` (1 without the table)."""
+        return 1.0 if self.scale is None else self.scale.length
+
+    @property
+    def has_arms(self) -> bool:
+        """Whether an arm carries either end (``[leader.arm]`` or ``[follower.arm]``)."""
+        return self.leader.arm is not None or self.follower.arm is not None
 
     @property
     def believed_stiffness(self) -> float:
