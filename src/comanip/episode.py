@@ -109,6 +109,18 @@ class EpisodeResult:
                 w.writerow([_fmt(v) for v in row])
         return path
 
+    def to_mcap(self, path: str | Path, rate_hz: float | None = None) -> Path:
+        """Write the episode as MCAP (:func:`comanip.recording.write_episode`: each arm's pose and
+        wrench as ROS 2 messages in m and N, the log's other columns on JSON channels in its own
+        units, step k at ``k / rate_hz`` s; the scenario, method and parameters as metadata).
+        Needs the extra 'mcap' (``pip install -e '.[mcap]'`` in a checkout)."""
+        from comanip.recording import require, write_episode
+        require()
+        path = Path(path)
+        with atomic_path(path) as tmp:          # whole, or not at all
+            write_episode(self, tmp, rate_hz)
+        return path
+
     def summary(self) -> dict:
         return {"scenario": self.scenario.name, "method": self.method, "seed": self.seed,
                 **self.metrics}

@@ -1,7 +1,7 @@
 """``comanip run``: one episode of any scenario and method; prints its metrics, saves its log.
 
 Exit status: 0 if the episode succeeded, 1 if not (one line on stderr says which criterion
-failed), 2 for a bad scenario, option or ``--out`` (checked before the episode runs).
+failed), 2 for a bad scenario, option, ``--out`` or ``--mcap`` (checked before the episode runs).
 """
 
 from __future__ import annotations
@@ -17,6 +17,9 @@ def add_arguments(p) -> None:
     add_scenario_arguments(p)
     add_method_argument(p)
     p.add_argument("--out", default=None, help="folder for <scenario>-<method>.csv/.json")
+    p.add_argument("--mcap", default=None, metavar="FILE",
+                   help="also write the episode as MCAP (ROS 2 poses and wrenches, JSON diagnostics: "
+                        "Foxglove, PlotJuggler; the extra 'mcap')")
     p.add_argument("--guard", action="store_true",
                    help="a safety guard between each planner and its stage (as the agents run)")
 
@@ -25,6 +28,11 @@ def run(args) -> int:
     scenario = scenario_from_args(args)
     if args.out:
         writable_folder(args.out)
+    if args.mcap:
+        from comanip.hardware.options import output_file
+        from comanip.recording import require
+        output_file("--mcap", args.mcap)
+        require()
     result = run_episode(scenario, args.method, params=args.params, seed=args.seed, guard=args.guard)
     print(metrics_table({args.method: result.metrics}))
     if result.extras.get("guard_reason"):
@@ -32,6 +40,8 @@ def run(args) -> int:
     if args.out:
         paths = result.save(args.out)
         print(f"wrote {paths['log']} and {paths['metrics']}")
+    if args.mcap:
+        print(f"wrote {result.to_mcap(args.mcap)}")
     if result.metrics["success"]:
         return 0
     why = "; ".join(failed_criteria(result.metrics, scenario)) or "success is 0"
