@@ -4,7 +4,9 @@ One process holds the wire physics and serves, per arm, a Net F/T-compatible sen
 endpoint (:class:`~comanip.hardware.netft.NetFTServer`, UDP RDT) and a stage endpoint
 (:class:`~comanip.hardware.stage.StageServer` in front of a
 :class:`~comanip.hardware.stage.SimulatedStage`, TCP line protocol), each on its own
-port. An arm's program (``comanip agent``) talks only to its own two endpoints.
+port. An arm's program (``comanip agent``) talks only to its own two endpoints. With
+``stage_protocol="ds102"`` (``--stage-protocol ds102``) each stage is served as a Suruga
+Seiki DS102 controller instead (:class:`~comanip.hardware.ds102_sim.DS102Server`).
 
 Physics. The leader's stage frame is the bench frame; the follower's stage reads zero
 at its own origin, ``follower.frame_offset_um`` in the bench frame. The true force on
@@ -56,6 +58,8 @@ from comanip.scenarios import Scenario, load_scenario
 __all__ = ["Bench", "WatchedStage", "add_arguments", "run"]
 
 ARMS = ("leader", "follower")
+#: What the bench's stage endpoints can speak (``comanip agent --stage-protocol``).
+STAGE_PROTOCOLS = ("line", "ds102")
 
 
 def record_sensor(model: np.ndarray, state: np.ndarray, rng: np.random.Generator,
@@ -214,13 +218,16 @@ class Bench:
     (0 or missing: ephemeral). With ``sensor_processes`` each arm's sensor box streams from a
     process of its own, reading the stages' positions from shared memory, so that the sensor
     streams do not hold up the stage servers (Python runs one thread of a process at a time).
+    ``stage_protocol``: ``"line"`` (the line protocol, :class:`StageServer`) or ``"ds102"``
+    (:class:`~comanip.hardware.ds102_sim.DS102Server`, with the
+    :class:`~comanip.hardware.ds102_sim.DS102Controller` keywords ``ds102``: axis map, pulses).
     ``start()`` binds everything; :attr:`addresses` then says where.
     """
 
     def __init__(self, scenario: Scenario | str = "paper", seed: int | None = None, *,
                  host: str = "127.0.0.1", rate_hz: float = 200.0, sensor_rate_hz: float = 1000.0,
                  log_path: str | Path | None = None, ports: dict | None = None,
-                 sensor_processes: bool = False):
+                 sensor_processes: bool = False, stage_protocol: str = "line", ds102: dict | None = None):
         self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         s = self.scenario
         self.seed = s.seed if seed is None else int(seed)
@@ -232,6 +239,10 @@ class Bench:
         self.log_path = Path(log_path) if log_path is not None else None
         self._ports = ports or {}
         self.sensor_processes = bool(sensor_processes)
+        if stage_protocol not in STAGE_PROTOCOLS:
+            raise ValueError(f"stage_protocol: expected one of {', '.join(STAGE_PROTOCOLS)}, got {stage_protocol!r}")
+        self.stage_protocol = stage_protocol
+        self._ds102 = dict(ds102 or {})
         self._shared: _SharedPositions | None = None
         # The bench of an episode, built as comanip.engine builds it (Episode): the grippers'
         # start, the generators of SeedSequence(seed) and the scenario's sensor records.
@@ -256,7 +267,7 @@ class Bench:
         self._peak = float(np.linalg.norm(f0))
         self._peak_since_row = self._peak
         self.netft: dict[str, NetFTServer] = {}
-        self.stage_servers: dict[str, StageServer] = {}
+        self.stage_servers: dict = {}      # arm -> StageServer or DS102Server
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._log_fh = None
@@ -328,7 +339,7 @@ class Bench:
                 if not self.sensor_processes:
                     self.netft[arm] = NetFTServer(self.host, int(ports.get("sensor", 0)),
                                                   source=self._source(arm), rate_hz=self.sensor_rate_hz).start()
-                self.stage_servers[arm] = StageServer(self.stages[arm], self.host, int(ports.get("stage", 0)))
+                self.stage_servers[arm] = self._stage_server(arm, int(ports.get("stage", 0)))
             if self.log_path is not None:
                 self.log_path.parent.mkdir(parents=True, exist_ok=True)
                 self._log_fh = self.log_path.open("a", encoding="utf-8")
@@ -343,6 +354,12 @@ class Bench:
         self._thread = threading.Thread(target=self._run, name="Bench:physics", daemon=True)
         self._thread.start()
         return self
+
+    def _stage_server(self, arm: str, port: int):
+        if self.stage_protocol == "ds102":
+            from comanip.hardware.ds102_sim import DS102Server
+            return DS102Server(self.stages[arm], self.host, port, **self._ds102)
+        return StageServer(self.stages[arm], self.host, port)
 
     @property
     def addresses(self) -> dict:
@@ -430,6 +447,11 @@ def add_arguments(p) -> None:
     p.add_argument("--duration", type=float, default=None, help="stop after this many seconds (default: run until signalled)")
     p.add_argument("--sensor-threads", action="store_true",
                    help="stream the sensors from threads of this process, not from processes of their own")
+    p.add_argument("--stage-protocol", choices=STAGE_PROTOCOLS, default="line",
+                   help="what the stage endpoints speak: comanip's line protocol (the default) or a "
+                        "simulated Suruga Seiki DS102 controller's dialect (agent --stage-protocol ds102)")
+    from comanip.hardware.ds102_sim import add_arguments as add_ds102_arguments
+    add_ds102_arguments(p)
 
 
 def check_arguments(args) -> None:
@@ -440,6 +462,9 @@ def check_arguments(args) -> None:
     options.number("--duration", args.duration, 0, unit="s")
     options.output_file("--ports-file", args.ports_file)
     options.append_file("--log", args.log)
+    if getattr(args, "stage_protocol", "line") == "ds102":
+        from comanip.hardware.ds102_sim import server_options
+        server_options(args)
 
 
 def run(args) -> int:
@@ -457,13 +482,18 @@ def run(args) -> int:
 
     old = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
+        ds102 = None
+        if args.stage_protocol == "ds102":
+            from comanip.hardware.ds102_sim import server_options
+            ds102 = server_options(args)
         bench = Bench(scenario, args.seed, host=args.host, rate_hz=args.rate, sensor_rate_hz=args.sensor_rate,
-                      log_path=args.log, sensor_processes=not args.sensor_threads).start()
+                      log_path=args.log, sensor_processes=not args.sensor_threads,
+                      stage_protocol=args.stage_protocol, ds102=ds102).start()
         try:
             from comanip.lifeline import from_environment
             from_environment()        # started by `comanip demo`: end with it (after the fork of the sensors)
             addresses = bench.addresses
-            line = json.dumps({"pid": os.getpid(), **addresses})
+            line = json.dumps({"pid": os.getpid(), "stage_protocol": args.stage_protocol, **addresses})
             if args.ports_file:
                 try:
                     write_text(args.ports_file, line + "\n")   # readers never see half a file
