@@ -123,18 +123,20 @@ def _json_number(x) -> float | str | None:
 
 def _json_value(v):
     """A log value as JSON: numbers exact (repr), NaN null, infinities "inf"/"-inf"."""
+    if isinstance(v, float):                      # numpy's float64 too
+        return float(v) if math.isfinite(v) else _json_number(v)
+    if v is None or isinstance(v, str):
+        return v
+    if isinstance(v, (list, tuple)):
+        return [_json_value(x) for x in v]
     if isinstance(v, (bool, np.bool_)):
         return bool(v)
     if isinstance(v, (int, np.integer)):
         return int(v)
-    if isinstance(v, (float, np.floating)):
+    if isinstance(v, np.floating):
         return _json_number(v)
     if isinstance(v, np.ndarray):
         return [_json_value(x) for x in v.tolist()]
-    if isinstance(v, (list, tuple)):
-        return [_json_value(x) for x in v]
-    if v is None or isinstance(v, str):
-        return v
     return str(v)
 
 

@@ -32,7 +32,11 @@ Log: JSON Lines, appended and flushed per line: a ``start`` line, one ``step`` l
 (``k``, ``t`` (s since start), ``t_wall``, ``force`` (mN), ``seq``, ``status``, ``position``
 (um, the stage's own frame), ``step`` (um, executed increment), ``planned`` (um, before the
 guard), ``done``, ``guard``, ``mode``, ``work_ms``, ``late``), and an ``end`` line with the
-reason and the timing. The timing is printed on stdout as one JSON line at the end:
+reason and the timing. ``--mcap FILE`` records the same lines as they are written, as MCAP
+(:class:`comanip.recording.AgentRecorder`: the pose and wrench as ROS 2 messages, the rest
+on JSON channels, a chunk every :data:`~comanip.recording.FLUSH_STEPS` cycles, so that a
+killed agent's file is readable up to its last chunk). The timing is printed on stdout as
+one JSON line at the end:
 ``cycles``, ``rate_hz`` achieved, ``period_ms`` mean/std, ``jitter_ms`` (start lateness
 against the schedule: mean, p99, max), ``work_ms`` mean/max, ``late_cycles`` (work overran
 the period) and ``late_pct``.
@@ -165,7 +169,7 @@ class Agent:
                  move_timeout_s: float = MOVE_TIMEOUT_S, log_path: str | Path | None = None, method: str = "proposed",
                  params=None, guard: bool | dict = True, move_phase: float = 0.3, held_cycles: int | None = HELD_CYCLES,
                  catch_up: float = 0.5, clock=time.monotonic, sleep=time.sleep, sensor_to_stage=None,
-                 average: bool = False, max_jump_um: float | None = None):
+                 average: bool = False, max_jump_um: float | None = None, mcap_path: str | Path | None = None):
         if role not in ROLES:
             raise ValueError(f"role must be leader or follower, got {role!r}")
         self.role, self.scenario = role, scenario
@@ -214,6 +218,8 @@ class Agent:
         if not 0.0 <= self.catch_up < 1.0:
             raise ValueError(f"catch_up: expected a fraction of the period in [0, 1), got {catch_up!r}")
         self.log_path = Path(log_path) if log_path is not None else None
+        self.mcap_path = Path(mcap_path) if mcap_path is not None else None   # MCAP of the log's lines
+        self.method, self.params = method, params
         self.stop_requested: int | None = None   # a signal number once asked to stop
         self.reason = ""
         self.timing: dict = {}
@@ -320,12 +326,19 @@ class Agent:
         if self.log_path is not None:
             self.log_path.parent.mkdir(parents=True, exist_ok=True)
             fh = self.log_path.open("a", encoding="utf-8")
+        recorder = None
+        if self.mcap_path is not None:
+            from comanip.recording import AgentRecorder
+            recorder = AgentRecorder(self.mcap_path, self.role, self.scenario, self.method, self.params, self.rate_hz)
         t0 = self._clock()
 
-        def log(row: dict) -> None:
+        def log(row: dict, diagnostics=None) -> None:
+            line = {"role": self.role, "t": round(self._clock() - t0, 6), **row}
             if fh is not None:
-                fh.write(json.dumps({"role": self.role, "t": round(self._clock() - t0, 6), **row}) + "\n")
+                fh.write(json.dumps(line) + "\n")
                 fh.flush()
+            if recorder is not None:          # the same line, as MCAP
+                recorder.line(line, diagnostics)
 
         period = 1.0 / self.rate_hz
         starts: list[float] = []
@@ -408,7 +421,8 @@ class Agent:
                      "seq": reading.rdt_sequence, "status": reading.status, "position": _vec(position),
                      "step": _vec(step), "planned": _vec(planned), "done": done,
                      "guard": self.guard.reason if self.guard is not None else "",
-                     "mode": getattr(diag, "mode", ""), "work_ms": round(1e3 * work, 4), "late": bool(is_late)})
+                     "mode": getattr(diag, "mode", ""), "work_ms": round(1e3 * work, 4), "late": bool(is_late)},
+                    diag)
                 self.steps = k + 1
                 if fault:
                     self.reason, code = fault, EXIT_STAGE
@@ -449,6 +463,8 @@ class Agent:
                  "steps": self.steps, "done": bool(self.planner.done), "timing": self.timing})
             if fh is not None:
                 fh.close()
+            if recorder is not None:
+                recorder.close()
         return code
 
 
@@ -519,6 +535,9 @@ def add_arguments(p) -> None:
                         "waits for the next tick (the missed ticks are counted) (default: %(default)s)")
     p.add_argument("--log", default=None, help="step log (JSON Lines, appended)")
     p.add_argument("--timing-file", default=None, help="also write the timing JSON to this file")
+    p.add_argument("--mcap", default=None, metavar="FILE",
+                   help="also record the run as MCAP as it goes (replaced; the extra 'mcap'): ROS 2 pose and "
+                        "wrench, the log's values on JSON channels (docs/hardware.md)")
 
 
 #: How far (s) from now a ``--start-at`` (or a start time read by ``--wait-start``) may lie.
@@ -569,6 +588,10 @@ def check_arguments(args) -> None:
         check_start("--start-at", args.start_at)
     options.output_file("--timing-file", args.timing_file)
     options.append_file("--log", args.log)
+    if getattr(args, "mcap", None) is not None:
+        from comanip.recording import require
+        options.output_file("--mcap", args.mcap)
+        require()
 
 
 def _endpoints(args) -> tuple[str, int, str]:
@@ -658,7 +681,7 @@ def run(args) -> int:
                       guard=(not args.no_guard) and ({"tare_watch": True} if args.tare_watch else True),
                       move_phase=args.move_phase, held_cycles=args.held_cycles or None,
                       catch_up=args.catch_up, sensor_to_stage=sensor_to_stage(args), average=args.average,
-                      move_timeout_s=args.move_timeout)
+                      move_timeout_s=args.move_timeout, mcap_path=args.mcap)
 
         def on_signal(signum, _frame):
             agent.stop_requested = signum

@@ -57,6 +57,10 @@ def add_arguments(p) -> None:
                    help="SIGKILL this arm's agent --kill-after s into the run (a crashed arm: its stage is "
                         "left as it is); the outcome then reports how the other arm stopped")
     p.add_argument("--kill-after", type=float, default=1.0, help="seconds after the start for --kill (default: %(default)s)")
+    p.add_argument("--mcap", default=None, metavar="DIR|PREFIX",
+                   help="each agent records its run as MCAP (agent --mcap): DIR/leader.mcap and DIR/follower.mcap "
+                        "for a folder (one that exists, or a path ending in /), else PREFIX-leader.mcap and "
+                        "PREFIX-follower.mcap (the extra 'mcap')")
     p.add_argument("--no-figure", action="store_true", help="do not draw the run (OUT/run.png, as `comanip plot`)")
     p.add_argument("--json", action="store_true", help="print the outcome as one JSON line only")
     p.add_argument("--strict", action="store_true", help="exit 1 when the done-when criteria are not all met")
@@ -246,7 +250,20 @@ def _print_human(o: dict) -> None:
               f"start lateness p99 {jit.get('p99', float('nan')):.2f} ms")
     print(_criteria_line(o))
     print(f"  logs in {o['out_dir']}" + (f", figure {o['figure']}" if o.get("figure") else "")
+          + (f", MCAP {', '.join(o['mcap'].values())}" if o.get("mcap") else "")
           + " (--json: this outcome as one JSON line)", flush=True)
+
+
+def mcap_paths(spec: str | None) -> dict[str, Path]:
+    """The agents' MCAP files of ``--mcap`` (none without it): in a folder (``spec`` an existing
+    folder, or ending in a path separator) ``leader.mcap`` and ``follower.mcap``, else
+    ``<spec>-leader.mcap`` and ``<spec>-follower.mcap`` (a ``.mcap`` suffix of ``spec`` dropped)."""
+    if spec is None:
+        return {}
+    if spec.endswith(("/", os.sep)) or Path(spec).is_dir():
+        return {role: Path(spec) / f"{role}.mcap" for role in ("leader", "follower")}
+    stem = spec[:-5] if spec.endswith(".mcap") else spec
+    return {role: Path(f"{stem}-{role}.mcap") for role in ("leader", "follower")}
 
 
 def check_arguments(args) -> None:
@@ -264,6 +281,18 @@ def check_arguments(args) -> None:
     if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
         from comanip.config import ConfigError
         raise ConfigError(f"--out {args.out}: not a directory")
+    paths = mcap_paths(getattr(args, "mcap", None))
+    if paths:
+        from comanip.config import ConfigError
+        from comanip.recording import require
+        require()
+        folder = paths["leader"].parent
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            raise ConfigError(f"--mcap {args.mcap}: cannot make {str(folder)!r}: {e.strerror or e}") from None
+        for path in paths.values():
+            options.output_file("--mcap", path)
 
 
 def _draw(o: dict, args, out_dir: Path, scenario) -> None:
@@ -300,6 +329,7 @@ def run(args) -> int:
         common += ["--params", args.params]
     rt = ["--realtime"] if args.realtime else []
     max_steps = args.max_steps if args.max_steps is not None else scenario.max_steps
+    mcap = mcap_paths(getattr(args, "mcap", None))
     procs: dict[str, subprocess.Popen] = {}
     codes: dict[str, int | None] = {}
     try:
@@ -316,7 +346,8 @@ def run(args) -> int:
                      "--max-steps", str(max_steps), "--done-cycles", str(args.done_cycles), "--wait-start", *rt,
                      "--move-phase", str(args.move_phase), "--catch-up", str(args.catch_up),
                      "--method", args.method, *(["--tare-watch"] if args.tare_watch else []),
-                     "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json")),
+                     "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json"),
+                     *(["--mcap", str(mcap[role])] if mcap else [])),
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=child_environment())
         for role in ("leader", "follower"):
             _wait_ready(procs[role], role, 30.0)
@@ -359,6 +390,8 @@ def run(args) -> int:
     if args.kill:
         o = kill_outcome(scenario, bench_rows, agent_rows, args.kill, killed_at, codes)
         o["out_dir"] = str(out_dir)
+        if mcap:
+            o["mcap"] = {role: str(path) for role, path in mcap.items()}
         _draw(o, args, out_dir, scenario)
         if args.json:
             print(json.dumps(o), flush=True)
@@ -368,10 +401,13 @@ def run(args) -> int:
                   f"{o['last_move_after_kill_s']:.3f} s and exit {o['stopped_after_kill_s']:.3f} s after the kill")
             print(f"  peak force, bench, any instant {o['peak_force_mN']:.1f} mN (limit {o['max_force_mN']:g} mN)")
             print(_criteria_line(o))
-            print(f"  logs in {o['out_dir']}" + (f", figure {o['figure']}" if o.get("figure") else ""), flush=True)
+            print(f"  logs in {o['out_dir']}" + (f", figure {o['figure']}" if o.get("figure") else "")
+                  + (f", MCAP {', '.join(o['mcap'].values())}" if mcap else ""), flush=True)
         return 0 if o["criteria"]["all"] and codes.get("bench") == 0 else 1
     o = outcome(scenario, bench_rows, timings, codes, seed=args.seed, agent_rows=agent_rows, method=args.method)
     o["out_dir"] = str(out_dir)
+    if mcap:
+        o["mcap"] = {role: str(path) for role, path in mcap.items()}
     _draw(o, args, out_dir, scenario)
     o["load_avg"] = os.getloadavg()
     if args.json:
