@@ -24,9 +24,10 @@ import numpy as np
 from numba.extending import overload
 
 from comanip import vec3
+from comanip.bench.arm import arm_log, arm_move, arm_parts, arm_position, arm_reading, arm_summary, arms_stopped
 from comanip.bench.faults import FAULT_EVENTS, fault_command, fault_model, fault_reading, faults_before_read
-from comanip.bench.sensor import SENSOR_STATE, sensor_model, sensor_read
-from comanip.bench.stage import STAGE_STATE, stage_model, stage_move
+from comanip.bench.sensor import SENSOR_STATE, sensor_model
+from comanip.bench.stage import STAGE_STATE, stage_model
 from comanip.bench.wire import Wire
 from comanip.cycle import CYCLE_OK, arm_cycle
 from comanip.jit import as_records, kernel, records
@@ -37,7 +38,7 @@ from comanip.wire import tension3
 
 __all__ = ["LOG_VECTORS", "LOG_SCALARS", "LOG_CODES", "LOG_FOLLOWER_MODES", "WIRE", "STEP", "LOOP", "Episode",
            "LogBuffers", "begin_step", "end_step", "run_steps", "RUNNING", "SETTLED", "GUARD_STOPPED", "LEADER_BAD_FORCE",
-           "LEADER_BAD_POSITION", "FOLLOWER_BAD_FORCE", "FOLLOWER_BAD_POSITION", "episode_metrics", "log_text",
+           "LEADER_BAD_POSITION", "FOLLOWER_BAD_FORCE", "FOLLOWER_BAD_POSITION", "ARM_STOPPED", "episode_metrics", "log_text",
            "reasons_text"]
 
 #: Log columns: vectors (n_steps x 3), scalars (n_steps) and codes (modes, guard reasons).
@@ -65,7 +66,7 @@ STEP = np.dtype([("force_b", "f8", 3), ("force_b_meas", "f8", 3), ("force_a_meas
 #: not both), and why it ended (``status``, one of the codes below).
 LOOP = np.dtype([("k", "i8"), ("both_done_at", "i8"), ("status", "i8")])
 (RUNNING, SETTLED, GUARD_STOPPED, LEADER_BAD_FORCE, LEADER_BAD_POSITION, FOLLOWER_BAD_FORCE,
- FOLLOWER_BAD_POSITION) = range(7)
+ FOLLOWER_BAD_POSITION, ARM_STOPPED) = range(8)
 
 @kernel
 def begin_step(parts, guarded, events, count):
@@ -74,7 +75,8 @@ def begin_step(parts, guarded, events, count):
 
     ``parts`` holds the episode's one-element record arrays (the guards' two) and its
     generators, in :class:`Episode`'s order (a compiled function may not return a record,
-    so each kernel takes its records from the arrays itself)."""
+    so each kernel takes its records from the arrays itself; ``parts[16]`` are the arms':
+    :func:`comanip.bench.arm.arm_parts`)."""
     wire, sensor, sensor_a, sensor_b = parts[0][0], parts[1][0], parts[2][0], parts[3][0]
     stage_a_model, stage_a, stage_b = parts[4][0], parts[5][0], parts[7][0]
     faults, rngs, leader_model, leader_state = parts[8][0], parts[9], parts[10][0], parts[11][0]
@@ -86,9 +88,10 @@ def begin_step(parts, guarded, events, count):
     x_a, x_b = vec3.load(stage_a.position), vec3.load(stage_b.position)
     force_b = tension3(vec3.sub(x_a, x_b), wire.stiffness, wire.natural_length)
     faults_before_read(faults, k, sensor_a, sensor_b, force_b, events, count)
-    force_b_meas = fault_reading(faults, k, sensor_read(sensor, sensor_b, rng_b, aux_b, force_b))
-    force_a_meas = sensor_read(sensor, sensor_a, rng_a, aux_a, vec3.neg(force_b))
-    position_a = vec3.sub(x_a, vec3.load(stage_a_model.origin))
+    arms = parts[16]
+    force_b_meas = fault_reading(faults, k, arm_reading(arms, 1, sensor, sensor_b, rng_b, aux_b, force_b))
+    force_a_meas = arm_reading(arms, 0, sensor, sensor_a, rng_a, aux_a, vec3.neg(force_b))
+    position_a = arm_position(arms, 0, x_a, stage_a_model)
     _, step_a, status = arm_cycle(leader, guarded, guards[0], guards[1], force_a_meas,
                                   sensor_a.sequence, position_a)
     if status != CYCLE_OK:
@@ -172,7 +175,8 @@ def end_step(parts, follower, guarded, vectors, scalars, codes, events, count, s
     k = loop.k
     x_b = vec3.load(step.x_b)
     force_b_meas = vec3.load(step.force_b_meas)
-    position_b = vec3.sub(x_b, vec3.load(stage_b_model.origin))
+    arms = parts[16]
+    position_b = arm_position(arms, 1, x_b, stage_b_model)
     _, step_b, status = arm_cycle(follower, guarded, guards[2], guards[3], force_b_meas, sensor_b.sequence,
                                   position_b)
     if status != CYCLE_OK:
@@ -202,11 +206,14 @@ def end_step(parts, follower, guarded, vectors, scalars, codes, events, count, s
     else:
         scalars[k, GUARD_HOLD] = scalars[k, GUARD_SCALED] = 0.0
         codes[k, LEADER_GUARD] = codes[k, FOLLOWER_GUARD] = 0
-    stage_move(stage_a_model, stage_a, fault_command(faults, rng_faults, k, True, step_a, events, count))
-    stage_move(stage_b_model, stage_b, fault_command(faults, rng_faults, k, False, step_b, events, count))
+    arm_move(arms, 0, k, stage_a_model, stage_a, fault_command(faults, rng_faults, k, True, step_a, events, count))
+    arm_move(arms, 1, k, stage_b_model, stage_b, fault_command(faults, rng_faults, k, False, step_b, events, count))
     loop.k = k + 1
     if guarded and (guards[1].stopped or guards[3].stopped):
         loop.status = GUARD_STOPPED                        # a latched guard ends the episode
+        return
+    if arms_stopped(arms):
+        loop.status = ARM_STOPPED                          # an arm that can take no step ends it
         return
     if ls.done and follower_done(follower):
         if loop.both_done_at < 0:
@@ -273,11 +280,12 @@ def episode_metrics(force_b, force_b_meas, force_norm, slack_log, n, desired_for
 @kernel
 def _run_at(wire, sensor, sensor_a, sensor_b, stage_a_model, stage_a, stage_b_model, stage_b, faults, rng_a, rng_b,
             aux_a, aux_b, rng_faults, leader_model, leader_state, guard_models, guard_states, loop, step,
+            arm_models, arm_states, arm_joints, arm_info, arm_rng_a, arm_rng_b,
             follower_model, follower_state, history, errors, guarded, vectors, scalars, codes, events, count,
             settle_steps, k_stop):
     parts = (wire, sensor, sensor_a, sensor_b, stage_a_model, stage_a, stage_b_model, stage_b, faults,
              (rng_a, rng_b, aux_a, aux_b, rng_faults), leader_model, leader_state, guard_models, guard_states, loop,
-             step)
+             step, (arm_models, arm_states, arm_joints, arm_info, arm_rng_a, arm_rng_b))
     run_steps(parts, (follower_model[0], follower_state[0], history, errors), guarded, vectors, scalars, codes,
               events, count, settle_steps, k_stop)
 
@@ -285,21 +293,22 @@ def _run_at(wire, sensor, sensor_a, sensor_b, stage_a_model, stage_a, stage_b_mo
 @kernel
 def _begin_external_at(wire, sensor, sensor_a, sensor_b, stage_a_model, stage_a, stage_b_model, stage_b, faults,
                        rng_a, rng_b, aux_a, aux_b, rng_faults, leader_model, leader_state, guard_models,
-                       guard_states, loop, step, guarded, events, count):
+                       guard_states, loop, step, arm_models, arm_states, arm_joints, arm_info, arm_rng_a, arm_rng_b,
+                       guarded, events, count):
     parts = (wire, sensor, sensor_a, sensor_b, stage_a_model, stage_a, stage_b_model, stage_b, faults,
              (rng_a, rng_b, aux_a, aux_b, rng_faults), leader_model, leader_state, guard_models, guard_states, loop,
-             step)
+             step, (arm_models, arm_states, arm_joints, arm_info, arm_rng_a, arm_rng_b))
     begin_step(parts, guarded, events, count)
 
 
 @kernel
 def _end_external_at(wire, sensor, sensor_a, sensor_b, stage_a_model, stage_a, stage_b_model, stage_b, faults,
                      rng_a, rng_b, aux_a, aux_b, rng_faults, leader_model, leader_state, guard_models, guard_states,
-                     loop, step, follower_step_um, done, guarded, vectors, scalars, codes, events, count,
-                     settle_steps):
+                     loop, step, arm_models, arm_states, arm_joints, arm_info, arm_rng_a, arm_rng_b,
+                     follower_step_um, done, guarded, vectors, scalars, codes, events, count, settle_steps):
     parts = (wire, sensor, sensor_a, sensor_b, stage_a_model, stage_a, stage_b_model, stage_b, faults,
              (rng_a, rng_b, aux_a, aux_b, rng_faults), leader_model, leader_state, guard_models, guard_states, loop,
-             step)
+             step, (arm_models, arm_states, arm_joints, arm_info, arm_rng_a, arm_rng_b))
     end_step(parts, (follower_step_um, done), guarded, vectors, scalars, codes, events, count, settle_steps)
 
 
@@ -408,9 +417,11 @@ class Episode:
         log = LogBuffers() if log is None else log
         self.vectors, self.scalars, self.codes, self.events = log.take(self.max_steps)
         self.count = np.zeros(1, np.int64)
+        # the arms that carry an end instead of a stage (comanip.bench.arm; inactive records without)
+        self.arms = arm_parts(s, seed, self.stage_a, self.stage_b, self.max_steps)
         self._parts = (self.wire, self.sensor, self.sensor_a, self.sensor_b, self.stage_a_model, self.stage_a,
                        self.stage_b_model, self.stage_b, self.faults, *self.rngs, leader.model, leader.state,
-                       self.guard_models, self.guard_states, self.loop, self.step)
+                       self.guard_models, self.guard_states, self.loop, self.step, *self.arms)
 
     # -- running -------------------------------------------------------------------------
     @property
@@ -450,6 +461,9 @@ class Episode:
 
     def position(self, arm: str) -> np.ndarray:
         """The ``arm``'s read-back position (um, its stage's own frame) at this step."""
+        i = 0 if arm == "leader" else 1
+        if self.arms[0][i]["active"]:
+            return self.arms[1][i]["readback"] - (self.stage_a_model if i == 0 else self.stage_b_model)[0]["origin"]
         if arm == "leader":
             return self.step[0]["x_a"] - self.stage_a_model[0]["origin"]
         return self.step[0]["x_b"] - self.stage_b_model[0]["origin"]
@@ -480,6 +494,7 @@ class Episode:
         for i, name in enumerate(LOG_SCALARS):
             out[name] = self.scalars[:n, i].copy()
         out.update(log_text(self.codes[:n]))
+        out.update(arm_log(self.arms, n))
         return out
 
     def row(self, k: int) -> dict:
@@ -503,6 +518,9 @@ class Episode:
             metrics["guard_scaled_steps"] = float(np.count_nonzero(scaled))
             metrics["guard_stopped"] = float(self.guard_stopped())
             extras["guard_reason"] = self.guard_reasons() if metrics["guard_stopped"] else ""
+        arm_metrics, arm_extras = arm_summary(self.arms, self.k)
+        metrics.update(arm_metrics)
+        extras.update(arm_extras)
         return metrics, extras
 
     def metrics(self) -> dict[str, float]:
