@@ -202,6 +202,21 @@ class Scenario:
         """``[scale].length`` (1 without the table)."""
         return 1.0 if self.scale is None else self.scale.length
 
+    def planner_params(self, params):
+        """``params`` (a :class:`~comanip.planners.params.PlannerParams`) for this bench: itself
+        without ``[scale]``; with it, every parameter in mN times ``force``, in um times
+        ``length``, in 1/mN divided by ``force`` (by the units the parameters' fields declare)."""
+        if self.scale is None:
+            return params
+        import dataclasses
+        factors = {"mN": self.scale.force, "um": self.scale.length, "1/mN": 1.0 / self.scale.force}
+
+        def scaled(record):
+            changes = {f.name: getattr(record, f.name) * factors[f.metadata["unit"]]
+                       for f in dataclasses.fields(record) if f.metadata.get("unit") in factors}
+            return dataclasses.replace(record, **changes)
+        return dataclasses.replace(params, leader=scaled(params.leader), follower=scaled(params.follower))
+
     @property
     def has_arms(self) -> bool:
         """Whether an arm carries either end (``[leader.arm]`` or ``[follower.arm]``)."""
