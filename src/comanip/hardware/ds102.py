@@ -220,6 +220,8 @@ class DS102Stage:
                 raise ImportError("DS102Stage needs pyserial: pip install -e '.[hardware]'") from None
             port = serial.serial_for_url(url, baudrate=baudrate, timeout=self.timeout_s,
                                          write_timeout=self.timeout_s)
+        elif hasattr(port, "timeout"):
+            port.timeout = self.timeout_s          # each reply waits timeout_s at most
         self._port = port
         self._url = url if url is not None else repr(port)
         self._lock = threading.RLock()
@@ -355,6 +357,7 @@ class DS102Stage:
                 check_travel(position, self._travel)
             except TravelLimitError as e:
                 raise TravelLimitError(f"the stage starts outside its travel: {e}") from None
+            self._sent = s.to_controller(position)      # an axis already there gets no GOABS
 
     # -- reading
 

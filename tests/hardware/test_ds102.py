@@ -1,0 +1,315 @@
+"""The DS102/DS112 driver against the simulated controller over TCP on 127.0.0.1.
+
+Units and axis maps, status polls, limit switches and travel limits with the controller of
+:mod:`comanip.hardware.ds102_sim`; then a fuzzed controller (hypothesis) whose replies are
+garbage, late, missing or flag a limit switch: the driver raises one line, sends STOP and
+sends no move after the fault. Nothing sleeps: a move that takes time is a number of status
+polls, and only a reply that never comes waits (for the driver's own timeout).
+"""
+
+from __future__ import annotations
+
+import re
+import time
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, assume, event, given, settings
+from hypothesis import strategies as st
+
+from comanip.hardware.ds102 import DS102Settings, DS102Stage, parse_axes
+from comanip.hardware.ds102_sim import DS102Controller, DS102Server
+from comanip.hardware.stage import (
+    SimulatedStage,
+    Stage,
+    StageError,
+    StageLimitError,
+    StageProtocolError,
+    StageTimeout,
+    TravelLimitError,
+)
+
+TRAVEL = ((-100.0, 100.0), (-200.0, 200.0), (-50.0, 50.0))
+
+
+def _until(condition, timeout_s: float = 2.0) -> bool:
+    """Poll ``condition`` until it holds or the deadline passes (the server is another thread)."""
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.001)
+    return True
+
+
+@pytest.fixture
+def served():
+    """A fresh stage behind a DS102 server with axes (2, -1, 3) and 20 pulses a um."""
+    stage = SimulatedStage(position_um=(1.0, 2.0, 3.0), travel_um=TRAVEL, resolution_um=0.05)
+    with DS102Server(stage, axes=(2, -1, 3), pulses_per_um=20.0) as server:
+        yield stage, server
+
+
+@pytest.mark.parametrize("unit, ppu", [("um", None), ("pulse", 20.0)])
+def test_the_driver_moves_the_stage_through_the_axis_map(served, unit, ppu):
+    stage, server = served
+    cfg = DS102Settings(axes=(2, -1, 3), unit=unit, pulses_per_um=ppu)
+    with DS102Stage(server.url, TRAVEL, cfg, timeout_s=1.0) as drv:
+        assert isinstance(drv, Stage)
+        c = server.controller
+        assert all(c.unit[n] == (1 if unit == "um" else 0) for n in (1, 2, 3))   # UNIT sent on connecting
+        np.testing.assert_array_equal(drv.get_position(), [1.0, 2.0, 3.0])
+        # the controller's own axes: x on axis 2, y on axis 1 reversed
+        assert c._value(2) == ("1.000" if unit == "um" else "20")
+        assert c._value(1) == ("-2.000" if unit == "um" else "-40")
+        back = drv.move_to_and_wait([10.05, -20.5, 3.0], 0.5)
+        np.testing.assert_array_equal(back, [10.05, -20.5, 3.0])
+        np.testing.assert_array_equal(stage.get_position(), [10.05, -20.5, 3.0])
+        assert c.moves == 2              # z did not change: no GOABS for it
+        drv.move_by([0.0, 0.0, -1.0])
+        drv.wait_move(0.5)
+        np.testing.assert_array_equal(stage.get_position(), [10.05, -20.5, 2.0])
+        assert not drv.is_moving()
+        drv.stop()
+        assert _until(lambda: c.stops == 1) and c.stop_modes == [0]
+
+
+def test_wait_move_polls_until_the_moving_bit_clears(served):
+    stage, server = served
+    server.controller.moving_polls = 5
+    with DS102Stage(server.url, TRAVEL, DS102Settings(axes=(2, -1, 3)), timeout_s=1.0) as drv:
+        q = server.controller.queries
+        drv.move_to_and_wait([2.0, 2.0, 3.0], 1.0)
+        # SB1? 5 times moving and once still, SB2? once, POS? three times: for the one axis moved
+        assert server.controller.queries - q == 6 + 1 + 3
+        assert stage.move_count == 1
+
+
+def test_a_move_that_does_not_end_times_out_and_stops(served):
+    stage, server = served
+    server.controller.moving_polls = 10**9
+    with DS102Stage(server.url, TRAVEL, DS102Settings(axes=(2, -1, 3)), timeout_s=1.0) as drv:
+        with pytest.raises(StageTimeout, match="DS102 axis 2 still moving after 0.02 s"):
+            drv.move_to_and_wait([2.0, 2.0, 3.0], 0.02)
+        assert _until(lambda: server.controller.stops == 1)
+        with pytest.raises(StageError, match="was stopped after an error"):
+            drv.move_to([0.0, 0.0, 0.0])      # latched: nothing more is sent
+        assert server.controller.move_requests == 1
+
+
+def test_travel_is_checked_before_anything_is_sent(served):
+    stage, server = served
+    with DS102Stage(server.url, TRAVEL, DS102Settings(axes=(2, -1, 3)), timeout_s=1.0) as drv:
+        with pytest.raises(TravelLimitError, match="axis y: target -200.5 um is below the travel limit -200 um"):
+            drv.move_to([0.0, -200.5, 0.0])
+        with pytest.raises(ValueError, match="must be finite"):
+            drv.move_to([0.0, np.nan, 0.0])
+        drv.get_position()                 # a round trip: the server has seen every line before it
+        assert server.controller.move_requests == 0 and stage.move_count == 0
+        assert drv.fault == ""             # a refusal before sending is no fault of the stage
+
+
+def test_a_limit_switch_stops_the_stage_and_the_driver_refuses_to_go_on():
+    """The driver is told a wider travel than the controller's switches: the switch stops the
+    axis, the driver sees it in the status, sends STOP and moves no more."""
+    stage = SimulatedStage(position_um=(0, 0, 0), travel_um=TRAVEL, resolution_um=0.05)
+    with DS102Server(stage, switches_um=((-10, 10), (-200, 200), (-50, 50))) as server, \
+            DS102Stage(server.url, ((-100, 100),) * 3, timeout_s=1.0) as drv:
+        with pytest.raises(StageLimitError, match="DS102 axis 1 reached a mechanical limit"):
+            drv.move_to_and_wait([12.0, 0.0, 0.0], 0.5)
+        assert stage.get_position()[0] == 10.0           # at the switch, not past it
+        assert _until(lambda: server.controller.stops == 1)
+        with pytest.raises(StageError, match="stopped after an error"):
+            drv.move_to([5.0, 0.0, 0.0])
+        assert server.controller.move_requests == 1
+
+
+@pytest.mark.parametrize("change, error, message", [
+    (dict(identity="ZABER"), StageProtocolError, r"is not a DS102/DS112: '\*IDN\?' answered 'SURUGA"),
+    (dict(axes=(1, 2, 5)), StageError, "has 4 axes; the axis map uses axis 5"),
+    (dict(axes=(1, 2, 4)), StageError, "DS102 axis 4 \\(frame z\\): no stage connected \\(SB2\\? = 0x03\\)"),
+])
+def test_connecting_checks_identity_axes_and_stages(served, change, error, message):
+    _stage, server = served
+    cfg = DS102Settings(**{"axes": (2, -1, 3), **change})
+    with pytest.raises(error, match=message):
+        DS102Stage(server.url, TRAVEL, cfg, timeout_s=1.0)
+    assert server.controller.move_requests == 0
+
+
+def test_a_stage_resting_on_a_limit_or_outside_its_travel_is_refused_on_connecting(served):
+    stage, server = served
+    server.controller._latched[3] = 0x02
+    with pytest.raises(StageLimitError, match=r"axis 3 \(frame z\) rests on a limit switch: CCW limit"):
+        DS102Stage(server.url, TRAVEL, DS102Settings(axes=(2, -1, 3)), timeout_s=1.0)
+    server.controller._latched[3] = 0
+    with pytest.raises(TravelLimitError, match="the stage starts outside its travel: axis z: target 3 um"):
+        DS102Stage(server.url, ((-5, 5), (-5, 5), (-1, 1)), DS102Settings(axes=(2, -1, 3)), timeout_s=1.0)
+
+
+@pytest.mark.parametrize("axes, message", [
+    ((1, 1, 2), "each controller axis at most once"),
+    ((0, 1, 2), "three signed controller axes"),
+    ((1, 2, 7), "three signed controller axes"),
+    ("1,2", "three signed controller axes"),
+    ("a b c", "three signed controller axes"),
+])
+def test_bad_axis_maps_are_one_line(axes, message):
+    with pytest.raises(ValueError, match=message):
+        parse_axes(axes)
+
+
+def test_settings_refuse_what_they_cannot_do():
+    with pytest.raises(ValueError, match="pulses_per_um: expected a positive number"):
+        DS102Settings(unit="pulse")
+    with pytest.raises(ValueError, match="unit: expected one of pulse, um"):
+        DS102Settings(unit="mm")
+    assert parse_axes("2,-1,3") == (2, -1, 3)
+    cfg = DS102Settings(axes=(1, -2, 3), unit="pulse", pulses_per_um=20)
+    assert cfg.to_controller(np.array([1.0, 2.0, -0.025])) == ["20", "-40", "0"]      # ties to even
+    assert DS102Settings().to_controller(np.array([100.0, -0.0004, 1.25])) == ["100", "0", "1.25"]
+
+
+# --------------------------------------------------------------------------- fuzzed controller
+
+class _NoClose:
+    """One pyserial connection shared by the fuzz examples (pyserial sleeps 0.3 s when a
+    socket:// port closes): a new driver each example, on the same port."""
+
+    def __init__(self, port):
+        self._port = port
+
+    def __getattr__(self, name):
+        return getattr(self._port, name)
+
+    def __setattr__(self, name, value):
+        if name == "_port":
+            object.__setattr__(self, name, value)
+        else:
+            setattr(self._port, name, value)
+
+    def close(self):
+        pass
+
+
+class Fuzz:
+    """The fuzzed controller's reply filter: from reply ``at`` on (counted from the first
+    reply after connecting), the reply is spoilt as ``kind`` says."""
+
+    def __init__(self):
+        self.reset(None, 0, b"")
+
+    def reset(self, kind, at, garbage):
+        self.kind, self.at, self.garbage = kind, at, garbage
+        self.n = 0
+        self.held = b""
+        self.spoilt = None        # the request whose reply was spoilt
+        self.requests_at_spoil = None
+        self.armed = False
+
+    def __call__(self, request, reply):
+        if not self.armed or reply is None:
+            return reply
+        n, self.n = self.n, self.n + 1
+        if self.kind is None or n < self.at:
+            return reply
+        if self.spoilt is None:
+            if self.kind == "limit" and not re.search(r"SB[12]\?$", request):
+                return reply                     # a limit shows in a status reply
+            self.spoilt = request
+            self.requests_at_spoil = self.controller.move_requests
+            if self.kind == "garbage":
+                return self.garbage
+            if self.kind == "silent":
+                return None
+            if self.kind == "late":
+                self.held = reply
+                return None
+            if self.kind == "limit":
+                return str(int(reply.strip()) | (0x04 if request.endswith("SB1?") else 0x01)).encode() + b"\r"
+        out, self.held = self.held + reply, b""
+        return out
+
+
+@pytest.fixture(scope="module")
+def fuzzed():
+    import serial
+    stage = SimulatedStage(position_um=(0, 0, 0), travel_um=TRAVEL, resolution_um=0.05)
+    fuzz = Fuzz()
+    with DS102Server(stage, reply_filter=fuzz) as server:
+        fuzz.controller = server.controller
+        port = serial.serial_for_url(server.url, timeout=0.05, write_timeout=0.5)
+        yield stage, server, fuzz, _NoClose(port)
+        port.close()
+
+
+def _valid(reply: bytes, unit: str) -> bool:
+    """Whether the first line of ``reply`` would pass as a number (so it is no garbage)."""
+    head = reply.split(b"\r")[0]
+    try:
+        text = head.decode("ascii").strip("\r\n").strip()
+    except UnicodeDecodeError:
+        return False
+    return bool(re.fullmatch(r"[+-]?\d{1,12}" if unit == "pulse" else r"[+-]?(?:\d{1,12}(?:\.\d{0,9})?|\.\d{1,9})",
+                             text)) and b"\r" in reply
+
+
+MOVES = st.lists(st.tuples(st.floats(-60, 60), st.floats(-60, 60), st.floats(-40, 40)), min_size=2, max_size=4)
+#: What a controller might say instead of the number asked for: any bytes, or a line of ASCII.
+GARBAGE = st.one_of(st.binary(max_size=24),
+                    st.text(st.characters(codec="ascii"), max_size=12).map(lambda t: t.encode() + b"\r"))
+
+
+@pytest.mark.parametrize("kind", [None, "garbage", "silent", "late", "limit"])
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(at=st.integers(0, 12), garbage=GARBAGE, unit=st.sampled_from(["um", "pulse"]), moves=MOVES)
+def test_a_fuzzed_controller_gives_one_line_a_stop_and_no_move_after_it(fuzzed, kind, at, garbage, unit, moves):
+    stage, server, fuzz, port = fuzzed
+    if kind == "garbage":
+        assume(not _valid(garbage, unit))
+    c = server.controller
+    with server.filter_lock:
+        fuzz.reset(kind, at, garbage)
+    port.reset_input_buffer()
+    cfg = DS102Settings(unit=unit, pulses_per_um=20.0 if unit == "pulse" else None)
+    drv = DS102Stage(port=port, travel_um=((-60, 60), (-60, 60), (-40, 40)), settings=cfg, timeout_s=0.15)
+    stops = c.stops
+    fuzz.armed = True
+    error = None
+    try:
+        for target in moves:
+            back = drv.move_to_and_wait(target, 0.5)
+            # no fault reached this move: it landed where the controller says the stage is
+            np.testing.assert_array_equal(back, stage.get_position())
+    except StageError as e:
+        error = e
+    finally:
+        fuzz.armed = False
+    event(f"{kind}: {'no spoilt reply read' if fuzz.spoilt is None else type(error).__name__}")
+    if fuzz.spoilt is None:
+        assert error is None, error
+        return
+    # the driver read a spoilt reply: one line of the right kind, a STOP, and no move after it
+    assert error is not None, f"a {kind} reply to {fuzz.spoilt!r} was taken"
+    assert "\n" not in str(error) and "\r" not in str(error) and len(str(error)) < 300
+    expected = {"garbage": (StageProtocolError, StageTimeout), "silent": StageTimeout, "late": StageTimeout,
+                "limit": StageLimitError}[kind]
+    assert isinstance(error, expected), (kind, error)
+    assert _until(lambda: c.stops == stops + 1), "no STOP reached the controller"
+    assert drv.fault
+    with pytest.raises(StageError, match="stopped after an error"):
+        drv.move_to([0.0, 0.0, 0.0])
+    drv.close()
+    assert c.move_requests == fuzz.requests_at_spoil
+    assert np.all(np.abs(stage.get_position()) <= [60, 60, 40])     # within the travel throughout
+
+
+def test_the_controller_ignores_what_it_does_not_understand():
+    c = DS102Controller(SimulatedStage(travel_um=TRAVEL, resolution_um=0.05))
+    assert c.answer("*IDN?").startswith("SURUGA,DS102")
+    assert c.answer("AXI1:POS?") == "0"
+    assert c.answer("AXI1:GOABS nan") is None and c.answer("AXI9:POS?") is None
+    assert c.answer("AXI1:GOABS 200:AXI1:POS?") == "200"        # chained on one line
+    assert c.answer("AXI1:UNIT 1:AXI1:POS?") == "10.000"
+    assert c.answer("AXI1:PULS 5:GO CCW:POS?") == "9.750"          # 5 pulses back, in um now
+    assert c.ignored == 2 and c.moves == 2
