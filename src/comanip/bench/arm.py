@@ -34,7 +34,7 @@ from comanip.bench.sensor import sensor_read
 from comanip.bench.stage import stage_move
 from comanip.jit import kernel, records
 
-__all__ = ["BENCH_ARM", "ARM_STATE", "ARM_INFO", "arm_reading", "arm_position", "arm_move", "arms_stopped",
+__all__ = ["BENCH_ARM", "ARM_STATE", "ARM_INFO", "read_encoders", "arm_reading", "arm_position", "arm_move", "arms_stopped",
            "arm_parts", "no_arms", "arm_log", "arm_summary", "rotation_rpy", "arm_generators", "ArmBench"]
 
 _J = kin.MAX_JOINTS
@@ -86,18 +86,27 @@ def _times_transposed(rot, v):
 
 
 @kernel
-def _sense(model, state, rng, sensor, sensor_state, sensor_rng, aux_rng, true_force_mN):
-    """An arm's wrist sensor: the encoders are read (``q_meas``), the true force (mN, the bench's
-    axes) is read in the tool's axes, and the reading is rotated back by the encoders' joints."""
-    n = model.n
-    for j in range(n):
+def read_encoders(model, state, rng):
+    """Read the arm's joint encoders: ``q_meas`` = the true joints plus ``encoder_noise`` (rad) of
+    Gaussian noise each (none drawn without noise), and the tool's read-back position (um, the
+    bench frame) by forward kinematics of them into ``readback``. Returns the tool's orientation
+    in the bench's axes as the encoders give it (3x3)."""
+    for j in range(model.n):
         noise = model.encoder_noise * rng.standard_normal() if model.encoder_noise > 0 else 0.0
         state.q_meas[j] = state.q[j] + noise
-    true_rot, _ = _tool_rotation(model, state.q)
-    reading = sensor_read(sensor, sensor_state, sensor_rng, aux_rng, _times_transposed(true_rot, true_force_mN))
     meas_rot, pos = _tool_rotation(model, state.q_meas)
     vec3.store(state.readback, pos)
-    return _times(meas_rot, reading)
+    return meas_rot
+
+
+@kernel
+def _sense(model, state, rng, sensor, sensor_state, sensor_rng, aux_rng, true_force_mN):
+    """An arm's wrist sensor: the encoders are read (:func:`read_encoders`), the true force (mN,
+    the bench's axes) is read in the tool's axes, and the reading is rotated back by the
+    encoders' joints."""
+    true_rot, _ = _tool_rotation(model, state.q)
+    reading = sensor_read(sensor, sensor_state, sensor_rng, aux_rng, _times_transposed(true_rot, true_force_mN))
+    return _times(read_encoders(model, state, rng), reading)
 
 
 @kernel
