@@ -129,6 +129,8 @@ def _json_value(v):
         return v
     if isinstance(v, (list, tuple)):
         return [_json_value(x) for x in v]
+    if isinstance(v, dict):
+        return {str(k): _json_value(x) for k, x in v.items()}
     if isinstance(v, (bool, np.bool_)):
         return bool(v)
     if isinstance(v, (int, np.integer)):
@@ -140,18 +142,24 @@ def _json_value(v):
     return str(v)
 
 
-def _restore(v, kind: str):
-    """The inverse of :func:`_json_value` for a field of ``kind`` (its schema's)."""
-    if kind == "number":
+def _restore(v, schema: dict | None):
+    """The inverse of :func:`_json_value`, led by the value's JSON Schema: null and
+    "inf"/"-inf" where a number may stand are NaN and infinities again."""
+    if not schema:
+        return v
+    kind = schema.get("type")
+    if kind == "array" and isinstance(v, list):
+        return [_restore(x, schema.get("items")) for x in v]
+    if kind == "object" and isinstance(v, dict):
+        props = schema.get("properties", {})
+        return {k: _restore(x, props.get(k)) for k, x in v.items()}
+    if "number" in (kind if isinstance(kind, list) else [kind]):
         if v is None:
             return math.nan
         if v == "inf":
             return math.inf
         if v == "-inf":
             return -math.inf
-        return v
-    if kind == "vector" and isinstance(v, list):
-        return [_restore(x, "number") for x in v]
     return v
 
 
@@ -165,11 +173,13 @@ _KINDS = {
 }
 
 
-def _schema(title: str, fields: dict[str, tuple[str, str]]) -> dict:
-    """A JSON Schema of an object with ``fields`` (name -> (kind, description))."""
+def _schema(title: str, fields: dict[str, tuple[str | dict, str]]) -> dict:
+    """A JSON Schema of an object with ``fields`` (name -> (kind, description)); a kind is a
+    name of :data:`_KINDS` or a JSON Schema of its own (a nested object)."""
     props = {}
     for name, (kind, doc) in fields.items():
-        props[name] = {**_KINDS[kind], "description": doc + (
+        base = kind if isinstance(kind, dict) else _KINDS[kind]
+        props[name] = {**base, "description": doc + (
             " (null: NaN; \"inf\"/\"-inf\": infinite)" if kind in ("number", "vector") else "")}
     return {"title": title, "type": "object", "properties": props}
 
@@ -249,6 +259,8 @@ AGENT_CHANNELS: dict[str, dict[str, tuple[str, str]]] = {
         "done": ("boolean", "the planner is done"),
     },
 }
+#: What ``/<role>/planner`` carries besides its log fields: the planner's diagnostics.
+DIAGNOSTICS = "diagnostics"
 _EVENTS = {"event": ("string", "start or end"), "t_wall": ("number", "s, time.time()")}
 
 
@@ -308,6 +320,7 @@ class McapRecorder:
         self._schemas: dict[str, int] = {}
         self.flush_steps = flush_steps
         self.steps = 0
+        self.topics = self._channels         # topic -> channel id, as registered
         self.closed = False
 
     # channels
@@ -361,7 +374,11 @@ class McapRecorder:
 
     def json(self, topic: str, t_ns: int, message: dict, sequence: int = 0) -> None:
         """One JSON message on ``topic`` (registered by :meth:`json_channel`)."""
-        data = json.dumps({k: _json_value(v) for k, v in message.items()}, allow_nan=False).encode()
+        try:                 # a message of plain finite numbers, strings and lists: as it is
+            text = json.dumps(message, allow_nan=False)
+        except (ValueError, TypeError):      # NaN, infinities, numpy values
+            text = json.dumps({k: _json_value(v) for k, v in message.items()}, allow_nan=False)
+        data = text.encode()
         self._add(self._channels[topic], t_ns, data, sequence)
 
     def metadata(self, name: str, data: dict[str, str]) -> None:
@@ -451,9 +468,10 @@ class AgentRecorder:
     :meth:`line` takes each line of the agent's JSONL log (the same dict, before it is
     written): a ``start`` line opens the run (its fields as metadata ``start``), each ``step``
     line becomes ``/<role>/pose`` and ``/<role>/wrench`` (the stage's own frame,
-    ``<role>_stage``) and the JSON channels of :data:`AGENT_CHANNELS`, with ``diagnostics``
-    (the planner's, optional) on ``/<role>/diagnostics``; an ``end`` line is written as
-    metadata ``end`` before the summary. Times are the lines' ``t_wall``.
+    ``<role>_stage``) and the JSON channels of :data:`AGENT_CHANNELS`; the planner's
+    diagnostics (optional: its ``diagnostics`` dataclass, every field) go on
+    ``/<role>/planner`` as the object ``diagnostics``. An ``end`` line is written as metadata
+    ``end`` before the summary. Times are the lines' ``t_wall``.
     """
 
     def __init__(self, path, role: str, scenario, method: str, params, rate_hz: float,
@@ -464,31 +482,37 @@ class AgentRecorder:
         for name, data in _run_metadata(scenario, method, params, role=role, source="bench", rate_hz=rate_hz,
                                         time="the agent's wall clock, time.time()").items():
             self.rec.metadata(name, data)
-        units = {"units": "the agent log's (um, mN, s, ms)"}
+        self._units = {"units": "the agent log's (um, mN, s, ms)"}
         for name, fields in AGENT_CHANNELS.items():
-            self.rec.json_channel(f"/{role}/{name}", _schema(f"{role} {name}", fields), units)
-        self.rec.json_channel(f"/{role}/events", _schema(f"{role} events", _EVENTS), units)
-        self._diagnostics = False
+            if name != "planner":          # at the first step, with the diagnostics' fields
+                self.rec.json_channel(f"/{role}/{name}", _schema(f"{role} {name}", fields), self._units)
+        self.rec.json_channel(f"/{role}/events", _schema(f"{role} events", _EVENTS), self._units)
+
+    def _planner_channel(self, diagnostics: dict | None) -> None:
+        fields = dict(AGENT_CHANNELS["planner"])
+        if diagnostics is not None:
+            fields[DIAGNOSTICS] = (_schema("diagnostics", {n: (_kind_of(v), "") for n, v in diagnostics.items()}),
+                                   "the planner's diagnostics after this cycle's step (um, mN, rad)")
+        self.rec.json_channel(f"/{self.role}/planner", _schema(f"{self.role} planner", fields), self._units)
 
     def line(self, line: dict, diagnostics=None) -> None:
-        """Record one log line (the dict the JSONL log writes)."""
+        """Record one log line (the dict the JSONL log writes) and the planner's diagnostics."""
         event = line.get("event")
         t_ns = round(float(line.get("t_wall", 0.0)) * 1e9)
         if event == "step":
             k, r = int(line["k"]), self.role
             self.rec.pose(f"/{r}/pose", t_ns, line["position"], self.frame_id, k)
             self.rec.wrench(f"/{r}/wrench", t_ns, line["force"], self.frame_id, k)
-            for name, fields in AGENT_CHANNELS.items():
-                self.rec.json(f"/{r}/{name}", t_ns, {f: line.get(f) for f in fields}, k)
+            diag = None
             if diagnostics is not None:
-                d = {"k": k, **{f.name: getattr(diagnostics, f.name) for f in dataclasses.fields(diagnostics)}}
-                if not self._diagnostics:
-                    kinds = {n: ("integer", "cycle index") if n == "k" else (_kind_of(v), "the planner's diagnostics")
-                             for n, v in d.items()}
-                    self.rec.json_channel(f"/{r}/diagnostics", _schema(f"{r} diagnostics", kinds),
-                                          {"units": "um, mN, rad (the planner's own)"})
-                    self._diagnostics = True
-                self.rec.json(f"/{r}/diagnostics", t_ns, d, k)
+                diag = {f.name: _plain(getattr(diagnostics, f.name)) for f in dataclasses.fields(diagnostics)}
+            if f"/{r}/planner" not in self.rec.topics:
+                self._planner_channel(diag)
+            for name, fields in AGENT_CHANNELS.items():
+                msg = {f: line.get(f) for f in fields}
+                if name == "planner" and diag is not None:
+                    msg[DIAGNOSTICS] = diag
+                self.rec.json(f"/{r}/{name}", t_ns, msg, k)
             self.rec.end_step()
         elif event in ("start", "end"):
             self.rec.json(f"/{self.role}/events", t_ns, {"event": event, "t_wall": line.get("t_wall")})
@@ -496,6 +520,15 @@ class AgentRecorder:
 
     def close(self) -> None:
         self.rec.close()
+
+
+def _plain(v):
+    """A diagnostics value as plain Python (an array a list, a numpy scalar a Python one)."""
+    if isinstance(v, np.ndarray):
+        return v.tolist()
+    if isinstance(v, np.generic):
+        return v.item()
+    return v
 
 
 def _kind_of(v) -> str:
@@ -551,7 +584,7 @@ def read_mcap(path) -> Recording:
     ros = DecoderFactory()
     schemas: dict[int, Schema] = {}
     chans: dict[int, Channel] = {}
-    kinds: dict[int, dict[str, str]] = {}
+    json_schemas: dict[int, dict] = {}
     out = Recording(messages={}, metadata={}, channels={}, complete=False, chunks=0)
 
     def take(record) -> None:
@@ -563,15 +596,11 @@ def read_mcap(path) -> Recording:
             out.messages.setdefault(record.topic, [])
             schema = schemas.get(record.schema_id)
             if record.message_encoding == "json" and schema is not None and schema.encoding == "jsonschema":
-                props = json.loads(schema.data).get("properties", {})
-                kinds[record.id] = {k: ("vector" if p.get("type") == "array" else
-                                        "number" if "number" in (p.get("type") or ()) else "")
-                                    for k, p in props.items()}
+                json_schemas[record.id] = json.loads(schema.data)
         elif isinstance(record, Message):
             ch = chans[record.channel_id]
             if ch.message_encoding == "json":
-                kind = kinds.get(ch.id, {})
-                msg = {k: _restore(v, kind.get(k, "")) for k, v in json.loads(record.data).items()}
+                msg = _restore(json.loads(record.data), json_schemas.get(ch.id))
             else:
                 decode = ros.decoder_for(ch.message_encoding, schemas.get(ch.schema_id))
                 msg = decode(record.data) if decode is not None else record.data

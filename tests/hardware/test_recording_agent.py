@@ -1,6 +1,7 @@
 """An agent's MCAP recording against its JSONL log: an in-thread bench over real sockets, the
 three-process demo, and a follower killed with SIGKILL mid-run (its file read up to its last chunk)."""
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -39,7 +40,7 @@ def check_against_log(mcap_path, jsonl_path, role):
     for line in steps[:n]:
         m = got[line["k"]]
         fields = set(line) - {"role", "event"}
-        assert fields == set(m), fields ^ set(m)
+        assert fields == set(m) - {"diagnostics"}, fields ^ set(m)
         for f in fields:
             assert _same(m[f], line[f]), (line["k"], f, m[f], line[f])
     poses, wrenches = rec.messages[f"/{role}/pose"], rec.messages[f"/{role}/wrench"]
@@ -66,8 +67,10 @@ def test_an_agent_records_every_cycle_as_its_log_does(tmp_path):
             assert agent.run() == 0
     rec, steps, n = check_against_log(mcap, log, "leader")
     assert rec.complete and n == len(steps) == 25 and rec.chunks == 3        # 10 + 10 + 5 cycles
-    diag = rec.topic("/leader/diagnostics")
-    assert [d["k"] for d in diag] == list(range(25)) and [d["mode"] for d in diag] == [s["mode"] for s in steps]
+    planner = rec.topic("/leader/planner")        # with the planner's diagnostics after each cycle's step
+    assert [p["diagnostics"]["mode"] for p in planner] == [s["mode"] for s in steps]
+    assert [p["diagnostics"]["step_um"] for p in planner] == [pytest.approx(s["planned"], abs=1e-6) for s in steps]
+    assert set(planner[0]["diagnostics"]) == {f.name for f in dataclasses.fields(agent.planner.diagnostics)}
     assert json.loads(rec.metadata["end"]["reason"]) == "max_steps"
     assert json.loads(rec.metadata["start"]["scenario"]) == "paper" and rec.metadata["run"]["role"] == "leader"
     assert [e["event"] for e in rec.topic("/leader/events")] == ["start", "end"]
