@@ -2,7 +2,9 @@
 
 The agent reads only its own Net F/T endpoint (:class:`~comanip.hardware.netft.NetFTClient`)
 and drives only its own stage endpoint (:class:`~comanip.hardware.stage.LineStageDriver`,
-``socket://host:port`` or a serial device). It shares nothing with the other arm.
+``socket://host:port`` or a serial device; with ``--stage-protocol ds102`` a Suruga Seiki
+DS102/DS112 controller, :class:`~comanip.hardware.ds102.DS102Stage`). It shares nothing with
+the other arm.
 
 Each cycle, on a deadline scheduler at ``--rate`` Hz (``time.monotonic``; it sleeps until the
 next tick; after a cycle that overran, the next one starts at once if its tick is less than
@@ -70,7 +72,8 @@ from comanip.hardware.netft import NetFTClient, SensorTimeout
 from comanip.hardware.stage import LineStageDriver, StageError
 from comanip.scenarios import Scenario
 
-__all__ = ["make_planner", "make_guard", "make_sensor", "Agent", "add_arguments", "run", "timing_report"]
+__all__ = ["make_planner", "make_guard", "make_sensor", "make_stage", "Agent", "add_arguments",
+           "add_sensor_arguments", "add_stage_arguments", "run", "timing_report"]
 
 ROLES = ("leader", "follower")
 EXIT_OK, EXIT_SENSOR, EXIT_FORCE, EXIT_STAGE = 0, 3, 4, 5
@@ -487,17 +490,53 @@ def add_sensor_arguments(p) -> None:
                    help="the sensor reads the gripper's pull on the wire: take minus its force")
 
 
+def add_stage_arguments(p) -> None:
+    """The stage's options (:func:`make_stage`): its protocol, link and, for a DS102, wiring."""
+    from comanip.hardware.ds102 import add_arguments as add_ds102_arguments
+    from comanip.hardware.stage import STAGE_PROTOCOLS
+    p.add_argument("--stage-url", default=None, help="a pyserial URL of the stage instead (e.g. /dev/ttyUSB0)")
+    p.add_argument("--stage-protocol", choices=STAGE_PROTOCOLS, default="line",
+                   help="what the stage controller speaks: comanip's line protocol (default) or a Suruga "
+                        "Seiki DS102/DS112's dialect (the --ds102-* options)")
+    p.add_argument("--baud", type=int, default=None,
+                   help="serial baud rate of --stage-url (default: 115200 for the line protocol, 9600 for a DS102)")
+    p.add_argument("--stage-timeout", type=float, default=1.0,
+                   help="seconds to wait for each reply of the stage controller (default: %(default)s)")
+    add_ds102_arguments(p)
+
+
+def check_stage_options(args) -> None:
+    """The stage's options (:func:`add_stage_arguments`): one-line ConfigError for a bad one."""
+    from comanip.hardware import options
+    options.integer("--baud", args.baud, 1)
+    options.number("--stage-timeout", args.stage_timeout, 0, 3600, low_open=True, unit="s")
+    if args.stage_protocol == "ds102":
+        from comanip.hardware.ds102 import settings_from_args
+        settings_from_args(args)
+
+
+def make_stage(args, url: str, scenario: Scenario):
+    """This arm's stage driver as the options say: a :class:`LineStageDriver`, or with
+    ``--stage-protocol ds102`` a :class:`~comanip.hardware.ds102.DS102Stage` whose travel is
+    the scenario's ``stage.travel_um`` (+- per axis, um). Connecting errors raise StageError."""
+    if args.stage_protocol == "ds102":
+        from comanip.hardware.ds102 import DS102Stage, settings_from_args
+        t = float(scenario.stage.travel_um)
+        return DS102Stage(url, [[-t, t]] * 3, settings_from_args(args), timeout_s=args.stage_timeout,
+                          baudrate=args.baud or 9600)
+    return LineStageDriver(url, timeout_s=args.stage_timeout, baudrate=args.baud or 115200)
+
+
 def add_arguments(p) -> None:
     from comanip.commands._common import add_method_argument, add_scenario_arguments
     p.add_argument("role", choices=ROLES, help="which arm this program drives")
     add_scenario_arguments(p)
     p.add_argument("--host", default="127.0.0.1", help="host of this arm's sensor and stage (default: %(default)s)")
     p.add_argument("--sensor-port", type=int, default=None, help="this arm's Net F/T (RDT, UDP) port")
-    p.add_argument("--stage-port", type=int, default=None, help="this arm's stage (line protocol, TCP) port")
-    p.add_argument("--stage-url", default=None, help="a pyserial URL of the stage instead (e.g. /dev/ttyUSB0)")
-    p.add_argument("--baud", type=int, default=115200, help="serial baud rate of --stage-url (default: %(default)s)")
+    p.add_argument("--stage-port", type=int, default=None, help="this arm's stage (TCP) port")
     p.add_argument("--ports-file", default=None,
                    help="read this arm's ports from the file `comanip bench --ports-file` wrote")
+    add_stage_arguments(p)
     add_sensor_arguments(p)
     p.add_argument("--average", action="store_true",
                    help="plan from the mean of the records that arrived since the last move, not the "
@@ -575,7 +614,7 @@ def check_arguments(args) -> None:
     check_sensor_options(args)
     options.port("--sensor-port", args.sensor_port)
     options.port("--stage-port", args.stage_port)
-    options.integer("--baud", args.baud, 1)
+    check_stage_options(args)
     options.number("--rate", args.rate, 0, 10_000, low_open=True, unit="Hz")
     options.integer("--max-steps", args.max_steps, 1)
     options.integer("--done-cycles", args.done_cycles, 1)
@@ -604,11 +643,15 @@ def _endpoints(args) -> tuple[str, int, str]:
             sensor_port = sensor_port or int(info["sensor"][1])
             stage_port = stage_port or int(info["stage"][1])
             stage_host = info["stage"][0]
+            served = json.loads(Path(args.ports_file).read_text()).get("stage_protocol", "line")
         except OSError as e:
             raise ConfigError(f"--ports-file {args.ports_file}: {e.strerror or e}") from None
         except (ValueError, KeyError, IndexError, TypeError) as e:
             raise ConfigError(f"--ports-file {args.ports_file}: not a bench's ports file "
                               f"({e.__class__.__name__}: {e})") from None
+        if served != args.stage_protocol and args.stage_url is None:
+            raise ConfigError(f"--stage-protocol: the bench of --ports-file {args.ports_file} serves its stages "
+                              f"as {served!r}, not {args.stage_protocol!r}")
     else:
         stage_host = host
     if sensor_port is None or (stage_port is None and args.stage_url is None):
@@ -666,7 +709,7 @@ def run(args) -> int:
     except (ValueError, OSError) as e:
         raise SystemExit(f"comanip agent {args.role}: sensor calibration: {e}") from None
     try:
-        stage = LineStageDriver(url, timeout_s=1.0, baudrate=args.baud)
+        stage = make_stage(args, url, scenario)
     except ImportError as e:
         sensor.close()
         raise SystemExit(f"comanip agent {args.role}: {e}") from None

@@ -52,14 +52,12 @@ from comanip.bench.sensor import ForceSensor
 from comanip.bench.stage import round_to_resolution
 from comanip.engine import bench_generators, initial_positions, sensor_records
 from comanip.hardware.netft import NetFTServer
-from comanip.hardware.stage import SimulatedStage, StageServer
+from comanip.hardware.stage import STAGE_PROTOCOLS, SimulatedStage, StageServer
 from comanip.scenarios import Scenario, load_scenario
 
 __all__ = ["Bench", "WatchedStage", "add_arguments", "run"]
 
 ARMS = ("leader", "follower")
-#: What the bench's stage endpoints can speak (``comanip agent --stage-protocol``).
-STAGE_PROTOCOLS = ("line", "ds102")
 
 
 def record_sensor(model: np.ndarray, state: np.ndarray, rng: np.random.Generator,

@@ -47,6 +47,9 @@ def add_arguments(p) -> None:
     p.add_argument("--catch-up", type=float, default=0.5,
                    help="agents start an overrun cycle at once if its tick is less than this fraction of a "
                         "period past (default: %(default)s)")
+    p.add_argument("--stage", choices=("line", "ds102"), default="line",
+                   help="what the bench's stages speak and the agents drive: the line protocol (default) or "
+                        "simulated Suruga Seiki DS102 controllers (bench and agent --stage-protocol ds102)")
     p.add_argument("--tare-watch", action="store_true",
                    help="the agents' guards suspect a tare when a reading falls to near zero (agent --tare-watch)")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the agents (default: %(default)s)")
@@ -335,7 +338,8 @@ def run(args) -> int:
     try:
         procs["bench"] = subprocess.Popen(
             _cmd("bench", *common, "--ports-file", str(ports_file), "--log", str(bench_log),
-                 "--rate", str(args.bench_rate), "--sensor-rate", str(args.sensor_rate), *rt),
+                 "--rate", str(args.bench_rate), "--sensor-rate", str(args.sensor_rate),
+                 "--stage-protocol", args.stage, *rt),
             stdout=subprocess.DEVNULL, env=child_environment())
         _wait_file(ports_file, procs["bench"], 20.0)
         for role in ("leader", "follower"):
@@ -346,6 +350,7 @@ def run(args) -> int:
                      "--max-steps", str(max_steps), "--done-cycles", str(args.done_cycles), "--wait-start", *rt,
                      "--move-phase", str(args.move_phase), "--catch-up", str(args.catch_up),
                      "--method", args.method, *(["--tare-watch"] if args.tare_watch else []),
+                     "--stage-protocol", args.stage,
                      "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json"),
                      *(["--mcap", str(mcap[role])] if mcap else [])),
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=child_environment())
@@ -390,6 +395,7 @@ def run(args) -> int:
     if args.kill:
         o = kill_outcome(scenario, bench_rows, agent_rows, args.kill, killed_at, codes)
         o["out_dir"] = str(out_dir)
+        o["stage"] = args.stage
         if mcap:
             o["mcap"] = {role: str(path) for role, path in mcap.items()}
         _draw(o, args, out_dir, scenario)
@@ -406,6 +412,7 @@ def run(args) -> int:
         return 0 if o["criteria"]["all"] and codes.get("bench") == 0 else 1
     o = outcome(scenario, bench_rows, timings, codes, seed=args.seed, agent_rows=agent_rows, method=args.method)
     o["out_dir"] = str(out_dir)
+    o["stage"] = args.stage
     if mcap:
         o["mcap"] = {role: str(path) for role, path in mcap.items()}
     _draw(o, args, out_dir, scenario)

@@ -33,7 +33,13 @@ from comanip.hardware.stage.line import MAX_LINE_BYTES, MOVW_TIMEOUT_S, LineStag
 from comanip.hardware.stage.server import LineServer, StageServer, StageServerStats
 from comanip.hardware.stage.simulated import SimulatedStage
 
+#: The stage controllers' dialects the agent drives and the bench serves (``--stage-protocol``):
+#: the line protocol (:class:`LineStageDriver`) and Suruga Seiki's DS102/DS112
+#: (:class:`comanip.hardware.ds102.DS102Stage`).
+STAGE_PROTOCOLS = ("line", "ds102")
+
 __all__ = [
+    "STAGE_PROTOCOLS",
     "AXES",
     "DEFAULT_TRAVEL_UM",
     "MAX_LINE_BYTES",
