@@ -25,6 +25,7 @@ COMMANDS = {
     "demo": ("comanip.hardware.demo", "start the bench and both agents as separate processes"),
     "plot": ("comanip.commands.plot", "draw a bench run (both agents' logs) as a figure"),
     "sensor": ("comanip.commands.sensor", "read one Net F/T sensor at rest: rate, mean, noise"),
+    "calibrate": ("comanip.commands.calibrate", "measure the wire's stiffness, natural length and the sensor's bias with one arm"),
 }
 
 

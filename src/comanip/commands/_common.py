@@ -26,11 +26,23 @@ COUNT_METRICS = {"settle_step", "done_step", "steps", "slack_events", "over_limi
                  "guard_held_steps", "guard_scaled_steps", "guard_stopped"}
 
 
-def add_scenario_arguments(p: argparse.ArgumentParser, default: str = "paper") -> None:
+class _SetFile(argparse.Action):
+    """``--set-file FILE``: one more item of ``--set``'s list, ``@FILE``, applied in its place."""
+
+    def __call__(self, parser, namespace, value, option_string=None):
+        setattr(namespace, self.dest, [*(getattr(namespace, self.dest, None) or []), "@" + value])
+
+
+def add_scenario_arguments(p: argparse.ArgumentParser, default: str = "paper", params: bool = True) -> None:
+    """``--scenario``, ``--set``, ``--set-file``, ``--params`` (unless ``params`` is false) and ``--seed``."""
     p.add_argument("--scenario", default=default, help="a shipped scenario name or a .toml path (default: %(default)s)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario entry, e.g. --set sensor.noise_mN=0.5 (repeatable)")
-    p.add_argument("--params", default=None, help="a parameter file (as written by `comanip tune`)")
+    p.add_argument("--set-file", dest="overrides", action=_SetFile, metavar="FILE",
+                   help="override the scenario entries a TOML fragment holds (e.g. [wire] and [sensor] bias_mN, "
+                        "as `comanip calibrate` writes them), in order with --set (repeatable)")
+    if params:
+        p.add_argument("--params", default=None, help="a parameter file (as written by `comanip tune`)")
     p.add_argument("--seed", type=int, default=None,
                    help="seed, 0..2**63-1 (default: the scenario's)")
 
@@ -57,12 +69,44 @@ def scenario_from_args(args) -> Scenario:
     if args.overrides:
         pairs = {}
         for item in args.overrides:
+            if item.startswith("@"):         # --set-file FILE (forwarded by `comanip demo` as --set @FILE)
+                pairs.update(fragment_overrides(item[1:], scenario))
+                continue
             key, sep, value = item.partition("=")
             if not sep or not key.strip():
                 raise ConfigError(f"--set {item}: expected KEY=VALUE")
             pairs[key.strip()] = parse_value(value.strip(), f"--set {key.strip()}")
         scenario = scenario.with_overrides(**pairs)
     return scenario
+
+
+def fragment_overrides(path: str | Path, scenario: Scenario | None = None) -> dict:
+    """A scenario fragment (TOML: tables of scenario entries, e.g. ``[wire] stiffness = 69.3``) as
+    ``--set`` pairs (``{"wire.stiffness": 69.3}``); with ``scenario``, every key must be one of
+    its entries. A bad file or an unknown key is a one-line :class:`ConfigError` naming both."""
+    from comanip.config import load_toml, show
+    data = load_toml(path)
+    if not data:
+        raise ConfigError(f"--set-file {path}: no entries")
+    known = scenario.to_dict() if scenario is not None else None
+    pairs: dict = {}
+
+    def walk(table, prefix, node):
+        for key, value in table.items():
+            name = f"{prefix}{key}"
+            sub = node.get(key) if isinstance(node, dict) else None
+            if node is not None and key not in node:
+                raise ConfigError(f"--set-file {path}: {name}: no such scenario entry")
+            if isinstance(value, dict) and (node is None or isinstance(sub, dict)):
+                walk(value, f"{name}.", sub if node is not None else None)
+            elif isinstance(value, dict):
+                raise ConfigError(f"--set-file {path}: {name}: a table where the scenario has a value, "
+                                  f"{show(value)}")
+            else:
+                pairs[name] = value
+
+    walk(data, "", known)
+    return pairs
 
 
 def writable_folder(path: str | Path, option: str = "--out") -> Path:
