@@ -294,7 +294,7 @@ def _episode_arguments(scenario, method, params, seed, max_steps):
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     method = canonical_method(method)
-    params = load_params(params)
+    params = scenario.planner_params(load_params(params))      # scaled to the bench's [scale], if any
     seed = scenario.seed if seed is None else check_seed("seed", seed)
     if max_steps is None:
         max_steps = scenario.max_steps
@@ -400,14 +400,16 @@ def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, both_done_at
 def failed_criteria(metrics: dict, scenario: Scenario) -> list[str]:
     """Which of an episode's success criteria failed, one phrase each (empty if it succeeded):
     both planners done, final force error within 10 mN, the leader within 1 um of its goal,
-    the peak force within ``max_force_mN``. ``metrics`` as :func:`compute_metrics` makes them."""
+    the peak force within ``max_force_mN`` (the tolerances times the scenario's ``[scale]``).
+    ``metrics`` as :func:`compute_metrics` makes them."""
     out = []
+    force_tol, position_tol = 10.0 * scenario.force_scale, 1.0 * scenario.length_scale
     if math.isnan(metrics.get("done_step", math.nan)):
         out.append(f"the planners were not both done within {metrics.get('steps', math.nan):.0f} steps")
-    if not metrics["final_force_error_mN"] <= 10.0:
-        out.append(f"final force error {metrics['final_force_error_mN']:.2f} mN > 10 mN")
-    if not metrics["final_position_error_um"] <= 1.0:
-        out.append(f"leader {metrics['final_position_error_um']:.2f} um from its goal > 1 um")
+    if not metrics["final_force_error_mN"] <= force_tol:
+        out.append(f"final force error {metrics['final_force_error_mN']:.2f} mN > {force_tol:g} mN")
+    if not metrics["final_position_error_um"] <= position_tol:
+        out.append(f"leader {metrics['final_position_error_um']:.2f} um from its goal > {position_tol:g} um")
     if not metrics["peak_force_mN"] <= scenario.max_force_mN:
         out.append(f"peak force {metrics['peak_force_mN']:.2f} mN > max_force_mN {scenario.max_force_mN:g}")
     return out
