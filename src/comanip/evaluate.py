@@ -64,8 +64,11 @@ def _tilt(u: np.ndarray, angle: float, rng) -> np.ndarray:
 
 
 def random_scenario(seed: int, index: int, noise_mN: float, quantum_mN: float = NANO43_QUANTUM_MN,
-                    faults: str = "none"):
+                    faults: str = "none", around: str | None = None):
     """Episode ``index`` of an evaluation seeded by ``seed``, at reading noise ``noise_mN`` (mN).
+
+    ``around`` (a scenario's name or path; default: none): the episode is drawn around that
+    scenario instead (:func:`_around`), its arms, wire, sensor and ``[scale]`` kept.
 
     Geometry (identical at every noise level): the paper's wire and limits; a start
     force of 30-150 mN in a random direction; a goal 20-800 um from the leader's start
@@ -74,6 +77,8 @@ def random_scenario(seed: int, index: int, noise_mN: float, quantum_mN: float = 
     (missed stage steps, spikes, a blocked or reversing leader, a short dropout).
     """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
+    if around is not None:
+        return _around(around, rng, noise_mN, quantum_mN, faults)
     u0 = _unit(rng)
     f0 = rng.uniform(30.0, 150.0) * u0
     goal = rng.uniform(20.0, 800.0) * _unit(rng)
@@ -104,6 +109,56 @@ def random_scenario(seed: int, index: int, noise_mN: float, quantum_mN: float = 
     return s, kind
 
 
+def _around(name: str, rng, noise_mN: float, quantum_mN: float, faults: str):
+    """An episode drawn around the scenario ``name``: its start force turned by up to 20 deg and
+    0.6-1.4 times as large, its goal 0.3-1.2 times as far and turned by up to 25 deg, its desired
+    force turned by up to 15 deg and 0.7-1.3 times as large (each below the force limit), its
+    sensor's reading noise ``noise_mN`` (mN, the scenario's samples a reading) and counts
+    ``quantum_mN``; ``faults="mild"`` as for the paper's, spikes scaled by its ``[scale]``."""
+    base = _scenario(name)
+    cap = 0.8 * base.max_force_mN
+    f0, fd = (np.asarray(v, float) for v in (base.follower.initial_force_mN, base.follower.desired_force_mN))
+    start, goal = np.asarray(base.leader.start_um, float), np.asarray(base.leader.goal_um, float)
+    f0 = min(np.linalg.norm(f0) * rng.uniform(0.6, 1.4), cap) * _tilt(f0 / np.linalg.norm(f0),
+                                                                      rng.uniform(0.0, math.radians(20.0)), rng)
+    way = goal - start
+    goal = start + np.linalg.norm(way) * rng.uniform(0.3, 1.2) * _tilt(way / np.linalg.norm(way),
+                                                                         rng.uniform(0.0, math.radians(25.0)), rng)
+    fd = min(np.linalg.norm(fd) * rng.uniform(0.7, 1.3), cap) * _tilt(fd / np.linalg.norm(fd),
+                                                                      rng.uniform(0.0, math.radians(15.0)), rng)
+    over = {"leader.goal_um": goal.tolist(), "follower.desired_force_mN": fd.tolist(),
+            "follower.initial_force_mN": f0.tolist(), "seed": int(rng.integers(0, 2**31 - 1)),
+            "sensor.noise_mN": float(noise_mN) * math.sqrt(base.sensor.samples), "sensor.quantum_mN": float(quantum_mN)}
+    kind = "none"
+    if faults == "mild":
+        kind = ["missed", "spikes", "blocked", "reverse", "dropout"][int(rng.integers(0, 5))]
+        start_step = int(rng.integers(5, 60))
+        over.update({
+            "missed": {"faults.missed_step_rate": 0.05},
+            "spikes": {"sensor.spike_rate": 0.002, "sensor.spike_mN": 300.0 * base.force_scale},
+            "blocked": {"faults.block_start": start_step, "faults.block_steps": 20},
+            "reverse": {"faults.reverse_start": start_step, "faults.reverse_steps": 5},
+            "dropout": {"faults.dropout_start": start_step, "faults.dropout_steps": 3},
+        }[kind])
+    elif faults != "none":
+        raise ValueError(f"faults must be none or mild, got {faults!r}")
+    return base.with_overrides(**over), kind
+
+
+@functools.lru_cache(maxsize=8)
+def _scenario(name: str):
+    """A scenario by name or path, read once a process."""
+    from comanip.scenarios import load_scenario
+    return load_scenario(name)
+
+
+def scenario_levels(name: str) -> tuple[float, float]:
+    """The reading noise (mN per axis, before rounding) and counts (mN) of the scenario ``name``'s
+    own sensor: ``comanip evaluate --scenario``'s defaults."""
+    sens = _scenario(name).sensor
+    return float(sens.noise_mN / math.sqrt(sens.samples)), float(sens.quantum_mN)
+
+
 @functools.lru_cache(maxsize=1)
 def _paper_scenario():
     """The shipped scenario ``paper`` (read once a process: a :class:`Scenario` is frozen)."""
@@ -114,7 +169,8 @@ def _paper_scenario():
 def run_one(job: dict) -> dict:
     """One episode (a job of the executor): a flat record of its metrics. Never raises."""
     from comanip.episode import run_episode
-    scenario, kind = random_scenario(job["seed"], job["index"], job["noise"], job["quantum"], job["faults"])
+    scenario, kind = random_scenario(job["seed"], job["index"], job["noise"], job["quantum"], job["faults"],
+                                     job.get("scenario"))
     rec = {"index": job["index"], "method": job["method"], "noise_mN": job["noise"], "fault": kind,
            "reading_noise_mN": scenario.sensor.reading_noise_mN, "guard": bool(job["guard"])}
     try:
@@ -146,7 +202,8 @@ def run_chunk(job: dict) -> list[dict]:
     raises all the same.
     """
     from comanip.batch import run_batch
-    episodes = [random_scenario(job["seed"], i, job["noise"], job["quantum"], job["faults"]) for i in job["indices"]]
+    episodes = [random_scenario(job["seed"], i, job["noise"], job["quantum"], job["faults"], job.get("scenario"))
+                for i in job["indices"]]
     alone = [k for k, (s, _) in enumerate(episodes) if not job["guard"] and _may_be_refused(s)]
     batched = sorted(set(range(len(episodes))) - set(alone))
     records: list = [None] * len(episodes)
@@ -296,8 +353,11 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
              seed: int = 0, guard: bool = False, params=None, out: str | Path = "evaluation",
              faults: str = "none", quantum: float = NANO43_QUANTUM_MN, workers: int | None = None,
              scheduler: str | None = None, resume: bool = False, progress: bool = True,
-             overwrite: bool = False) -> list[dict]:
+             overwrite: bool = False, scenario: str | None = None) -> list[dict]:
     """Run (or resume) an evaluation; return the summary rows (also written to ``out``).
+
+    ``scenario`` (a name or path): draw the episodes around it (:func:`random_scenario`'s
+    ``around``) instead of around the paper's.
 
     ``out`` must not hold results already unless ``resume`` (continue them: the same
     options are required) or ``overwrite`` (start again, deleting them).
@@ -315,6 +375,9 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
     # What the episodes depend on besides (index, method, noise): a resume must match it.
     config = json.loads(json.dumps({"seed": int(seed), "guard": bool(guard), "faults": faults,
                                     "quantum_mN": float(quantum), "params": record_to_dict(load_params(p))}))
+    if scenario is not None:
+        _scenario(scenario)                             # a bad name fails before any write
+        config["scenario"] = str(scenario)
     config_path = out / "config.json"
     done: dict[tuple, dict] = {}
     if resume:
@@ -332,7 +395,7 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
         raise ConfigError(f"--out {out} already holds results ({log.name}): pass --resume to continue them, "
                           "--overwrite to replace them, or choose another --out")
     jobs = [{"index": i, "method": m, "noise": float(n), "seed": int(seed), "guard": bool(guard),
-             "params": p, "faults": faults, "quantum": float(quantum)}
+             "params": p, "faults": faults, "quantum": float(quantum), "scenario": scenario}
             for i in range(episodes) for n in noise for m in methods]
     todo = [j for j in jobs if (j["index"], j["method"], j["noise"]) not in done]
     # a bad --scheduler fails before any write
@@ -357,13 +420,13 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
     wanted = {(j["index"], j["method"], j["noise"]) for j in jobs}
     rows = summarise([r for k, r in done.items() if k in wanted], methods, noise)
     _write_summary(rows, out)
-    _draw_summary(rows, out, f"{episodes} random episodes a method and level, seed {seed}"
+    _draw_summary(rows, out, (f"around {scenario}: " if scenario else "") + f"{episodes} random episodes a method and level, seed {seed}"
                   + (", guard" if guard else "") + ("" if faults == "none" else f", faults {faults}")
-                  + (f", counts of {quantum:g} mN" if quantum > 0 else ", no counts"))
+                  + (f", counts of {quantum:g} mN" if quantum > 0 else ", no counts"), scenario)
     return rows
 
 
-def _draw_summary(rows: list[dict], out: Path, title: str) -> None:
+def _draw_summary(rows: list[dict], out: Path, title: str, scenario: str | None = None) -> None:
     """``out/summary.png``: :func:`comanip.figures.evaluation_figure` of the rows."""
     if not rows:
         return
@@ -371,7 +434,7 @@ def _draw_summary(rows: list[dict], out: Path, title: str) -> None:
 
     from comanip.figures import evaluation_figure
     from comanip.scenarios import load_scenario
-    fig = evaluation_figure(rows, max_force_mN=load_scenario("paper").max_force_mN, title=title)
+    fig = evaluation_figure(rows, max_force_mN=load_scenario(scenario or "paper").max_force_mN, title=title)
     save_figure(fig, out / "summary.png", dpi=100)
     plt.close(fig)
 
@@ -441,15 +504,18 @@ def _floats(text: str) -> list[float]:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int, default=100, help="random episodes per method and level")
-    parser.add_argument("--noise", type=_floats, default=[0.05, 0.5, 2.0],
-                        help="reading noise levels, mN per axis before rounding (default 0.05,0.5,2)")
+    parser.add_argument("--noise", type=_floats, default=None,
+                        help="reading noise levels, mN per axis before rounding (default 0.05,0.5,2; with "
+                             "--scenario, its sensor's)")
     parser.add_argument("--methods", default="paper,robust,comparative", help="comma-separated")
     parser.add_argument("--seed", type=int, default=0, help="seeds every episode")
     parser.add_argument("--guard", action="store_true", help="run every episode with the safety guard")
     parser.add_argument("--faults", choices=("none", "mild"), default="none",
                         help="mild: one random fault per episode")
-    parser.add_argument("--quantum", type=float, default=NANO43_QUANTUM_MN,
-                        help="sensor count in mN (default: Nano-43, 7.8125; 0: none)")
+    parser.add_argument("--quantum", type=float, default=None,
+                        help="sensor count in mN (default: Nano-43, 7.8125; with --scenario, its sensor's; 0: none)")
+    parser.add_argument("--scenario", default=None,
+                        help="draw the episodes around this scenario (name or path) instead of the paper's")
     parser.add_argument("--params", default=None, help="a parameter file (load_params)")
     parser.add_argument("--out", default="evaluation", help="output directory")
     parser.add_argument("--workers", type=int, default=None,
@@ -462,6 +528,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     from comanip.config import ConfigError
+    own = scenario_levels(args.scenario) if args.scenario else ([0.05, 0.5, 2.0], NANO43_QUANTUM_MN)
+    args.noise = args.noise if args.noise is not None else ([own[0]] if args.scenario else own[0])
+    args.quantum = args.quantum if args.quantum is not None else own[1]
     if args.episodes < 1:
         raise ConfigError("--episodes must be >= 1")
     if not (math.isfinite(args.quantum) and args.quantum >= 0):
@@ -479,7 +548,7 @@ def run(args) -> int:
     rows = evaluate(episodes=args.episodes, noise=tuple(args.noise), methods=methods, seed=args.seed,
                     guard=args.guard, params=args.params, out=args.out, faults=args.faults,
                     quantum=args.quantum, workers=args.workers, scheduler=args.scheduler,
-                    resume=args.resume, overwrite=args.overwrite)
+                    resume=args.resume, overwrite=args.overwrite, scenario=args.scenario)
     print(format_table(rows))
     print(f"\nwritten: {Path(args.out) / 'episodes.jsonl'}, summary.csv, summary.json, summary.png")
     return 0
