@@ -64,8 +64,10 @@ def test_every_ros_message_decodes_with_the_mcap_reader_and_matches_the_csv(epis
             seen[channel.topic] += 1
             assert message.log_time == round(k * 1e9 / rate_hz) == ros.header.stamp.sec * 10**9 + ros.header.stamp.nanosec
             assert ros.header.frame_id == "bench"
-            for axis, value in zip("xyz", _vector(ros, field)):
+            for i, (axis, value) in enumerate(zip("xyz", _vector(ros, field))):
                 assert _fmt(value * scale) == rows[k][col[f"{column}_{axis}"]]      # to the CSV's last digit
+                logged = result.log[column][k, i]                                   # and to a unit in the last place
+                assert abs(value * scale - logged) <= np.spacing(abs(logged)) or (math.isnan(value) and math.isnan(logged))
             if channel.topic.endswith("pose"):
                 o = ros.pose.orientation
                 assert (o.x, o.y, o.z, o.w) == (0.0, 0.0, 0.0, 1.0)
