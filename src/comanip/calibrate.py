@@ -913,7 +913,7 @@ def calibration_figure(cal: Calibration):
         rc.plot(side[sel], d["direction_residuals"][sel] @ e_vec, "o", ms=3, color=color)
     c.set_title(f"(c) turn across the wire: l0 = {cal.natural_length:.2f} +- {cal.natural_length_std:.2f} um")
     c.set_ylabel("angle of F from the wire at the start (mrad)")
-    c.legend(fontsize=8)
+    c.legend(fontsize=8, loc="lower left")
     rc.axhline(0, color="0.5", lw=0.8)
     rc.set_xlabel("sideways displacement (um)")
     rc.set_ylabel("F across the model, sideways (mN)")
