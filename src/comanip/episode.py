@@ -151,11 +151,13 @@ def _fmt(v) -> str:
 
 def make_leader(scenario: Scenario, method: str = "proposed", params: PlannerParams | None = None):
     """The leader of ``method`` for ``scenario``: its goal, the wire's stiffness (as the scenario's
-    ``[belief]`` says it), ``max_force`` and its step limit, nothing else."""
+    ``[belief]`` says it), ``max_force``, its step limit, its stage's resolution and its sensor's
+    reading error (:func:`reading_error_mN`), nothing else."""
     method = canonical_method(method)
     from dataclasses import replace
     s = scenario
-    lp = replace(load_params(params).leader, method=METHODS[method][0])
+    lp = replace(load_params(params).leader, method=METHODS[method][0],
+                 stage_resolution=s.stage.resolution_um, force_noise=reading_error_mN(s))
     return LeaderPlanner(goal=s.leader.goal_um, stiffness=s.believed_stiffness, max_force=s.max_force_mN,
                          max_step=s.leader.max_step_um, params=lp)
 
@@ -163,8 +165,8 @@ def make_leader(scenario: Scenario, method: str = "proposed", params: PlannerPar
 def make_follower(scenario: Scenario, method: str = "proposed", params: PlannerParams | None = None,
                   true_noise: bool = True):
     """The follower of ``method`` for ``scenario``: the desired force, the wire's stiffness and
-    natural length (as the scenario's ``[belief]`` says them), ``max_force`` and its step limit,
-    nothing else.
+    natural length (as the scenario's ``[belief]`` says them), ``max_force``, its step limit and
+    its stage's resolution, nothing else.
 
     With ``true_noise`` the robust follower's ``force_noise`` is the scenario's true reading
     error (mN per axis, after averaging and rounding, spikes included: :func:`reading_error_mN`),
@@ -173,10 +175,10 @@ def make_follower(scenario: Scenario, method: str = "proposed", params: PlannerP
     method = canonical_method(method)
     from dataclasses import replace
     _, follower_cls, follower_method = METHODS[method]
-    fp = replace(load_params(params).follower, method=follower_method)
+    s = scenario
+    fp = replace(load_params(params).follower, method=follower_method, stage_resolution=s.stage.resolution_um)
     if follower_method == "robust" and true_noise:
         fp = replace(fp, force_noise=max(reading_error_mN(scenario), 0.01))
-    s = scenario
     return follower_cls(desired_force=s.follower.desired_force_mN, stiffness=s.believed_stiffness,
                         natural_length=s.believed_natural_length, max_force=s.max_force_mN,
                         max_step=s.follower.max_step_um, params=fp)

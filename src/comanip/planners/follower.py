@@ -31,7 +31,8 @@ from comanip import vec3
 from comanip.config import build, record_to_dict
 from comanip.jit import kernel, records
 from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, PlannerInputError, positive, vector3, vector3_tuple
-from comanip.planners.compensation import angle_to_desired, compensate
+from comanip.planners.compensation import angle_to_desired, compensate, direction_compensation, rodrigues, rotate
+from comanip.planners.endgame import along_variance, grid_step, learn_stiffness, rescale_wire, still_residual
 from comanip.planners.confidence import (EXPECTED_FORCE_MODELS, confidence_factor, expected_force, force_offset,
                                          update_confidence)
 from comanip.planners.estimation import estimator_update, following_motion, reconstruct_leader_step
@@ -45,8 +46,15 @@ __all__ = ["FollowerPlanner", "CompensationFollower", "FollowerDiagnostics", "ca
            "FOLLOWER_MODEL", "FOLLOWER_STATE", "FOLLOWER_MODES", "follower_model", "follower_state"]
 
 #: The follower's modes, as the state's ``mode`` code indexes them.
-FOLLOWER_MODES = ("idle", "initial", "track", "slack", "resume", "done")
-IDLE, INITIAL, TRACK, SLACK, RESUME, DONE = range(6)
+FOLLOWER_MODES = ("idle", "initial", "track", "slack", "resume", "done", "settle")
+IDLE, INITIAL, TRACK, SLACK, RESUME, DONE, SETTLE = range(7)
+#: The robust end game (planners/endgame.py): the share of the moving process noise the filter
+#: keeps while the leader is still, the weight of the still test's newest residual, the test's
+#: limit, and the stiffness estimate's bounds (shares of the stiffness told).
+STILL_NOISE_SHARE = 0.02
+STILL_WEIGHT = 0.2
+STILL_LIMIT = 2.5
+STIFFNESS_RANGE = (0.5, 2.0)
 
 #: What the follower knows and is tuned by: constant over an episode (mN, um, mN/um, rad).
 FOLLOWER_MODEL = np.dtype([
@@ -62,6 +70,8 @@ FOLLOWER_MODEL = np.dtype([
     ("slack_min_away", "f8"), ("slack_confidence", "f8"),
     ("force_noise", "f8"), ("filter_force_noise", "f8"), ("leader_accel", "f8"), ("leader_accel_along", "f8"),
     ("stage_noise", "f8"), ("initial_velocity", "f8"), ("filter_confidence", "?"), ("slack_sigmas", "f8"),
+    ("stage_resolution", "f8"), ("settle_readings", "i8"), ("settle_error", "f8"), ("direction_share", "f8"),
+    ("direction_sigmas", "f8"), ("stiffness_learning", "?"), ("stiffness_prior", "f8"),
 ])
 
 #: What changes each step, and the last decision. The eq. 14 error history (n1 x 3) and the
@@ -78,12 +88,16 @@ FOLLOWER_STATE = np.dtype([
     ("slack_active", "?"), ("slack_direction", "f8", 3), ("slack_length", "f8"),
     ("done", "?"),
     ("filter_x", "f8", 6), ("filter_P", "f8", (6, 6)), ("filter_work", "f8", (4, 6, 6)), ("filter_initialised", "?"), ("innovation", "f8", 3),
+    # the robust end game: the leader believed still, steps since, the still test's mean, and
+    # what is learned of the wire (stiffness mN/um and its variance, natural length um)
+    ("still", "?"), ("still_count", "i8"), ("still_ewma", "f8"),
+    ("stiffness_est", "f8"), ("stiffness_var", "f8"), ("natural_length_est", "f8"),
     # the last decision (FollowerDiagnostics)
     ("mode", "i8"), ("compensation", "f8", 3), ("direction_compensation", "f8", 3),
     ("magnitude_compensation", "f8", 3), ("following", "f8", 3), ("reconstructed", "f8", 3),
     ("diag_estimate", "f8", 3), ("diag_confidence", "f8"), ("xi_c", "f8"), ("case", "i8"), ("theta", "f8"),
     ("angle_step", "f8"), ("expected", "f8", 3), ("prediction_error", "f8"), ("slack_rule", "i8"),
-    ("step", "f8", 3),
+    ("step", "f8", 3), ("force_error_sd", "f8"),
 ])
 
 
@@ -142,10 +156,12 @@ def _taut_step(m, s, history, errors, f, executed):
     (eqs. 13-14, or the robust filter), the confidence judged (eqs. 15-21), the following motion
     (eq. 12), the compensation (eqs. 6-11), the done test (eq. 25) and their capped sum (eq. 5).
     ``f``: the (filtered) force, mN; ``executed``: the follower's last executed move, um."""
-    K, l0 = m.stiffness, m.natural_length
+    K, l0 = s.stiffness_est, s.natural_length_est
     fd = vec3.load(m.desired_force)
     zero = (0.0, 0.0, 0.0)
     s.slack_active = False
+    if m.robust and m.following and s.has_force_prev and s.still:
+        return _settle_step(m, s, f)
     reconstructed, xi_c, case, expected, prediction_error = zero, math.nan, -1, zero, math.nan
     d = wire_vector3(f, K, l0)                       # the wire vector, for eqs. 9, 13 and 15
     follow = zero
@@ -177,8 +193,11 @@ def _taut_step(m, s, history, errors, f, executed):
                                                          reconstructed, m.gamma1)              # eq. 14
             vec3.store(s.estimate, estimate)
             follow = following_motion(s.confidence, estimate, follow_prev)                    # eq. 12
+    max_angle = m.max_angle_step
+    if m.robust and m.following:
+        max_angle = _robust_angle_limit(m, s, f, fd)
     direction, magnitude, theta, dtheta = compensate(f, f_prev, theta_prev, fd, K, l0, m.k_p1, m.k_i1,
-                                                     m.max_angle_step, m.k_p2, m.k_i2)         # eqs. 6-11
+                                                     max_angle, m.k_p2, m.k_i2)                # eqs. 6-11
 
     # eq. 25, with the trap guarded: the follower must also believe the leader stopped.
     done_tol, still_tol = m.done_tolerance, m.leader_still
@@ -193,7 +212,13 @@ def _taut_step(m, s, history, errors, f, executed):
     newest = errors[(s.errors_head - 1) % window]
     leader_still = (not m.following) or (vec3.norm(_leader_estimate(m, s)) < still_tol
                                          and vec3.norm(follow) < still_tol)
-    if s.done and newest > 2 * done_tol:
+    if m.robust and m.following:
+        # The robust follower ends only through the end game: once the leader seems still (and
+        # the filter has run long enough to say so), the filter averages and the step is the
+        # wire law's (_settle_step).
+        if mode == TRACK and s.k >= 2 * window and _leader_seems_still(m, s):
+            _enter_still(m, s)
+    elif s.done and newest > 2 * done_tol:
         s.done = False                               # the force left: resume
     elif force_held and leader_still and mode == TRACK:
         s.done = True
@@ -216,6 +241,153 @@ def _taut_step(m, s, history, errors, f, executed):
     _record(s, mode, applied, direction, magnitude, follow, reconstructed, _leader_estimate(m, s), xi_c, case,
             theta, dtheta, expected, prediction_error, NO_RULE, step)
     return step
+
+
+@kernel
+def _robust_angle_limit(m, s, f, fd):
+    """The robust follower's bound on eq. 7's angle step (rad) while the leader moves: the angle
+    error less ``direction_sigmas`` of its standard deviation (the filter's across-wire spread over
+    the wire's length), and a turn of at most ``direction_share`` of the leader's estimated step,
+    so that the follower's path stays nearly straight (at least ``leader_still``'s share)."""
+    u = vec3.unit((s.filter_x[0], s.filter_x[1], s.filter_x[2]))
+    length = vec3.norm((s.filter_x[0], s.filter_x[1], s.filter_x[2]))
+    across_var = s.filter_P[0, 0] + s.filter_P[1, 1] + s.filter_P[2, 2] - along_variance(s.filter_P, u)
+    sd_theta = math.sqrt(max(across_var, 0.0) / 2.0) / length
+    theta = angle_to_desired(f, fd)
+    leader = vec3.norm((s.filter_x[3], s.filter_x[4], s.filter_x[5]))
+    share = m.direction_share * max(leader, m.leader_still) / length
+    return min(m.max_angle_step, max(theta - m.direction_sigmas * sd_theta, 0.0), share)
+
+
+@kernel
+def _leader_seems_still(m, s):
+    """The robust follower's test that the leader stopped: its estimated step along the wire
+    (which the filter knows to hundredths of a um) below ``leader_still``, and the whole step
+    within ``leader_still`` plus twice the filter's standard deviation of it (across the wire a
+    noisy sensor knows the step only roughly)."""
+    v = (s.filter_x[3], s.filter_x[4], s.filter_x[5])
+    along = abs(vec3.dot(v, vec3.unit((s.filter_x[0], s.filter_x[1], s.filter_x[2]))))
+    spread = math.sqrt(s.filter_P[3, 3] + s.filter_P[4, 4] + s.filter_P[5, 5])
+    return along < m.leader_still and vec3.norm(v) < m.leader_still + 2.0 * spread
+
+
+@kernel
+def _enter_still(m, s):
+    """The leader seems still: the filter's leader step becomes zero and nearly certain, and the
+    filter averages from now on (planners/endgame.py)."""
+    s.still, s.still_count, s.still_ewma = True, 0, 0.0
+    q = STILL_NOISE_SHARE * m.leader_accel
+    for i in range(3):
+        s.filter_x[3 + i] = 0.0
+        for j in range(6):
+            s.filter_P[3 + i, j] = 0.0
+            s.filter_P[j, 3 + i] = 0.0
+        s.filter_P[3 + i, 3 + i] = q * q
+    # What tracking knew of the wire's direction is forgotten: the still phase averages it afresh
+    # from one reading's spread across the wire (the length, known precisely, is kept).
+    d = (s.filter_x[0], s.filter_x[1], s.filter_x[2])
+    u = vec3.unit(d)
+    along = along_variance(s.filter_P, u)
+    force = max(s.stiffness_est * (vec3.norm(d) - s.natural_length_est), 1e-9)
+    across = (m.filter_force_noise * (1.0 / s.stiffness_est + s.natural_length_est / force)) ** 2
+    for i in range(3):
+        for j in range(3):
+            uu = u[i] * u[j]
+            s.filter_P[i, j] = along * uu + across * ((1.0 if i == j else 0.0) - uu)
+
+
+@kernel
+def _leave_still(m, s):
+    """The leader moved after all: back to tracking, the leader's step uncertain again."""
+    s.still, s.done = False, False
+    for i in range(3):
+        s.filter_P[3 + i, 3 + i] += m.initial_velocity ** 2
+
+
+@kernel
+def _settle_step(m, s, f):
+    """The robust follower's step while the leader is still (um): the wire-law correction of the
+    filtered force's error beyond its uncertainty, on the stage's grid; done once the averaged
+    force is known to ``settle_error`` and needs no move (planners/endgame.py)."""
+    K, l0 = s.stiffness_est, s.natural_length_est
+    fd = vec3.load(m.desired_force)
+    zero = (0.0, 0.0, 0.0)
+    d = (s.filter_x[0], s.filter_x[1], s.filter_x[2])
+    u = vec3.unit(d)
+    length = vec3.norm(d)
+    var_along = along_variance(s.filter_P, u)
+    var_across = max(s.filter_P[0, 0] + s.filter_P[1, 1] + s.filter_P[2, 2] - var_along, 0.0) / 2.0
+    fn = vec3.norm(f)
+    sd_force = math.sqrt(K * K * var_along + 2.0 * var_across * (fn / length) ** 2)
+    # The correction: a turn towards the desired direction (eqs. 8-9: an arc, the length kept),
+    # of the angle error less what the filter's spread explains and at most max_step long, then
+    # the length's error less the same along the turned wire.
+    sigmas = m.direction_sigmas
+    theta = angle_to_desired(f, fd)
+    turn_angle = min(max(theta - sigmas * math.sqrt(var_across) / length, 0.0), m.max_step / length)
+    rot = rodrigues(f, fd, turn_angle)
+    turn = direction_compensation(f, rot, K, l0)
+    stretch = length - vec3.norm(wire_vector3(fd, K, l0))
+    stretch = math.copysign(max(abs(stretch) - sigmas * math.sqrt(var_along), 0.0), stretch)
+    correction = vec3.axpy(stretch, rotate(rot, u), turn)
+    s.still_count += 1
+    error = vec3.norm(vec3.sub(f, fd))
+    known = s.still_count >= m.settle_readings and sd_force <= m.settle_error
+    if s.still_count < m.settle_readings or error <= m.done_tolerance + sigmas * sd_force:
+        correction = zero       # hold and average: first whether the leader is still, then the force
+    step, predicted = grid_step(d, correction, fd, K, l0, m.stage_resolution, m.max_step)
+    # Done: the mean known well enough and within eq. 25's tolerance, or, when no reachable
+    # point nearby is better, as near it as the stage allows.
+    if known and vec3.norm(step) == 0.0 and error <= max(m.done_tolerance, predicted + sigmas * sd_force):
+        s.done = True
+    if s.done:
+        step = zero
+        mode = DONE
+    else:
+        mode = SETTLE
+    vec3.store(s.force_prev, f)
+    s.has_force_prev = True
+    vec3.store(s.wire_prev, d)
+    s.theta_prev = angle_to_desired(f, fd)
+    vec3.store(s.compensation_prev, step)
+    vec3.store(s.following_prev, zero)
+    s.force_error_sd = sd_force
+    _record(s, mode, step, zero, step, zero, vec3.load(s.innovation), zero, math.nan, -1, s.theta_prev, math.nan,
+            zero, math.nan, NO_RULE, step)
+    return step
+
+
+@kernel
+def _still_check(m, s, reading, executed):
+    """While the leader is still, before the filter's update: learn the stiffness from the
+    follower's own last move (once the still phase has held for ``settle_readings``), then test
+    the reading against the filter's prediction; a reading that does not fit ends the still
+    phase. ``reading``: the raw force (mN)."""
+    K, l0 = s.stiffness_est, s.natural_length_est
+    d = (s.filter_x[0], s.filter_x[1], s.filter_x[2])
+    u = vec3.unit(d)
+    var_along = along_variance(s.filter_P, u)
+    residual = vec3.norm(reading) - K * (vec3.norm(d) - l0)
+    var = m.filter_force_noise ** 2 + K * K * var_along
+    own = -vec3.dot(executed, u)                 # how much the follower's move lengthened the wire (um)
+    # Only a move that changes the force by several of the residual's standard deviations
+    # teaches anything (a stage step's rounding across the wire does not), and only a residual
+    # that a stiffness error of the size still believed possible could make.
+    informative = (own * K) ** 2 >= 16.0 * var
+    settled = s.still_count >= 2 * m.settle_readings and abs(s.still_ewma) < 1.0
+    if m.stiffness_learning and informative and settled:
+        plausible = residual * residual <= 16.0 * (var + own * own * s.stiffness_var)
+        if plausible:
+            k_new, s.stiffness_var = learn_stiffness(K, s.stiffness_var, residual, own, var,
+                                                     STIFFNESS_RANGE[0] * m.stiffness,
+                                                     STIFFNESS_RANGE[1] * m.stiffness)
+            rescale_wire(s.filter_x, K, k_new, l0)
+            s.stiffness_est = k_new
+            residual = vec3.norm(reading) - k_new * (vec3.norm((s.filter_x[0], s.filter_x[1], s.filter_x[2])) - l0)
+            var = m.filter_force_noise ** 2 + k_new * k_new * var_along
+    s.still_ewma = still_residual(s.still_ewma, residual, math.sqrt(var), STILL_WEIGHT)
+    if abs(s.still_ewma) > STILL_LIMIT:
+        _leave_still(m, s)
 
 
 @kernel
@@ -274,6 +446,9 @@ def follower_step(model, state, history, errors, force, position):
     (mN) and position (um). ``state``, the eq. 14 ``history`` (n1 x 3) and the eq. 25
     ``errors`` window (n2 + 1) are advanced in place; the state records why."""
     m, s = model, state
+    if s.stiffness_est == 0.0:                      # the wire as told, until learned otherwise
+        s.stiffness_est, s.natural_length_est = m.stiffness, m.natural_length
+        s.stiffness_var = (m.stiffness_prior * m.stiffness) ** 2
     f = force
     fn = vec3.norm(f)
     if s.has_position_prev:
@@ -287,14 +462,19 @@ def follower_step(model, state, history, errors, force, position):
         slack_level = max(slack_level, m.slack_sigmas * math.sqrt(3.0) * m.force_noise)
         if fn > slack_level:
             if s.filter_initialised:
-                kalman_predict(s.filter_x, s.filter_P, executed, m.leader_accel, m.leader_accel_along,
-                               m.stage_noise)
+                share = STILL_NOISE_SHARE if s.still else 1.0
+                kalman_predict(s.filter_x, s.filter_P, executed, share * m.leader_accel,
+                               share * m.leader_accel_along, share * m.stage_noise)
+                if s.still:
+                    _still_check(m, s, f, executed)
             vec3.store(s.innovation, kalman_update(s.filter_x, s.filter_P, s.filter_work, s.filter_initialised, f,
-                                             m.filter_force_noise, m.stiffness, m.natural_length))
+                                             m.filter_force_noise, s.stiffness_est, s.natural_length_est))
             s.filter_initialised = True
-            f = tension3((s.filter_x[0], s.filter_x[1], s.filter_x[2]), m.stiffness, m.natural_length)
+            f = tension3((s.filter_x[0], s.filter_x[1], s.filter_x[2]), s.stiffness_est, s.natural_length_est)
             fn = vec3.norm(f)
         else:
+            if s.still:
+                _leave_still(m, s)
             kalman_reset(s.filter_x, s.filter_P, m.initial_velocity, m.leader_accel_along, s.k > 0)
             s.filter_initialised = False
     window = errors.shape[0]
@@ -327,7 +507,8 @@ def follower_model(desired_force_mN, stiffness: float, natural_length: float, ma
                  "min_confidence", "eps_confidence", "k_xi1", "k_slow", "k_moderate", "k_quick", "done_tolerance",
                  "leader_still", "slack_force", "slack_repeat_step", "slack_min_away", "slack_confidence",
                  "force_noise", "leader_accel", "leader_accel_along", "stage_noise", "initial_velocity",
-                 "slack_sigmas"):
+                 "slack_sigmas", "stage_resolution", "settle_readings", "settle_error", "direction_share",
+                 "direction_sigmas", "stiffness_learning", "stiffness_prior"):
         r[name] = getattr(params, name)
     r["expected_force"] = EXPECTED_FORCE_MODELS.index(params.expected_force)
     r["filter_force_noise"] = max(float(params.force_noise), 1e-3)
@@ -340,7 +521,7 @@ def follower_state(params: FollowerParams, n: int = 1) -> tuple[np.ndarray, np.n
     windows (n x (n2 + 1))."""
     state = records(FOLLOWER_STATE, n)
     state["confidence"] = params.initial_confidence
-    for name in ("xi_c", "theta", "angle_step", "prediction_error", "diag_confidence"):
+    for name in ("xi_c", "theta", "angle_step", "prediction_error", "diag_confidence", "force_error_sd"):
         state[name] = np.nan
     state["case"] = -1
     state["filter_P"][:, 3:, 3:] = params.initial_velocity ** 2 * np.eye(3)

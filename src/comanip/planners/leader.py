@@ -27,6 +27,7 @@ from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, positive
 from comanip.planners.params import LeaderParams
 
 __all__ = ["LeaderPlanner", "LeaderDiagnostics", "pace_factor", "initial_step", "approach_step",
+           "reachable_goal", "force_change",
            "leader_step", "LEADER_MODEL", "LEADER_STATE", "LEADER_MODES", "leader_model"]
 
 #: The leader's modes, as the state's ``mode`` code indexes them.
@@ -39,6 +40,7 @@ LEADER_MODEL = np.dtype([
     ("initial_step_fraction", "f8"), ("k_dF", "f8"), ("k_F", "f8"), ("reference_force", "f8"),
     ("xi_min", "f8"), ("xi_max", "f8"), ("min_step", "f8"), ("goal_tolerance", "f8"),
     ("approach_gain_max", "f8"), ("approach_gain_min", "f8"), ("ramp_steps", "i8"), ("robust", "?"),
+    ("stage_resolution", "f8"), ("force_noise", "f8"),
 ])
 
 #: What changes each step, and the last decision (``mode`` a code into :data:`LEADER_MODES`).
@@ -94,28 +96,72 @@ def approach_step(previous_um, remaining_um, force_norm, stiffness, max_force, g
 
 
 @kernel
+def reachable_goal(goal_um, position_um, resolution_um):
+    """The point nearest ``goal_um`` that a stage of ``resolution_um`` (per axis) can reach from
+    ``position_um`` (a point it reached): ``x + q round((g - x)/q)`` per axis; the goal itself on a
+    continuous stage (``q = 0``). um."""
+    if resolution_um <= 0.0:
+        return goal_um
+    q = resolution_um
+    return (position_um[0] + q * round((goal_um[0] - position_um[0]) / q),
+            position_um[1] + q * round((goal_um[1] - position_um[1]) / q),
+            position_um[2] + q * round((goal_um[2] - position_um[2]) / q))
+
+
+@kernel
+def force_change(force_norm, force_norm_prev, force_noise):
+    """The change of ``|F|`` (mN) that eq. 3 answers: the robust leader leaves out the part a
+    difference of two readings with ``force_noise`` mN per axis makes by itself (2 sqrt(2) sigma),
+    so noise is not taken for a lagging or a catching-up follower."""
+    change = force_norm - force_norm_prev
+    band = 2.0 * math.sqrt(2.0) * force_noise
+    if change > band:
+        return change - band
+    if change < -band:
+        return change + band
+    return 0.0
+
+
+@kernel
 def leader_step(model, state, force, position):
     """One step of the leader (eqs. 2-4, 22-24, 26-27): the increment (um) from its own force
-    (mN) and position (um); ``state`` is advanced in place and records why."""
+    (mN) and position (um); ``state`` is advanced in place and records why.
+
+    The robust method aims at the nearest point its stage can reach (:func:`reachable_goal`) and
+    is done there, takes no planned step shorter than one stage step, moves onto that point at
+    once when it is within one stage step on each axis, and reads the change of the force
+    through :func:`force_change`."""
     m, s = model, state
     fn = vec3.norm(force)
-    remaining = (m.goal[0] - position[0], m.goal[1] - position[1], m.goal[2] - position[2])
+    goal = vec3.load(m.goal)
+    target = reachable_goal(goal, position, m.stage_resolution) if m.robust else goal
+    remaining = (target[0] - position[0], target[1] - position[1], target[2] - position[2])
     dist = vec3.norm(remaining)
+    off_goal = vec3.norm(vec3.sub(goal, position))
+    reached = off_goal < m.goal_tolerance or (m.robust and dist < 0.5 * m.stage_resolution)
+    min_step = max(m.min_step, m.stage_resolution) if m.robust else m.min_step
     xi = math.nan
-    if s.done or dist < m.goal_tolerance:                                   # eq. 24
+    if s.done or reached:                                                   # eq. 24
         s.done = True
         step, mode = (0.0, 0.0, 0.0), DONE
     elif fn >= m.max_force:
         step, mode = (0.0, 0.0, 0.0), HOLD
+    elif m.robust and s.started and dist <= math.sqrt(3.0) * m.stage_resolution:
+        step, mode = remaining, APPROACH        # one stage step or less on each axis: onto the point
+        s.approaching = True
     elif not s.started:                                                     # eqs. 22-23
         s.started = True
         step = initial_step(remaining, fn, m.stiffness, m.max_force, m.max_step, m.initial_step_fraction)
         mode = INITIAL
     else:
-        xi = pace_factor(fn, s.force_prev, m.k_dF, m.k_F, m.reference_force)   # eq. 3
+        if m.robust:
+            xi = pace_factor(s.force_prev + force_change(fn, s.force_prev, m.force_noise), s.force_prev,
+                             m.k_dF, m.k_F, m.reference_force)              # eq. 3
+        else:
+            xi = pace_factor(fn, s.force_prev, m.k_dF, m.k_F, m.reference_force)   # eq. 3
         xi = min(max(xi, m.xi_min), m.xi_max)
         previous = (s.step_prev[0], s.step_prev[1], s.step_prev[2])
-        length = min(max(xi * vec3.norm(previous), m.min_step), m.max_step)   # eqs. 2, 4
+        length = min(max(xi * vec3.norm(previous), min_step), m.max_step)     # eqs. 2, 4
         # eqs. 26-27: from the first step that would pass the goal on, every step is planned by
         # eq. 26, so that passing the goal and coming back is one smooth change of velocity (a
         # re-aimed eq. 2 step would reverse it at once).
@@ -158,7 +204,8 @@ def leader_model(goal_um, stiffness: float, max_force: float, max_step: float, p
     r["goal"] = goal_um
     r["stiffness"], r["max_force"], r["max_step"] = stiffness, max_force, max_step
     for name in ("initial_step_fraction", "k_dF", "k_F", "reference_force", "xi_min", "xi_max", "min_step",
-                 "goal_tolerance", "approach_gain_max", "approach_gain_min", "ramp_steps"):
+                 "goal_tolerance", "approach_gain_max", "approach_gain_min", "ramp_steps", "stage_resolution",
+                 "force_noise"):
         r[name] = getattr(params, name)
     r["robust"] = params.method == "robust"
     return m

@@ -66,6 +66,11 @@ class LeaderParams:
     ramp_steps: int = field(_d("leader", "ramp_steps"), check="int_nonneg", high=RAMP_STEPS_MAX,
                             doc="robust method: steps over which the first step ramps up; at most 200,000 "
                                 "(the longest episode)")
+    stage_resolution: float = field(_d("leader", "stage_resolution"), check="nonneg", unit="um",
+                                    doc="the leader's stage's resolution (0: continuous); robust: the goal is "
+                                        "the nearest point it can reach, and no planned step is shorter than it")
+    force_noise: float = field(_d("leader", "force_noise"), check="nonneg", unit="mN",
+                               doc="std of one of the leader's force readings per axis")
 
     def __post_init__(self):
         # eq. 3's exponential is at most exp(reference_force / k_F); beyond exp(700) a float overflows
@@ -124,6 +129,25 @@ class FollowerParams:
     # -- robust method only (planners/robust.py, docs/robust.md) --
     force_noise: float = field(_d("follower", "force_noise"), check="positive", unit="mN",
                                doc="robust: std of one force reading per axis")
+    stage_resolution: float = field(_d("follower", "stage_resolution"), check="nonneg", unit="um",
+                                    doc="the follower's stage's resolution (0: continuous); robust: its final "
+                                        "move is chosen among the points the stage can reach")
+    settle_readings: int = field(_d("follower", "settle_readings"), check="int_positive", high=DONE_WINDOW_MAX,
+                                 doc="robust: readings averaged, the wire still, before the end game judges "
+                                     "the force")
+    settle_error: float = field(_d("follower", "settle_error"), check="positive", unit="mN",
+                                doc="robust: standard error of the averaged force below which it is known "
+                                    "well enough to end on")
+    direction_share: float = field(_d("follower", "direction_share"), check="positive",
+                                   doc="robust: the direction compensation's step is at most this share of "
+                                       "the leader's estimated step while the leader moves")
+    direction_sigmas: float = field(_d("follower", "direction_sigmas"), check="nonneg",
+                                    doc="robust: the part of the angle error within this many of its standard "
+                                        "deviations is not compensated")
+    stiffness_learning: bool = field(_d("follower", "stiffness_learning"), check="bool",
+                                     doc="robust: learn the wire's stiffness from the end game's own moves")
+    stiffness_prior: float = field(_d("follower", "stiffness_prior"), check="positive",
+                                   doc="robust: relative standard deviation of the stiffness told")
     leader_accel: float = field(_d("follower", "leader_accel"), check="positive", unit="um",
                                 doc="robust: q_across, change of the leader's step per step across the wire")
     leader_accel_along: float = field(_d("follower", "leader_accel_along"), check="positive", unit="um",
