@@ -74,14 +74,17 @@ def test_the_driver_moves_the_stage_through_the_axis_map(served, unit, ppu):
         assert _until(lambda: c.stops == 1) and c.stop_modes == [0]
 
 
-def test_wait_move_polls_until_the_moving_bit_clears(served):
+@pytest.mark.parametrize("pipeline", [False, True])
+def test_wait_move_polls_until_the_moving_bit_clears(served, pipeline):
     stage, server = served
     server.controller.moving_polls = 5
-    with DS102Stage(server.url, TRAVEL, DS102Settings(axes=(2, -1, 3)), timeout_s=1.0) as drv:
+    with DS102Stage(server.url, TRAVEL, DS102Settings(axes=(2, -1, 3), pipeline=pipeline), timeout_s=1.0) as drv:
         q = server.controller.queries
-        drv.move_to_and_wait([2.0, 2.0, 3.0], 1.0)
-        # SB1? 5 times moving and once still, SB2? once, POS? three times: for the one axis moved
-        assert server.controller.queries - q == 6 + 1 + 3
+        back = drv.move_to_and_wait([2.0, 2.0, 3.0], 1.0)
+        np.testing.assert_array_equal(back, [2.0, 2.0, 3.0])
+        # for the one axis moved: SB1? 5 times moving and once still, then SB2? once and POS? of
+        # the three axes; pipelined, each poll asks all five at once
+        assert server.controller.queries - q == (6 * 5 if pipeline else 6 + 1 + 3)
         assert stage.move_count == 1
 
 
@@ -202,12 +205,15 @@ class Fuzz:
     def reset(self, kind, at, garbage):
         self.kind, self.at, self.garbage = kind, at, garbage
         self.n = 0
+        self.stopped = False      # a STOP came: the driver gave up waiting
         self.held = b""
         self.spoilt = None        # the request whose reply was spoilt
         self.requests_at_spoil = None
         self.armed = False
 
     def __call__(self, request, reply):
+        if request.startswith("STOP"):
+            self.stopped = True
         if not self.armed or reply is None:
             return reply
         n, self.n = self.n, self.n + 1
@@ -222,11 +228,13 @@ class Fuzz:
                 return self.garbage
             if self.kind == "silent":
                 return None
-            if self.kind == "late":
+            if self.kind == "late":       # held until the driver has given up waiting
                 self.held = reply
                 return None
             if self.kind == "limit":
                 return str(int(reply.strip()) | (0x04 if request.endswith("SB1?") else 0x01)).encode() + b"\r"
+        if self.held and not self.stopped:
+            return reply
         out, self.held = self.held + reply, b""
         return out
 
@@ -262,8 +270,10 @@ GARBAGE = st.one_of(st.binary(max_size=24),
 
 @pytest.mark.parametrize("kind", [None, "garbage", "silent", "late", "limit"])
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(at=st.integers(0, 12), garbage=GARBAGE, unit=st.sampled_from(["um", "pulse"]), moves=MOVES)
-def test_a_fuzzed_controller_gives_one_line_a_stop_and_no_move_after_it(fuzzed, kind, at, garbage, unit, moves):
+@given(at=st.integers(0, 12), garbage=GARBAGE, unit=st.sampled_from(["um", "pulse"]), pipeline=st.booleans(),
+       moves=MOVES)
+def test_a_fuzzed_controller_gives_one_line_a_stop_and_no_move_after_it(fuzzed, kind, at, garbage, unit, pipeline,
+                                                                          moves):
     stage, server, fuzz, port = fuzzed
     if kind == "garbage":
         assume(not _valid(garbage, unit))
@@ -271,7 +281,7 @@ def test_a_fuzzed_controller_gives_one_line_a_stop_and_no_move_after_it(fuzzed, 
     with server.filter_lock:
         fuzz.reset(kind, at, garbage)
     port.reset_input_buffer()
-    cfg = DS102Settings(unit=unit, pulses_per_um=20.0 if unit == "pulse" else None)
+    cfg = DS102Settings(unit=unit, pulses_per_um=20.0 if unit == "pulse" else None, pipeline=pipeline)
     drv = DS102Stage(port=port, travel_um=((-60, 60), (-60, 60), (-40, 40)), settings=cfg, timeout_s=0.15)
     stops = c.stops
     fuzz.armed = True

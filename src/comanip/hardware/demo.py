@@ -49,7 +49,11 @@ def add_arguments(p) -> None:
                         "period past (default: %(default)s)")
     p.add_argument("--stage", choices=("line", "ds102"), default="line",
                    help="what the bench's stages speak and the agents drive: the line protocol (default) or "
-                        "simulated Suruga Seiki DS102 controllers (bench and agent --stage-protocol ds102)")
+                        "simulated Suruga Seiki DS102 controllers (bench and agent --stage-protocol ds102; the "
+                        "agents pipeline their queries, --ds102-pipeline)")
+    p.add_argument("--ds102-sequential", action="store_true",
+                   help="with --stage ds102: the agents ask one query at a time (the driver's default), "
+                        "not pipelined")
     p.add_argument("--tare-watch", action="store_true",
                    help="the agents' guards suspect a tare when a reading falls to near zero (agent --tare-watch)")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the agents (default: %(default)s)")
@@ -351,6 +355,7 @@ def run(args) -> int:
                      "--move-phase", str(args.move_phase), "--catch-up", str(args.catch_up),
                      "--method", args.method, *(["--tare-watch"] if args.tare_watch else []),
                      "--stage-protocol", args.stage,
+                     *(["--ds102-pipeline"] if args.stage == "ds102" and not args.ds102_sequential else []),
                      "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json"),
                      *(["--mcap", str(mcap[role])] if mcap else [])),
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=child_environment())
@@ -395,7 +400,7 @@ def run(args) -> int:
     if args.kill:
         o = kill_outcome(scenario, bench_rows, agent_rows, args.kill, killed_at, codes)
         o["out_dir"] = str(out_dir)
-        o["stage"] = args.stage
+        o["stage"] = args.stage + ("-sequential" if args.stage == "ds102" and args.ds102_sequential else "")
         if mcap:
             o["mcap"] = {role: str(path) for role, path in mcap.items()}
         _draw(o, args, out_dir, scenario)
@@ -412,7 +417,7 @@ def run(args) -> int:
         return 0 if o["criteria"]["all"] and codes.get("bench") == 0 else 1
     o = outcome(scenario, bench_rows, timings, codes, seed=args.seed, agent_rows=agent_rows, method=args.method)
     o["out_dir"] = str(out_dir)
-    o["stage"] = args.stage
+    o["stage"] = args.stage + ("-sequential" if args.stage == "ds102" and args.ds102_sequential else "")
     if mcap:
         o["mcap"] = {role: str(path) for role, path in mcap.items()}
     _draw(o, args, out_dir, scenario)

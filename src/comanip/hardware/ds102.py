@@ -133,7 +133,10 @@ class DS102Settings:
     - ``check_ready``: ask ``SB3?`` on connecting and refuse an axis that is not usable;
     - ``poll_s``: pause (s) between two status polls while a move runs (0: back to back;
       the maker's sample waits 100 ms between a query and its read, faster is unsure);
-    - ``stop_mode``: ``0`` emergency stop (``STOP 0``, the default), ``1`` decelerating stop.
+    - ``stop_mode``: ``0`` emergency stop (``STOP 0``, the default), ``1`` decelerating stop;
+    - ``pipeline``: send a move's status and position queries in one write and read the replies
+      after (one round trip a move instead of up to nine); a controller must then take queued
+      lines in order, which is unsure on a real DS102 (check it before relying on it).
     """
 
     axes: tuple[int, int, int] = (1, 2, 3)
@@ -146,6 +149,7 @@ class DS102Settings:
     check_ready: bool = True
     poll_s: float = 0.0
     stop_mode: int = 0
+    pipeline: bool = False
 
     def __post_init__(self):
         object.__setattr__(self, "axes", parse_axes(self.axes))
@@ -262,19 +266,12 @@ class DS102Stage:
         self._queue(command)
         self._flush()
 
-    def _query(self, request: str) -> str:
-        """Send a query, return its reply line (without the line ending)."""
-        with self._lock:
-            try:
-                self._port.reset_input_buffer()   # a late reply to an earlier query is stale
-            except Exception as e:
-                raise StageError(f"DS102 at {self._url}: {one_line(e)}") from e
-            data, self._outbox = self._outbox + request.encode("ascii") + self._eol, b""
-            self._send(data)
-            try:
-                raw = self._port.read_until(self._eol[-1:], MAX_REPLY_BYTES)
-            except Exception as e:
-                raise StageError(f"DS102 at {self._url}: {one_line(e)}") from e
+    def _read_reply(self, request: str) -> str:
+        """One reply line (without its line ending) to ``request``, read to CR within the timeout."""
+        try:
+            raw = self._port.read_until(self._eol[-1:], MAX_REPLY_BYTES)
+        except Exception as e:
+            raise StageError(f"DS102 at {self._url}: {one_line(e)}") from e
         if not raw.endswith(self._eol[-1:]):
             if len(raw) >= MAX_REPLY_BYTES:
                 raise StageProtocolError(f"DS102 reply to {request!r} longer than {MAX_REPLY_BYTES} bytes: {raw[:40]!r}")
@@ -289,8 +286,30 @@ class DS102Stage:
             raise StageProtocolError(f"DS102 reply to {request!r} has control characters: {raw[:40]!r}")
         return text.strip()
 
-    def _integer(self, request: str, low: int | None = None, high: int | None = None) -> int:
-        reply = self._query(request)
+    def _ask(self, requests: list[str]) -> list[str]:
+        """The replies to ``requests`` (queries), in order. One query, one write and one reply at
+        a time; with :attr:`DS102Settings.pipeline`, every query in one write and then every
+        reply, each within the timeout: a reply missing anywhere makes the last read time out,
+        and nothing of the batch is used. Held commands go out in the first write."""
+        with self._lock:
+            try:
+                self._port.reset_input_buffer()   # a late reply to an earlier query is stale
+            except Exception as e:
+                raise StageError(f"DS102 at {self._url}: {one_line(e)}") from e
+            groups = [requests] if self.settings.pipeline else [[r] for r in requests]
+            replies = []
+            for group in groups:
+                data, self._outbox = self._outbox + b"".join(r.encode("ascii") + self._eol for r in group), b""
+                self._send(data)
+                replies += [self._read_reply(r) for r in group]
+            return replies
+
+    def _query(self, request: str) -> str:
+        """Send a query, return its reply line (without the line ending)."""
+        return self._ask([request])[0]
+
+    @staticmethod
+    def _as_integer(request: str, reply: str, low: int | None = None, high: int | None = None) -> int:
         if not _INTEGER.fullmatch(reply):
             raise StageProtocolError(f"DS102 reply to {request!r} should be an integer, got {reply[:40]!r}")
         value = int(reply)
@@ -298,13 +317,15 @@ class DS102Stage:
             raise StageProtocolError(f"DS102 reply to {request!r} should be in [{low}, {high}], got {value}")
         return value
 
-    def _number(self, request: str) -> float:
-        reply = self._query(request)
+    def _as_number(self, request: str, reply: str) -> float:
         pattern = _INTEGER if self.settings.unit == "pulse" else _DECIMAL
         if not pattern.fullmatch(reply):
             kind = "an integer (pulses)" if self.settings.unit == "pulse" else "a number (um)"
             raise StageProtocolError(f"DS102 reply to {request!r} should be {kind}, got {reply[:40]!r}")
         return float(reply)
+
+    def _integer(self, request: str, low: int | None = None, high: int | None = None) -> int:
+        return self._as_integer(request, self._query(request), low, high)
 
     def _failed(self, error: StageError) -> StageError:
         """Stop the stage (best effort), latch the driver and hand back ``error`` to raise."""
@@ -361,22 +382,53 @@ class DS102Stage:
 
     # -- reading
 
+    def _position_requests(self) -> list[str]:
+        return [f"AXI{abs(axis)}:POS?" for axis in self.settings.axes]
+
+    def _position_of(self, requests: list[str], replies: list[str]) -> np.ndarray:
+        return self.settings.to_frame([self._as_number(q, r) for q, r in zip(requests, replies)])
+
     def _read_position(self) -> np.ndarray:
-        values = [self._number(f"AXI{abs(axis)}:POS?") for axis in self.settings.axes]
-        return self.settings.to_frame(values)
+        requests = self._position_requests()
+        return self._position_of(requests, self._ask(requests))
 
-    def _status(self, n: int) -> tuple[bool, int]:
-        """(moving, SB1) of controller axis ``n``; :class:`StageLimitError` on a limit bit."""
-        sb1 = self._integer(f"AXI{n}:SB1?", 0, 0xFFFF)
-        if sb1 & SB1_LIMITS:
-            raise StageLimitError(f"DS102 axis {n} reached a mechanical limit (SB1? = {sb1:#04x})")
-        return bool(sb1 & SB1_MOVING), sb1
+    @staticmethod
+    def _moving(requests: list[str], replies: list[str]) -> bool:
+        """Whether a ``SB1?`` reply has the moving bit; :class:`StageLimitError` on a limit bit."""
+        moving = False
+        for q, r in zip(requests, replies):
+            sb1 = DS102Stage._as_integer(q, r, 0, 0xFFFF)
+            if sb1 & SB1_LIMITS:
+                raise StageLimitError(f"DS102 axis {q[3]} reached a mechanical limit (SB1? = {sb1:#04x})")
+            moving |= bool(sb1 & SB1_MOVING)
+        return moving
 
-    def _check_limits(self, axes) -> None:
-        for n in axes:
-            sb2 = self._integer(f"AXI{n}:SB2?", 0, 0xFFFF)
+    @staticmethod
+    def _check_limits(requests: list[str], replies: list[str]) -> None:
+        for q, r in zip(requests, replies):
+            sb2 = DS102Stage._as_integer(q, r, 0, 0xFFFF)
             if sb2 & SB2_LIMITS:
-                raise StageLimitError(f"DS102 axis {n}: {limit_text(sb2)} (SB2? = {sb2:#04x})")
+                raise StageLimitError(f"DS102 axis {q[3]}: {limit_text(sb2)} (SB2? = {sb2:#04x})")
+
+    def _settle(self, axes: list[int], timeout_s: float) -> np.ndarray:
+        """Poll ``SB1?`` of ``axes`` until none moves (:class:`StageTimeout` after ``timeout_s``),
+        check their ``SB2?``, and read the position back (um). Pipelined, the first batch asks
+        everything at once: a move that is over by then costs one round trip."""
+        deadline = time.monotonic() + timeout_s
+        sb1 = [f"AXI{n}:SB1?" for n in axes]
+        tail = [f"AXI{n}:SB2?" for n in axes] + self._position_requests()
+        ahead = tail if self.settings.pipeline else []
+        replies = self._ask(sb1 + ahead)
+        while self._moving(sb1, replies[:len(sb1)]):
+            if time.monotonic() >= deadline:
+                raise StageTimeout(f"DS102 axis {axes[0]} still moving after {timeout_s:g} s"
+                                   if len(axes) == 1 else f"DS102 axes {axes} still moving after {timeout_s:g} s")
+            if self.settings.poll_s:
+                time.sleep(self.settings.poll_s)
+            replies = self._ask(sb1 + ahead)
+        rest = replies[len(sb1):] if ahead else self._ask(tail)
+        self._check_limits(tail[:len(axes)], rest[:len(axes)])
+        return self._position_of(tail[len(axes):], rest[len(axes):])
 
     def _refuse_if_faulted(self) -> None:
         if self._fault:
@@ -418,7 +470,13 @@ class DS102Stage:
     def is_moving(self) -> bool:
         """True while a mapped axis' ``SB1?`` has the moving bit (0x40)."""
         with self._lock:
-            return self._guarded(lambda: any(self._status(abs(a))[0] for a in self.settings.axes))
+            requests = [f"AXI{abs(a)}:SB1?" for a in self.settings.axes]
+            return self._guarded(lambda: self._moving(requests, self._ask(requests)))
+
+    def _wait_axes(self) -> list[int]:
+        axes = sorted(self._pending) or [abs(a) for a in self.settings.axes]
+        self._pending = set()
+        return axes
 
     def wait_move(self, timeout_s: float) -> None:
         """Poll ``SB1?`` until no axis moves, then check ``SB2?`` for limit switches: the axes
@@ -426,30 +484,19 @@ class DS102Stage:
         :class:`StageTimeout` after ``timeout_s`` (s), :class:`StageLimitError` on a limit; both
         stop the stage first."""
         timeout = check_timeout("timeout_s", timeout_s)
-        deadline = time.monotonic() + timeout
         with self._lock:
-            axes = sorted(self._pending) or [abs(a) for a in self.settings.axes]
-            self._pending = set()
-            def wait():
-                for n in axes:
-                    while self._status(n)[0]:
-                        if time.monotonic() >= deadline:
-                            raise StageTimeout(f"DS102 axis {n} still moving after {timeout:g} s")
-                        if self.settings.poll_s:
-                            time.sleep(self.settings.poll_s)
-                self._check_limits(axes)
-            self._guarded(wait)
+            self._guarded(self._settle, self._wait_axes(), timeout)
 
     def move_to_and_wait(self, target_um, timeout_s: float | None = None) -> np.ndarray:
         """Move to ``target_um`` (3,) (um), wait until it ended (``timeout_s``, s; default the
         driver's ``timeout_s``) and return the (3,) position (um) read back. The moves go out
         with the first status query, in one write."""
+        timeout = check_timeout("timeout_s", self.timeout_s if timeout_s is None else timeout_s)
         with self._lock:
             self.move_to(target_um, send=False)
-            self.wait_move(self.timeout_s if timeout_s is None else timeout_s)
-            position = self.get_position()
-        # the next move's "changed" test compares with what the controller reports
-        self._sent = self.settings.to_controller(position)
+            position = self._guarded(self._settle, self._wait_axes(), timeout)
+            # the next move's "changed" test compares with what the controller reports
+            self._sent = self.settings.to_controller(position)
         return position
 
     def stop(self) -> None:
@@ -505,6 +552,9 @@ def add_arguments(p) -> None:
                    help="seconds between status polls while a move runs (default: %(default)s)")
     g.add_argument("--ds102-stop", type=int, choices=(0, 1), default=0,
                    help="STOP 0 (emergency, the default) or STOP 1 (decelerating)")
+    g.add_argument("--ds102-pipeline", action="store_true",
+                   help="send a move's status and position queries in one write and read the replies after "
+                        "(one round trip a move; the controller must take queued lines in order)")
     g.add_argument("--ds102-no-ready-check", action="store_true",
                    help="do not ask SB3? on connecting (a controller without it)")
 
@@ -523,4 +573,5 @@ def settings_from_args(args) -> DS102Settings:
     options.number("--ds102-poll", args.ds102_poll, 0, 10, unit="s")
     return DS102Settings(axes=axes, unit=args.ds102_unit, pulses_per_um=args.ds102_pulses_per_um,
                          set_unit=not args.ds102_keep_unit, eol=args.ds102_eol, poll_s=args.ds102_poll,
-                         stop_mode=args.ds102_stop, check_ready=not args.ds102_no_ready_check)
+                         stop_mode=args.ds102_stop, check_ready=not args.ds102_no_ready_check,
+                         pipeline=args.ds102_pipeline)
