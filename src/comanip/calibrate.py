@@ -801,7 +801,8 @@ class SensorStageArm:
     :class:`~comanip.hardware.stage.Stage`. ``sensor_to_stage`` (3 x 3) takes the sensor's
     force into the stage's axes (as ``comanip agent``'s ``--sensor-rotation`` and
     ``--invert-force``). A flagged record (status != 0) reads as missing (NaN). After each
-    move the records already queued are dropped, so the next reading was sampled after it."""
+    move the records already queued are dropped, and the next one too (it may have been sampled
+    before the move ended and been on its way), so the next reading was sampled after it."""
 
     def __init__(self, sensor, stage, *, sensor_to_stage=None, sensor_timeout_s: float = 0.1,
                  move_timeout_s: float = 2.0):
@@ -817,17 +818,41 @@ class SensorStageArm:
             return np.full(3, np.nan)
         return f if self.rotation is None else self.rotation @ f
 
+    _position = None           # the stage's last read-back (um); only this arm moves it
+    _movw = True               # until the controller says it does not know move_to_and_wait
+
     def read_position(self) -> np.ndarray:
-        return np.asarray(self.stage.get_position(), float)
+        if self._position is None:
+            self._position = np.asarray(self.stage.get_position(), float)
+        return self._position.copy()
 
     def move_by(self, delta_um) -> None:
+        """Move by ``delta_um`` and wait until the stage stops: one round trip
+        (``move_to_and_wait``, whose answer is the new read-back) where the driver has it, else
+        ``move_by`` and ``wait_move``."""
         from comanip.hardware.netft import SensorTimeout
-        self.stage.move_by(np.asarray(delta_um, float))
-        self.stage.wait_move(self.move_timeout_s)
+        from comanip.hardware.stage import StageError
+        delta = np.asarray(delta_um, float)
+        target = self.read_position() + delta
+        self._position = None
+        done = False
+        if self._movw and hasattr(self.stage, "move_to_and_wait"):
+            try:
+                reply = self.stage.move_to_and_wait(target, self.move_timeout_s)
+                self._position = None if reply is None else np.asarray(reply, float)
+                done = True
+            except StageError as e:
+                if "unknown command" not in str(e):
+                    raise
+                self._movw = False
+        if not done:
+            self.stage.move_to(target)
+            self.stage.wait_move(self.move_timeout_s)
         try:
             self.sensor.read(0)              # what was queued was sampled during the move
         except SensorTimeout:
             pass
+        self.sensor.read(self.sensor_timeout_s)   # and one more, that may have been on its way
 
 
 def calibrate_scenario(scenario, role: str = "follower", seed: int | None = None,

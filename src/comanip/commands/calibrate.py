@@ -56,7 +56,8 @@ def add_arguments(p) -> None:
     h.add_argument("--ports-file", default=None,
                    help="this arm's sensor and stage from the file `comanip bench --ports-file` wrote")
     add_sensor_arguments(h)
-    h.add_argument("--sensor-timeout", type=float, default=0.5, help="seconds without a record before stopping")
+    h.add_argument("--sensor-timeout", type=float, default=1.0,
+                   help="seconds without a record before stopping (default: %(default)s)")
     h.add_argument("--move-timeout", type=float, default=2.0, help="seconds a move may take (default: %(default)s)")
     h.add_argument("--startup-timeout", type=float, default=5.0, help="seconds to wait for the first record")
 
