@@ -76,6 +76,8 @@ __all__ = ["make_planner", "make_guard", "make_sensor", "make_stage", "Agent", "
            "add_sensor_arguments", "add_stage_arguments", "run", "timing_report"]
 
 ROLES = ("leader", "follower")
+#: The agent's Net F/T clients (``--sensor-backend``): comanip's own and pyNetFT's.
+SENSOR_BACKENDS = ("netft", "pynetft")
 EXIT_OK, EXIT_SENSOR, EXIT_FORCE, EXIT_STAGE = 0, 3, 4, 5
 EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
@@ -488,6 +490,9 @@ def add_sensor_arguments(p) -> None:
                         "(deg, about the stage's x, y, z in that order)")
     p.add_argument("--invert-force", action="store_true",
                    help="the sensor reads the gripper's pull on the wire: take minus its force")
+    p.add_argument("--sensor-backend", choices=SENSOR_BACKENDS, default="netft",
+                   help="the Net F/T client: comanip's own (netft, the default) or pyNetFT (pynetft, the "
+                        "extra 'pynetft'; it ends the stream at a record flagged faulty: docs/hardware.md)")
 
 
 def add_stage_arguments(p) -> None:
@@ -586,6 +591,13 @@ MAX_START_OFFSET_S = 3600.0
 def check_sensor_options(args) -> None:
     """The sensor's options (:func:`add_sensor_arguments`): one-line ConfigError for a bad one."""
     from comanip.hardware import options
+    if getattr(args, "sensor_backend", "netft") == "pynetft":
+        from comanip.config import ConfigError
+        from comanip.hardware.pynetft_sensor import require
+        try:
+            require()
+        except ImportError as e:
+            raise ConfigError(f"--sensor-backend pynetft: {e}") from None
     options.number("--counts-per-force", args.counts_per_force, 0, low_open=True)
     if args.sensor_rotation is not None:
         for axis, angle in zip("XYZ", args.sensor_rotation):
@@ -672,7 +684,9 @@ def sensor_to_stage(args) -> np.ndarray | None:
 
 def make_sensor(args, host: str, port: int) -> NetFTClient:
     """This arm's Net F/T client, scaled as the options say (``--calibration``, else
-    ``--counts-per-force`` and ``--force-unit``). One-line ValueError on a bad calibration."""
+    ``--counts-per-force`` and ``--force-unit``). One-line ValueError on a bad calibration.
+    With ``--sensor-backend pynetft`` a :class:`~comanip.hardware.pynetft_sensor.PyNetFTSensor`
+    on the same scale (it reads as a NetFTClient does)."""
     from comanip.hardware.netft import fetch_calibration, force_unit_scale_mN, read_calibration
     cal = getattr(args, "calibration", None)
     cpf = cpt = args.counts_per_force
@@ -683,6 +697,11 @@ def make_sensor(args, host: str, port: int) -> NetFTClient:
         else:
             text = fetch_calibration(host if cal == "box" else cal, timeout_s=2.0)
         cpf, cpt, force_unit, _ = read_calibration(text)
+    if getattr(args, "sensor_backend", "netft") == "pynetft":
+        from comanip.hardware.pynetft_sensor import PyNetFTSensor
+        return PyNetFTSensor(host, port, counts_per_force=cpf, counts_per_torque=cpt,
+                             force_unit_mN=force_unit_scale_mN(force_unit), timeout_s=args.sensor_timeout,
+                             average=bool(getattr(args, "average", False)))
     return NetFTClient(host, port, counts_per_force=cpf, counts_per_torque=cpt,
                        force_unit_mN=force_unit_scale_mN(force_unit), timeout_s=args.sensor_timeout)
 
