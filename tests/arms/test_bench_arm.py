@@ -61,8 +61,7 @@ def test_encoder_noise_is_seeded_and_reaches_the_read_back():
 
 def test_a_follower_stretched_straight_stops_with_a_reason():
     s = load_scenario("cable-ur5e-reach")
-    res = run_episode(s, "robust", params=s.planner_params(__import__("comanip.planners.params",
-                                                                   fromlist=["load_params"]).load_params(None)))
+    res = run_episode(s, "robust")                     # its [scale] scales the parameters
     assert res.metrics["arm_stopped"] == 1.0
     reason = res.extras["arm_reason"]
     assert reason.startswith("follower arm stopped: singularity") and "\n" not in reason
