@@ -9,7 +9,7 @@ Units: um, mN, mN/um. Frames: the leader's goal is in the bench frame, whose
 origin is the leader's start in the paper; the follower's stage reads positions
 in a frame of its own (``follower.frame_offset_um``), to show it needs none of ours.
 An end carried by an arm (``[leader.arm]``, ``[follower.arm]``: docs/arms.md) reads positions
-from its arm's base, in the bench's axes.
+from the same origin, by forward kinematics of its encoders.
 """
 
 from __future__ import annotations
@@ -49,7 +49,8 @@ class ArmSpec:
     """A serial arm that carries this end instead of a Cartesian stage (``[leader.arm]``,
     ``[follower.arm]``; docs/arms.md). The arm's controller turns the planner's increment
     (um, the bench's axes) into its base frame and joint increments, and reads its position
-    back by forward kinematics of its encoders (um, the bench's axes, from its base)."""
+    back by forward kinematics of its encoders (um, the bench's axes, from the origin a stage's
+    would have: the leader's the bench's, the follower's ``frame_offset_um``)."""
 
     model: str = field(check="choice:ur5e|panda", doc="a bundled model (comanip.arms)")
     base_um: tuple = field((0.0, 0.0, 0.0), check="vec3", unit="um", doc="the base's origin in the bench frame")
