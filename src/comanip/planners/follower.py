@@ -48,8 +48,8 @@ __all__ = ["FollowerPlanner", "CompensationFollower", "FollowerDiagnostics", "ca
 #: The follower's modes, as the state's ``mode`` code indexes them.
 FOLLOWER_MODES = ("idle", "initial", "track", "slack", "resume", "done", "settle")
 IDLE, INITIAL, TRACK, SLACK, RESUME, DONE, SETTLE = range(7)
-#: The robust end game (planners/endgame.py): the share of the moving process noise the filter
-#: keeps while the leader is still, the weight of the still test's newest residual, the test's
+#: The robust end game (planners/endgame.py): the share of the stage's process noise the filter
+#: keeps while the leader is still (the leader's step is then zero), the weight of the still test's newest residual, the test's
 #: limit, and the stiffness estimate's bounds (shares of the stiffness told).
 STILL_NOISE_SHARE = 0.02
 STILL_WEIGHT = 0.2
@@ -273,16 +273,14 @@ def _leader_seems_still(m, s):
 
 @kernel
 def _enter_still(m, s):
-    """The leader seems still: the filter's leader step becomes zero and nearly certain, and the
-    filter averages from now on (planners/endgame.py)."""
+    """The leader seems still: the filter's leader step becomes zero and certain, and the filter
+    averages from now on (planners/endgame.py)."""
     s.still, s.still_count, s.still_ewma = True, 0, 0.0
-    q = STILL_NOISE_SHARE * m.leader_accel
     for i in range(3):
         s.filter_x[3 + i] = 0.0
         for j in range(6):
             s.filter_P[3 + i, j] = 0.0
             s.filter_P[j, 3 + i] = 0.0
-        s.filter_P[3 + i, 3 + i] = q * q
     # What tracking knew of the wire's direction is forgotten: the still phase averages it afresh
     # from one reading's spread across the wire (the length, known precisely, is kept).
     d = (s.filter_x[0], s.filter_x[1], s.filter_x[2])
@@ -333,12 +331,14 @@ def _settle_step(m, s, f):
     s.still_count += 1
     error = vec3.norm(vec3.sub(f, fd))
     known = s.still_count >= m.settle_readings and sd_force <= m.settle_error
-    if s.still_count < m.settle_readings or error <= m.done_tolerance + sigmas * sd_force:
+    hold = s.still_count < m.settle_readings or error <= m.done_tolerance + sigmas * sd_force
+    if hold:
         correction = zero       # hold and average: first whether the leader is still, then the force
     step, predicted = grid_step(d, correction, fd, K, l0, m.stage_resolution, m.max_step)
-    # Done: the mean known well enough and within eq. 25's tolerance, or, when no reachable
-    # point nearby is better, as near it as the stage allows.
-    if known and vec3.norm(step) == 0.0 and error <= max(m.done_tolerance, predicted + sigmas * sd_force):
+    # Done: the mean known well enough and within eq. 25's tolerance (give or take its standard
+    # error), or off by more but with no reachable point nearby that is better (as near as the
+    # stage allows). Between one and two standard errors off it holds and averages on.
+    if known and vec3.norm(step) == 0.0 and (error <= m.done_tolerance + sd_force or not hold):
         s.done = True
     if s.done:
         step = zero
@@ -462,9 +462,11 @@ def follower_step(model, state, history, errors, force, position):
         slack_level = max(slack_level, m.slack_sigmas * math.sqrt(3.0) * m.force_noise)
         if fn > slack_level:
             if s.filter_initialised:
-                share = STILL_NOISE_SHARE if s.still else 1.0
-                kalman_predict(s.filter_x, s.filter_P, executed, share * m.leader_accel,
-                               share * m.leader_accel_along, share * m.stage_noise)
+                if s.still:     # the leader's step is zero; only the stage's own noise moves the wire
+                    kalman_predict(s.filter_x, s.filter_P, executed, 0.0, 0.0, STILL_NOISE_SHARE * m.stage_noise)
+                else:
+                    kalman_predict(s.filter_x, s.filter_P, executed, m.leader_accel, m.leader_accel_along,
+                                   m.stage_noise)
                 if s.still:
                     _still_check(m, s, f, executed)
             vec3.store(s.innovation, kalman_update(s.filter_x, s.filter_P, s.filter_work, s.filter_initialised, f,
