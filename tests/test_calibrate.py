@@ -252,3 +252,56 @@ def test_through_the_arms_own_sensor_and_stage_over_loopback(capsys, tmp_path):
                      bench.stage_url("follower"), "--startup-timeout", "0.3"]) == 3
         assert "sensor_timeout" in one_line_error(capsys, "comanip calibrate follower: ")
         assert bench.stages["follower"].move_count == 0
+
+
+class _Reading:
+    def __init__(self, force):
+        self.force_mN, self.ok = np.asarray(force, float), True
+
+
+class _Sensor:
+    """A sensor stub: always the same force (mN); ``read(0)`` has nothing queued."""
+
+    def __init__(self, force):
+        self.force, self.reads = force, 0
+
+    def read(self, timeout_s=None):
+        from comanip.hardware.netft import SensorTimeout
+        if timeout_s == 0:
+            raise SensorTimeout("nothing queued")
+        self.reads += 1
+        return _Reading(self.force)
+
+
+class _Stage:
+    """A stage without move_to_and_wait: records each move_to target (um)."""
+
+    def __init__(self):
+        self.position, self.targets, self.waits = np.zeros(3), [], 0
+
+    def get_position(self):
+        return self.position.copy()
+
+    def move_to(self, target):
+        self.targets.append(np.asarray(target, float).copy())
+        self.position = np.asarray(target, float).copy()
+
+    def wait_move(self, timeout_s):
+        self.waits += 1
+
+
+def test_a_controller_that_runs_its_axes_one_by_one_is_sent_the_shortening_axes_first():
+    from comanip.calibrate import SensorStageArm
+    stage = _Stage()
+    # The wire pulls along +x and +y (towards the other arm), a little along -z. The step
+    # [1, -2, 3] um: +x shortens the wire (F_x d_x = 10), -z lengthens it a little (-3), -y most (-10).
+    arm = SensorStageArm(_Sensor([10.0, 5.0, -1.0]), stage, axis_by_axis=True)
+    arm.read_force()
+    arm.move_by([1.0, -2.0, 3.0])
+    assert [t.tolist() for t in stage.targets] == [[1, 0, 0], [1, 0, 3], [1, -2, 3]]
+    assert stage.waits == 3 and arm.read_position().tolist() == [1, -2, 3]
+    vector = _Stage()                                # a controller that moves all axes together
+    arm = SensorStageArm(_Sensor([10.0, 5.0, -1.0]), vector)
+    arm.read_force()
+    arm.move_by([1.0, -2.0, 3.0])
+    assert [t.tolist() for t in vector.targets] == [[1, -2, 3]]

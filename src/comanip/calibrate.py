@@ -802,21 +802,33 @@ class SensorStageArm:
     force into the stage's axes (as ``comanip agent``'s ``--sensor-rotation`` and
     ``--invert-force``). A flagged record (status != 0) reads as missing (NaN). After each
     move the records already queued are dropped, and the next one too (it may have been sampled
-    before the move ended and been on its way), so the next reading was sampled after it."""
+    before the move ended and been on its way), so the next reading was sampled after it.
+
+    ``axis_by_axis``: the controller runs its axes on commands of their own, one after another
+    (a DS102: one ``GOABS`` an axis), so that between two readings the gripper passes through
+    states where only some axes have moved. A sideways step then first lengthens the wire by
+    the part of it its first axes carry. With it, each move is sent one axis at a time, the
+    axes that shorten the wire first (those whose part of the step points along the last
+    force read: the wire pulls towards the other arm), so that no state on the way stretches
+    the wire more than the start or the end of the move, which the guard judged."""
 
     def __init__(self, sensor, stage, *, sensor_to_stage=None, sensor_timeout_s: float = 0.1,
-                 move_timeout_s: float = 2.0):
+                 move_timeout_s: float = 2.0, axis_by_axis: bool = False):
         self.sensor, self.stage = sensor, stage
         self.rotation = None if sensor_to_stage is None else np.asarray(sensor_to_stage, float)
         self.sensor_timeout_s = float(sensor_timeout_s)
         self.move_timeout_s = float(move_timeout_s)
+        self.axis_by_axis = bool(axis_by_axis)
+        self._last_force = np.zeros(3)       # mN, the last good reading (stage axes)
 
     def read_force(self) -> np.ndarray:
         reading = self.sensor.read(self.sensor_timeout_s)
         f = np.asarray(reading.force_mN, float)
-        if not reading.ok:
+        if not reading.ok or not np.all(np.isfinite(f)):
             return np.full(3, np.nan)
-        return f if self.rotation is None else self.rotation @ f
+        f = f if self.rotation is None else self.rotation @ f
+        self._last_force = f.copy()
+        return f
 
     _position = None           # the stage's last read-back (um); only this arm moves it
     _movw = True               # until the controller says it does not know move_to_and_wait
@@ -829,11 +841,23 @@ class SensorStageArm:
     def move_by(self, delta_um) -> None:
         """Move by ``delta_um`` and wait until the stage stops: one round trip
         (``move_to_and_wait``, whose answer is the new read-back) where the driver has it, else
-        ``move_by`` and ``wait_move``."""
+        ``move_to`` and ``wait_move``; with ``axis_by_axis`` one such move an axis."""
         from comanip.hardware.netft import SensorTimeout
-        from comanip.hardware.stage import StageError
         delta = np.asarray(delta_um, float)
-        target = self.read_position() + delta
+        if self.axis_by_axis:
+            for i in sorted(range(3), key=lambda j: -self._last_force[j] * delta[j]):   # shortening first
+                if delta[i] != 0:
+                    self._move_to(self.read_position() + delta[i] * np.eye(3)[i])
+        else:
+            self._move_to(self.read_position() + delta)
+        try:
+            self.sensor.read(0)              # what was queued was sampled during the move
+        except SensorTimeout:
+            pass
+        self.sensor.read(self.sensor_timeout_s)   # and one more, that may have been on its way
+
+    def _move_to(self, target) -> None:
+        from comanip.hardware.stage import StageError
         self._position = None
         done = False
         if self._movw and hasattr(self.stage, "move_to_and_wait"):
@@ -848,11 +872,6 @@ class SensorStageArm:
         if not done:
             self.stage.move_to(target)
             self.stage.wait_move(self.move_timeout_s)
-        try:
-            self.sensor.read(0)              # what was queued was sampled during the move
-        except SensorTimeout:
-            pass
-        self.sensor.read(self.sensor_timeout_s)   # and one more, that may have been on its way
 
 
 def calibrate_scenario(scenario, role: str = "follower", seed: int | None = None,

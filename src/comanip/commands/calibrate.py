@@ -3,8 +3,9 @@ with one arm (the other still), on the simulated bench or through the arm's own 
 
 Without ``--sensor`` it runs on the scenario's simulated bench (:class:`comanip.calibrate.SimulatedArm`,
 seeded by ``--seed``). With ``--sensor HOST:PORT`` and ``--stage URL`` (or ``--ports-file`` of
-``comanip bench``) it drives the arm's Net F/T box and line-protocol stage, scaled and mounted as
-``comanip agent`` takes them (``--calibration``, ``--sensor-rotation``, ``--invert-force``).
+``comanip bench``) it drives the arm's Net F/T box and stage controller, with ``comanip agent``'s
+options for both (the sensor's scale, mounting and backend; the stage's ``--stage-protocol``
+line or ds102, ``--baud``, ``--stage-timeout``, ``--ds102-*``).
 The procedure is :func:`comanip.calibrate.calibrate` (docs/calibrate.md).
 
 It prints each value with its uncertainty and the fits' residuals (``--json``: one object,
@@ -31,7 +32,7 @@ ROLES = ("leader", "follower")
 
 def add_arguments(p) -> None:
     from comanip.commands._common import add_scenario_arguments
-    from comanip.hardware.agent import add_sensor_arguments
+    from comanip.hardware.agent import add_sensor_arguments, add_stage_arguments
     add_scenario_arguments(p, params=False)
     p.add_argument("--role", choices=ROLES, default="follower", help="which arm moves (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
@@ -49,12 +50,12 @@ def add_arguments(p) -> None:
                    help="relative standard deviation aimed at for K and the wire's length (default: %(default)s)")
     h = p.add_argument_group("an arm's own sensor and stage (default: the simulated bench)")
     h.add_argument("--sensor", default=None, metavar="HOST:PORT", help="this arm's Net F/T box (UDP RDT)")
-    h.add_argument("--stage", default=None, metavar="URL",
-                   help="this arm's stage controller (line protocol): a pyserial URL (/dev/ttyUSB0, "
-                        "socket://HOST:PORT) or HOST:PORT")
-    h.add_argument("--baud", type=int, default=115200, help="serial baud rate of --stage (default: %(default)s)")
+    h.add_argument("--stage", dest="stage_url", default=None, metavar="URL",
+                   help="this arm's stage controller: a pyserial URL (/dev/ttyUSB0, socket://HOST:PORT) or "
+                        "HOST:PORT (the same as --stage-url)")
     h.add_argument("--ports-file", default=None,
                    help="this arm's sensor and stage from the file `comanip bench --ports-file` wrote")
+    add_stage_arguments(p)          # (its DS102 options are a group of their own)
     add_sensor_arguments(h)
     h.add_argument("--sensor-timeout", type=float, default=1.0,
                    help="seconds without a record before stopping (default: %(default)s)")
@@ -79,23 +80,28 @@ def _endpoints(args) -> tuple[tuple[str, int], str] | None:
     """``((sensor host, port), stage URL)`` of the options, or None for the simulated bench."""
     if args.ports_file:
         try:
-            info = json.loads(Path(args.ports_file).read_text())[args.role]
+            ports = json.loads(Path(args.ports_file).read_text())
+            info = ports[args.role]
             sensor = (str(info["sensor"][0]), int(info["sensor"][1]))
             stage = f"socket://{info['stage'][0]}:{int(info['stage'][1])}"
+            served = ports.get("stage_protocol", "line")
         except OSError as e:
             raise ConfigError(f"--ports-file {args.ports_file}: {e.strerror or e}") from None
-        except (ValueError, KeyError, IndexError, TypeError) as e:
+        except (ValueError, KeyError, IndexError, TypeError, AttributeError) as e:
             raise ConfigError(f"--ports-file {args.ports_file}: not a bench's ports file "
                               f"({e.__class__.__name__}: {e})") from None
+        if served != args.stage_protocol and args.stage_url is None:
+            raise ConfigError(f"--stage-protocol: the bench of --ports-file {args.ports_file} serves its stages "
+                              f"as {served!r}, not {args.stage_protocol!r}")
         if args.sensor:
             sensor = _host_port("--sensor", args.sensor)
-        if args.stage:
-            stage = _stage_url(args.stage)
+        if args.stage_url:
+            stage = _stage_url(args.stage_url)
         return sensor, stage
-    if args.sensor is None and args.stage is None:
+    if args.sensor is None and args.stage_url is None:
         return None
     sensor = _host_port("--sensor", args.sensor) if args.sensor is not None else None
-    stage = _stage_url(args.stage) if args.stage is not None else None
+    stage = _stage_url(args.stage_url) if args.stage_url is not None else None
     if sensor is None or stage is None:
         raise ConfigError("--sensor and --stage go together (or give --ports-file)")
     return sensor, stage
@@ -113,7 +119,7 @@ def check_arguments(args):
     Returns the plan and the endpoints (None: the simulated bench)."""
     from comanip.calibrate import CalibrationPlan
     from comanip.hardware import options
-    from comanip.hardware.agent import check_sensor_options
+    from comanip.hardware.agent import check_sensor_options, check_stage_options
     options.integer("--readings", args.readings, 0, 100_000)
     options.integer("--repeats", args.repeats, 1, 100)
     options.number("--force-fraction", args.force_fraction, 0, 0.9, low_open=True, unit="(of max_force)")
@@ -124,7 +130,7 @@ def check_arguments(args):
     endpoints = _endpoints(args)
     if endpoints is not None:
         check_sensor_options(args)
-        options.integer("--baud", args.baud, 1)
+        check_stage_options(args)
         options.number("--move-timeout", args.move_timeout, 0, 3600, low_open=True, unit="s")
         options.number("--startup-timeout", args.startup_timeout, 0, 3600, low_open=True, unit="s")
     return plan, endpoints
@@ -177,9 +183,9 @@ def run(args) -> int:
 def _on_hardware(args, scenario, plan, endpoints):
     """Calibrate through the arm's own sensor and stage: ``(exit code, Calibration or None)``."""
     from comanip.calibrate import CalibrationError, SensorStageArm, calibrate_scenario
-    from comanip.hardware.agent import make_sensor, sensor_to_stage
+    from comanip.hardware.agent import make_sensor, make_stage, sensor_to_stage
     from comanip.hardware.netft import SensorTimeout
-    from comanip.hardware.stage import LineStageDriver, StageError
+    from comanip.hardware.stage import StageError
     (host, port), url = endpoints
     who = f"comanip calibrate {args.role}"
     rotation = sensor_to_stage(args)
@@ -189,7 +195,7 @@ def _on_hardware(args, scenario, plan, endpoints):
         print(f"{who}: sensor {host}:{port}: {e}", file=sys.stderr)
         return EXIT_SENSOR, None
     try:
-        stage = LineStageDriver(url, timeout_s=1.0, baudrate=args.baud)
+        stage = make_stage(args, url, scenario)
     except ImportError as e:
         sensor.close()
         print(f"{who}: {e}", file=sys.stderr)
@@ -200,7 +206,7 @@ def _on_hardware(args, scenario, plan, endpoints):
         return EXIT_STAGE, None
     with sensor, stage:
         arm = SensorStageArm(sensor, stage, sensor_to_stage=rotation, sensor_timeout_s=args.sensor_timeout,
-                             move_timeout_s=args.move_timeout)
+                             move_timeout_s=args.move_timeout, axis_by_axis=args.stage_protocol == "ds102")
         try:
             sensor.start()
             sensor.read(args.startup_timeout)
