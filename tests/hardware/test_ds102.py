@@ -323,3 +323,88 @@ def test_the_controller_ignores_what_it_does_not_understand():
     assert c.answer("AXI1:UNIT 1:AXI1:POS?") == "10.000"
     assert c.answer("AXI1:PULS 5:GO CCW:POS?") == "9.750"          # 5 pulses back, in um now
     assert c.ignored == 2 and c.moves == 2
+
+
+# --------------------------------------------------------------------------- through the agent
+
+def test_an_agent_whose_stage_hits_a_limit_switch_stops_it_and_ends_in_one_line(tmp_path):
+    """The bench's leader behind a simulated DS102 whose switches sit 3 um around the start: the
+    leader's first steps reach one, the driver stops the stage, the agent ends (exit 5)."""
+    from comanip.engine import initial_positions
+    from comanip.hardware.agent import EXIT_STAGE, Agent
+    from comanip.hardware.benchd import Bench
+    from comanip.hardware.netft import NetFTClient
+    from comanip.scenarios import load_scenario
+    s = load_scenario("paper")
+    x_a0, _ = initial_positions(s)
+    switches = np.stack([x_a0 - 3.0, x_a0 + 3.0], axis=1)
+    with Bench(s, stage_protocol="ds102", ds102={"switches_um": switches}) as bench:
+        sensor = NetFTClient(*bench.addresses["leader"]["sensor"], timeout_s=0.1)
+        sensor.start()
+        sensor.read(2.0)
+        t = s.stage.travel_um
+        with sensor, DS102Stage(bench.stage_url("leader"), [[-t, t]] * 3, DS102Settings(pipeline=True)) as stage:
+            agent = Agent("leader", s, sensor, stage, rate_hz=100, max_steps=200, log_path=tmp_path / "l.jsonl")
+            assert agent.run() == EXIT_STAGE
+        assert agent.reason.startswith("stage_error: DS102 axis ") and "limit" in agent.reason
+        assert "\n" not in agent.reason
+        controller = bench.stage_servers["leader"].controller
+        assert _until(lambda: controller.stops >= 1)
+        position = bench.stages["leader"].get_position()
+        assert np.all(position >= switches[:, 0]) and np.all(position <= switches[:, 1])
+
+
+def test_the_agent_command_on_a_ds102_that_replies_garbage_is_one_line_and_exit_5():
+    import subprocess
+    import sys
+
+    from comanip.hardware.netft import NetFTServer
+    fuzz = Fuzz()
+    fuzz.reset("garbage", 14, b"ERR?\r")       # after connecting (11 replies) and the first POS? (3)
+    stage = SimulatedStage(resolution_um=0.05)
+    with NetFTServer(source=lambda: np.zeros(3)) as box, DS102Server(stage, reply_filter=fuzz) as server:
+        fuzz.controller = server.controller
+        fuzz.armed = True
+        p = subprocess.run([sys.executable, "-m", "comanip.cli", "agent", "leader", "--sensor-port",
+                            str(box.address[1]), "--stage-port", str(server.address[1]), "--stage-protocol", "ds102",
+                            "--max-steps", "50", "--no-guard"], capture_output=True, text=True, timeout=60)
+        assert _until(lambda: server.controller.stops >= 1)
+    assert p.returncode == 5, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert "Traceback" not in p.stderr
+    assert lines[-1] == ("comanip agent leader: stage_error: DS102 reply to 'AXI1:SB1?' should be an integer, "
+                         "got 'ERR?'"), lines
+    assert server.controller.move_requests == fuzz.requests_at_spoil
+
+
+AGENT = ["agent", "leader", "--sensor-port", "1", "--stage-port", "1", "--stage-protocol", "ds102"]
+
+
+@pytest.mark.parametrize("argv, says", [
+    ([*AGENT, "--ds102-axes", "1", "1", "2"], "--ds102-axes: each controller axis at most once"),
+    ([*AGENT, "--ds102-axes", "1", "2", "x"], "--ds102-axes: expected three signed controller axes"),
+    ([*AGENT, "--ds102-unit", "pulse"], "--ds102-pulses-per-um: required with --ds102-unit pulse"),
+    ([*AGENT, "--ds102-unit", "pulse", "--ds102-pulses-per-um", "-2"], "--ds102-pulses-per-um: expected"),
+    ([*AGENT, "--ds102-poll", "nan"], "--ds102-poll: expected"),
+    ([*AGENT, "--stage-timeout", "0"], "--stage-timeout: expected"),
+    (["bench", "--stage-protocol", "ds102", "--ds102-axes", "1", "2", "9"], "--ds102-axes: expected"),
+    (["bench", "--stage-protocol", "ds102", "--ds102-pulses-per-um", "inf"], "--ds102-pulses-per-um: expected"),
+])
+def test_bad_ds102_options_are_one_line_and_exit_2(argv, says, capsys):
+    from comanip.cli import main
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"comanip: {says}"), err
+
+
+def test_a_ports_file_of_a_bench_that_serves_the_other_protocol_is_one_line(tmp_path, capsys):
+    import json
+
+    from comanip.cli import main
+    ports = tmp_path / "ports.json"
+    ports.write_text(json.dumps({"pid": 1, "stage_protocol": "line",
+                                 "leader": {"sensor": ["127.0.0.1", 1], "stage": ["127.0.0.1", 1]}}))
+    assert main(["agent", "leader", "--ports-file", str(ports), "--stage-protocol", "ds102"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"comanip: --stage-protocol: the bench of --ports-file {ports} serves its stages as 'line', "
+                   "not 'ds102'"]
