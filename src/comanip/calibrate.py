@@ -227,7 +227,7 @@ def fit_hinge(s_um, forces_mN, weights=None):
 
 
 def fit_stiffness(length_change_um, tension_mN, weights=None):
-    """Eq. of the wire law along it: ``|F| = T0 + K e`` by linear least squares.
+    """The wire law along the wire (:mod:`comanip.wire`), ``|F| = T0 + K e``, by linear least squares.
 
     ``length_change_um`` (N,): the change of the wire's length from the start, ``e`` (um);
     ``tension_mN`` (N,): ``|F - bias|`` (mN); ``weights`` (N,): readings per point. Returns
