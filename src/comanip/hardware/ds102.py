@@ -1,8 +1,9 @@
 """Suruga Seiki DS102 / DS112 stage controllers: a :class:`~comanip.hardware.stage.Stage` on pyserial.
 
-The dialect (``/work/shared/reference/ds102.md`` has the facts gathered; what is unsure there
-is a setting here, :class:`DS102Settings`): ASCII lines ending in CR; only queries (``...?``)
-answer, with one line; axis commands are ``AXIn:...`` with n = 1..6 (X Y Z U V W).
+The dialect, as the maker's public sample programs and a third-party driver show it (no manual
+was at hand; what is unsure is a setting here, :class:`DS102Settings`): ASCII lines ending in
+CR; only queries (``...?``) answer, with one line; axis commands are ``AXIn:...`` with
+n = 1..6 (X Y Z U V W).
 
 =======================  =============================================  ====================
 request                  meaning                                        reply
