@@ -45,13 +45,13 @@ __all__ = ["LOG_VECTORS", "LOG_SCALARS", "LOG_CODES", "LOG_FOLLOWER_MODES", "WIR
 LOG_VECTORS = ("x_a", "x_b", "force_b", "force_b_meas", "force_a_meas", "step_a", "step_b", "compensation",
                "direction_compensation", "magnitude_compensation", "following", "estimate", "reconstructed")
 LOG_SCALARS = ("force_norm", "xi_a", "confidence", "xi_c", "case", "theta", "angle_step", "prediction_error",
-               "leader_done", "follower_done", "slack", "guard_hold", "guard_scaled")
+               "leader_done", "follower_done", "slack", "guard_hold", "guard_scaled", "stiffness_estimate")
 LOG_CODES = ("leader_mode", "follower_mode", "leader_guard", "follower_guard")
 # Their indices, as the kernels write them (compile-time constants).
 (X_A, X_B, FORCE_B, FORCE_B_MEAS, FORCE_A_MEAS, STEP_A, STEP_B, COMPENSATION, DIRECTION_COMPENSATION,
  MAGNITUDE_COMPENSATION, FOLLOWING, ESTIMATE, RECONSTRUCTED) = range(len(LOG_VECTORS))
 (FORCE_NORM, XI_A, CONFIDENCE, XI_C, CASE, THETA, ANGLE_STEP, PREDICTION_ERROR, LEADER_DONE, FOLLOWER_DONE, SLACK,
- GUARD_HOLD, GUARD_SCALED) = range(len(LOG_SCALARS))
+ GUARD_HOLD, GUARD_SCALED, STIFFNESS_ESTIMATE) = range(len(LOG_SCALARS))
 LEADER_MODE, FOLLOWER_MODE, LEADER_GUARD, FOLLOWER_GUARD = range(len(LOG_CODES))
 #: The follower modes of the log: a planner's, and "external" for a follower played from outside.
 LOG_FOLLOWER_MODES = FOLLOWER_MODES + ("external",)
@@ -117,6 +117,7 @@ def _log_follower_planner(follower, vectors, scalars, codes, k):
     scalars[k, CONFIDENCE], scalars[k, XI_C], scalars[k, CASE] = s.diag_confidence, s.xi_c, s.case
     scalars[k, THETA], scalars[k, ANGLE_STEP], scalars[k, PREDICTION_ERROR] = s.theta, s.angle_step, s.prediction_error
     scalars[k, FOLLOWER_DONE] = 1.0 if s.done else 0.0
+    scalars[k, STIFFNESS_ESTIMATE] = s.stiffness_est if s.stiffness_est > 0.0 else follower[0].stiffness
     codes[k, FOLLOWER_MODE] = s.mode
 
 
@@ -130,6 +131,7 @@ def _log_follower_external(follower, vectors, scalars, codes, k):
     scalars[k, CONFIDENCE], scalars[k, XI_C], scalars[k, CASE] = math.nan, math.nan, -1.0
     scalars[k, THETA], scalars[k, ANGLE_STEP], scalars[k, PREDICTION_ERROR] = math.nan, math.nan, math.nan
     scalars[k, FOLLOWER_DONE] = 1.0 if follower[1] else 0.0
+    scalars[k, STIFFNESS_ESTIMATE] = math.nan
     codes[k, FOLLOWER_MODE] = EXTERNAL_MODE
 
 

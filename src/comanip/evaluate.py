@@ -64,11 +64,17 @@ def _tilt(u: np.ndarray, angle: float, rng) -> np.ndarray:
 
 
 def random_scenario(seed: int, index: int, noise_mN: float, quantum_mN: float = NANO43_QUANTUM_MN,
-                    faults: str = "none", around: str | None = None):
+                    faults: str = "none", around: str | None = None, stage_resolution_um: float | None = None,
+                    belief_stiffness: float = 1.0, belief_length: float = 1.0):
     """Episode ``index`` of an evaluation seeded by ``seed``, at reading noise ``noise_mN`` (mN).
 
     ``around`` (a scenario's name or path; default: none): the episode is drawn around that
     scenario instead (:func:`_around`), its arms, wire, sensor and ``[scale]`` kept.
+
+    ``stage_resolution_um`` (default: the scenario's) sets both stages' resolution (um); the
+    goals are drawn at random, so they lie off any stage grid. ``belief_stiffness`` and
+    ``belief_length`` are what the planners and guards are told of the wire, as factors on its
+    true stiffness and natural length (the scenario's ``[belief]``); the bench keeps the truth.
 
     Geometry (identical at every noise level): the paper's wire and limits; a start
     force of 30-150 mN in a random direction; a goal 20-800 um from the leader's start
@@ -78,7 +84,8 @@ def random_scenario(seed: int, index: int, noise_mN: float, quantum_mN: float = 
     """
     rng = np.random.default_rng(np.random.SeedSequence([int(seed), int(index)]))
     if around is not None:
-        return _around(around, rng, noise_mN, quantum_mN, faults)
+        s, kind = _around(around, rng, noise_mN, quantum_mN, faults)
+        return _bench_and_belief(s, stage_resolution_um, belief_stiffness, belief_length), kind
     u0 = _unit(rng)
     f0 = rng.uniform(30.0, 150.0) * u0
     goal = rng.uniform(20.0, 800.0) * _unit(rng)
@@ -106,7 +113,26 @@ def random_scenario(seed: int, index: int, noise_mN: float, quantum_mN: float = 
     elif faults != "none":
         raise ValueError(f"faults must be none or mild, got {faults!r}")
     s = _paper_scenario().with_overrides(**over)
-    return s, kind
+    return _bench_and_belief(s, stage_resolution_um, belief_stiffness, belief_length), kind
+
+
+def _bench_and_belief(s, stage_resolution_um, belief_stiffness, belief_length):
+    """``s`` with its stages' resolution (um) and the planners' belief of the wire (factors on
+    the truth) set as :func:`random_scenario` says; ``s`` itself when nothing is to change."""
+    over = {}
+    if stage_resolution_um is not None:
+        over["stage.resolution_um"] = float(stage_resolution_um)
+    if belief_stiffness != 1.0:
+        over["belief.stiffness"] = s.wire.stiffness * float(belief_stiffness)
+    if belief_length != 1.0:
+        over["belief.natural_length"] = s.wire.natural_length * float(belief_length)
+    return s.with_overrides(**over) if over else s
+
+
+def _bench_keys(job: dict) -> dict:
+    """A job's stage resolution and belief, as :func:`random_scenario` takes them."""
+    return {"stage_resolution_um": job.get("resolution"), "belief_stiffness": job.get("belief_stiffness", 1.0),
+            "belief_length": job.get("belief_length", 1.0)}
 
 
 def _around(name: str, rng, noise_mN: float, quantum_mN: float, faults: str):
@@ -170,7 +196,7 @@ def run_one(job: dict) -> dict:
     """One episode (a job of the executor): a flat record of its metrics. Never raises."""
     from comanip.episode import run_episode
     scenario, kind = random_scenario(job["seed"], job["index"], job["noise"], job["quantum"], job["faults"],
-                                     job.get("scenario"))
+                                     job.get("scenario"), **_bench_keys(job))
     rec = {"index": job["index"], "method": job["method"], "noise_mN": job["noise"], "fault": kind,
            "reading_noise_mN": scenario.sensor.reading_noise_mN, "guard": bool(job["guard"])}
     try:
@@ -202,7 +228,8 @@ def run_chunk(job: dict) -> list[dict]:
     raises all the same.
     """
     from comanip.batch import run_batch
-    episodes = [random_scenario(job["seed"], i, job["noise"], job["quantum"], job["faults"], job.get("scenario"))
+    episodes = [random_scenario(job["seed"], i, job["noise"], job["quantum"], job["faults"], job.get("scenario"),
+                                **_bench_keys(job))
                 for i in job["indices"]]
     alone = [k for k, (s, _) in enumerate(episodes) if not job["guard"] and _may_be_refused(s)]
     batched = sorted(set(range(len(episodes))) - set(alone))
@@ -353,11 +380,15 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
              seed: int = 0, guard: bool = False, params=None, out: str | Path = "evaluation",
              faults: str = "none", quantum: float = NANO43_QUANTUM_MN, workers: int | None = None,
              scheduler: str | None = None, resume: bool = False, progress: bool = True,
-             overwrite: bool = False, scenario: str | None = None) -> list[dict]:
+             overwrite: bool = False, scenario: str | None = None, stage_resolution_um: float | None = None,
+             belief_stiffness: float = 1.0, belief_length: float = 1.0) -> list[dict]:
     """Run (or resume) an evaluation; return the summary rows (also written to ``out``).
 
     ``scenario`` (a name or path): draw the episodes around it (:func:`random_scenario`'s
-    ``around``) instead of around the paper's.
+    ``around``) instead of around the paper's. ``stage_resolution_um`` (um; default the
+    scenario's), ``belief_stiffness`` and ``belief_length`` (what the planners are told, as
+    factors on the bench's true wire): as :func:`random_scenario` takes them; every row of the
+    summary says them.
 
     ``out`` must not hold results already unless ``resume`` (continue them: the same
     options are required) or ``overwrite`` (start again, deleting them).
@@ -378,6 +409,11 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
     if scenario is not None:
         _scenario(scenario)                             # a bad name fails before any write
         config["scenario"] = str(scenario)
+    bench = {"resolution": None if stage_resolution_um is None else float(stage_resolution_um),
+             "belief_stiffness": float(belief_stiffness), "belief_length": float(belief_length)}
+    if bench != {"resolution": None, "belief_stiffness": 1.0, "belief_length": 1.0}:
+        config.update({"stage_resolution_um": bench["resolution"], "belief_stiffness": bench["belief_stiffness"],
+                       "belief_length": bench["belief_length"]})
     config_path = out / "config.json"
     done: dict[tuple, dict] = {}
     if resume:
@@ -395,7 +431,7 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
         raise ConfigError(f"--out {out} already holds results ({log.name}): pass --resume to continue them, "
                           "--overwrite to replace them, or choose another --out")
     jobs = [{"index": i, "method": m, "noise": float(n), "seed": int(seed), "guard": bool(guard),
-             "params": p, "faults": faults, "quantum": float(quantum), "scenario": scenario}
+             "params": p, "faults": faults, "quantum": float(quantum), "scenario": scenario, **bench}
             for i in range(episodes) for n in noise for m in methods]
     todo = [j for j in jobs if (j["index"], j["method"], j["noise"]) not in done]
     # a bad --scheduler fails before any write
@@ -419,10 +455,18 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
             ex.close()
     wanted = {(j["index"], j["method"], j["noise"]) for j in jobs}
     rows = summarise([r for k, r in done.items() if k in wanted], methods, noise)
+    resolution = (stage_resolution_um if stage_resolution_um is not None
+                  else _scenario(scenario or "paper").stage.resolution_um)
+    for row in rows:
+        row.update({"stage_resolution_um": float(resolution), "belief_stiffness": float(belief_stiffness),
+                    "belief_length": float(belief_length)})
     _write_summary(rows, out)
     _draw_summary(rows, out, (f"around {scenario}: " if scenario else "") + f"{episodes} random episodes a method and level, seed {seed}"
                   + (", guard" if guard else "") + ("" if faults == "none" else f", faults {faults}")
-                  + (f", counts of {quantum:g} mN" if quantum > 0 else ", no counts"), scenario)
+                  + (f", counts of {quantum:g} mN" if quantum > 0 else ", no counts")
+                  + f", {resolution:g} um stages"
+                  + ("" if belief_stiffness == 1.0 else f", K told x{belief_stiffness:g}")
+                  + ("" if belief_length == 1.0 else f", l0 told x{belief_length:g}"), scenario)
     return rows
 
 
@@ -482,9 +526,10 @@ def _write_summary(rows: list[dict], out: Path) -> None:
 
 
 def format_table(rows: list[dict]) -> str:
-    cols = ["method", "noise_mN", "reading_noise_mN", "episodes", "success_rate", "peak_p50_mN",
-            "peak_p95_mN", "peak_max_mN", "steps_to_done_p50", "slack_events", "limit_violations",
+    cols = ["method", "noise_mN", "reading_noise_mN", "stage_resolution_um", "episodes", "success_rate",
+            "peak_p50_mN", "peak_p95_mN", "peak_max_mN", "steps_to_done_p50", "slack_events", "limit_violations",
             "guard_held_steps", "guard_stopped_episodes", "errors"]
+    cols = [c for c in cols if all(c in r for r in rows)]
     def fmt(v):
         return f"{v:.3g}" if isinstance(v, float) else str(v)
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
@@ -516,6 +561,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sensor count in mN (default: Nano-43, 7.8125; with --scenario, its sensor's; 0: none)")
     parser.add_argument("--scenario", default=None,
                         help="draw the episodes around this scenario (name or path) instead of the paper's")
+    parser.add_argument("--stage-resolution", type=float, default=None, metavar="UM",
+                        help="both stages' resolution (um; default: the scenario's, 0.05 for paper)")
+    parser.add_argument("--belief-stiffness", type=float, default=1.0, metavar="FACTOR",
+                        help="the planners are told the wire's stiffness times this (the bench keeps the truth)")
+    parser.add_argument("--belief-length", type=float, default=1.0, metavar="FACTOR",
+                        help="the planners are told the wire's natural length times this")
     parser.add_argument("--params", default=None, help="a parameter file (load_params)")
     parser.add_argument("--out", default="evaluation", help="output directory")
     parser.add_argument("--workers", type=int, default=None,
@@ -541,6 +592,12 @@ def run(args) -> int:
         raise ConfigError(f"--workers must be >= 1, got {args.workers}")
     if args.resume and args.overwrite:
         raise ConfigError("--resume and --overwrite: choose one")
+    if args.stage_resolution is not None and not (math.isfinite(args.stage_resolution)
+                                                  and 0 <= args.stage_resolution <= 1000):
+        raise ConfigError(f"--stage-resolution must be finite and in [0, 1000] um, got {args.stage_resolution}")
+    for flag, v in (("--belief-stiffness", args.belief_stiffness), ("--belief-length", args.belief_length)):
+        if not (math.isfinite(v) and 0.1 <= v <= 10):
+            raise ConfigError(f"{flag} must be a factor in [0.1, 10], got {v}")
     methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
     for m in methods:
         if m not in METHOD_ALIASES:
@@ -548,7 +605,9 @@ def run(args) -> int:
     rows = evaluate(episodes=args.episodes, noise=tuple(args.noise), methods=methods, seed=args.seed,
                     guard=args.guard, params=args.params, out=args.out, faults=args.faults,
                     quantum=args.quantum, workers=args.workers, scheduler=args.scheduler,
-                    resume=args.resume, overwrite=args.overwrite, scenario=args.scenario)
+                    resume=args.resume, overwrite=args.overwrite, scenario=args.scenario,
+                    stage_resolution_um=args.stage_resolution, belief_stiffness=args.belief_stiffness,
+                    belief_length=args.belief_length)
     print(format_table(rows))
     print(f"\nwritten: {Path(args.out) / 'episodes.jsonl'}, summary.csv, summary.json, summary.png")
     return 0

@@ -536,8 +536,13 @@ class FollowerDiagnostics:
 
     ``mode``: ``"initial"`` (compensation only), ``"track"`` (eq. 5), ``"slack"`` (eqs. 28-31;
     ``slack_rule`` names which), ``"resume"`` (first taut step after a slack wire:
-    compensation only) or ``"done"``. ``case`` is 0 when the prediction was within ε (eq. 19,
-    first branch), else the case 1-8 of Sec. III-C (9: none).
+    compensation only), ``"settle"`` (the robust end game: the leader seems still, the filter
+    averages, the step is the wire law's) or ``"done"``. ``case`` is 0 when the prediction was
+    within ε (eq. 19, first branch), else the case 1-8 of Sec. III-C (9: none). ``stiffness``
+    (mN/um) and ``natural_length`` (um) are the wire as the planner now believes it: the values
+    told, and for the robust follower the stiffness as learned in its end game (the natural
+    length is not learned); ``force_error_sd`` is the robust filter's standard error of the
+    force (mN) in the end game.
     """
 
     step: int = -1
@@ -557,6 +562,9 @@ class FollowerDiagnostics:
     prediction_error: float = float("nan")
     slack_rule: str = ""
     step_um: np.ndarray = _field(default_factory=lambda: np.zeros(3))
+    stiffness: float = float("nan")
+    natural_length: float = float("nan")
+    force_error_sd: float = float("nan")
 
     @classmethod
     def of(cls, state) -> "FollowerDiagnostics":
@@ -571,7 +579,8 @@ class FollowerDiagnostics:
                    confidence=float(s["diag_confidence"]), xi_c=float(s["xi_c"]), case=int(s["case"]),
                    theta=float(s["theta"]), angle_step=float(s["angle_step"]), expected_force=s["expected"].copy(),
                    prediction_error=float(s["prediction_error"]), slack_rule=SLACK_RULES[s["slack_rule"]],
-                   step_um=s["step"].copy())
+                   step_um=s["step"].copy(), stiffness=float(s["stiffness_est"]),
+                   natural_length=float(s["natural_length_est"]), force_error_sd=float(s["force_error_sd"]))
 
 
 class FollowerPlanner:
