@@ -57,7 +57,7 @@ def test_every_ros_message_decodes_with_the_mcap_reader_and_matches_the_csv(epis
     rate_hz = result.scenario.sensor.planning_rate_hz or 100.0       # the scenario's planning rate
     with open(mcap_path, "rb") as fh:           # the package's own reader, with its index
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-        assert reader.get_summary().statistics.message_count == 9 * result.n_steps
+        assert reader.get_summary().statistics.message_count == (len(ROS) + len(EPISODE_CHANNELS)) * result.n_steps
         for schema, channel, message, ros in reader.iter_decoded_messages(topics=list(ROS)):
             column, field, scale = ROS[channel.topic]
             k = seen[channel.topic]

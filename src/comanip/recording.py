@@ -224,6 +224,8 @@ EPISODE_CHANNELS: dict[str, dict[str, tuple[str, str]]] = {
         "theta": ("number", "rad, the angle to the desired force"),
         "angle_step": ("number", "rad, the compensation's turn this step"),
         "prediction_error": ("number", "mN, the predicted against the read force (eq. 19)"),
+        "stiffness_estimate": ("number", "mN/um, the stiffness the follower plans with (the robust "
+                                         "follower's learned one; NaN for an external follower)"),
         "follower_mode": ("string", "the follower's mode (initial, track, slack, resume, done)"),
         "follower_done": ("number", "1 once the follower is done, else 0"),
     },

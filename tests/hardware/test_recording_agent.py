@@ -43,7 +43,7 @@ def check_against_log(mcap_path, jsonl_path, role):
         assert fields == set(m) - {"diagnostics"}, fields ^ set(m)
         for f in fields:
             assert _same(m[f], line[f]), (line["k"], f, m[f], line[f])
-    poses, wrenches = rec.messages[f"/{role}/pose"], rec.messages[f"/{role}/wrench"]
+    poses, wrenches = rec.messages.get(f"/{role}/pose", []), rec.messages.get(f"/{role}/wrench", [])
     assert len(poses) == len(wrenches) == n
     for line, (t_pose, pose), (_, wrench) in zip(steps, poses, wrenches):
         p, f = pose.pose.position, wrench.wrench.force
