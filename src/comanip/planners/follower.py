@@ -374,7 +374,7 @@ def _still_check(m, s, reading, executed):
     # teaches anything (a stage step's rounding across the wire does not), and only a residual
     # that a stiffness error of the size still believed possible could make.
     informative = (own * K) ** 2 >= 16.0 * var
-    settled = s.still_count >= 2 * m.settle_readings and abs(s.still_ewma) < 1.0
+    settled = s.still_count > m.settle_readings and abs(s.still_ewma) < 1.0
     if m.stiffness_learning and informative and settled:
         plausible = residual * residual <= 16.0 * (var + own * own * s.stiffness_var)
         if plausible:
