@@ -48,10 +48,8 @@ __all__ = ["FollowerPlanner", "CompensationFollower", "FollowerDiagnostics", "ca
 #: The follower's modes, as the state's ``mode`` code indexes them.
 FOLLOWER_MODES = ("idle", "initial", "track", "slack", "resume", "done", "settle")
 IDLE, INITIAL, TRACK, SLACK, RESUME, DONE, SETTLE = range(7)
-#: The robust end game (planners/endgame.py): the share of the stage's process noise the filter
-#: keeps while the leader is still (the leader's step is then zero), the weight of the still test's newest residual, the test's
-#: limit, and the stiffness estimate's bounds (shares of the stiffness told).
-STILL_NOISE_SHARE = 0.02
+#: The robust end game (planners/endgame.py): the weight of the still test's newest residual, the
+#: test's limit, and the stiffness estimate's bounds (shares of the stiffness told).
 STILL_WEIGHT = 0.2
 STILL_LIMIT = 2.5
 STIFFNESS_RANGE = (0.5, 2.0)
@@ -90,7 +88,7 @@ FOLLOWER_STATE = np.dtype([
     ("filter_x", "f8", 6), ("filter_P", "f8", (6, 6)), ("filter_work", "f8", (4, 6, 6)), ("filter_initialised", "?"), ("innovation", "f8", 3),
     # the robust end game: the leader believed still, steps since, the still test's mean, and
     # what is learned of the wire (stiffness mN/um and its variance, natural length um)
-    ("still", "?"), ("still_count", "i8"), ("still_ewma", "f8"),
+    ("still", "?"), ("still_count", "i8"), ("still_ewma", "f8"), ("still_mean", "f8", 3), ("still_var", "f8"),
     ("stiffness_est", "f8"), ("stiffness_var", "f8"), ("natural_length_est", "f8"),
     # the last decision (FollowerDiagnostics)
     ("mode", "i8"), ("compensation", "f8", 3), ("direction_compensation", "f8", 3),
@@ -273,50 +271,33 @@ def _leader_seems_still(m, s):
 
 @kernel
 def _enter_still(m, s):
-    """The leader seems still: the filter's leader step becomes zero and certain, and the filter
-    averages from now on (planners/endgame.py)."""
+    """The leader seems still: from the next reading on, the force is the mean of the readings
+    (planners/endgame.py), carried through the follower's own moves by the wire law."""
     s.still, s.still_count, s.still_ewma = True, 0, 0.0
-    for i in range(3):
-        s.filter_x[3 + i] = 0.0
-        for j in range(6):
-            s.filter_P[3 + i, j] = 0.0
-            s.filter_P[j, 3 + i] = 0.0
-    # What tracking knew of the wire's direction is forgotten: the still phase averages it afresh
-    # from one reading's spread across the wire (the length, known precisely, is kept).
-    d = (s.filter_x[0], s.filter_x[1], s.filter_x[2])
-    u = vec3.unit(d)
-    along = along_variance(s.filter_P, u)
-    force = max(s.stiffness_est * (vec3.norm(d) - s.natural_length_est), 1e-9)
-    across = (m.filter_force_noise * (1.0 / s.stiffness_est + s.natural_length_est / force)) ** 2
-    for i in range(3):
-        for j in range(3):
-            uu = u[i] * u[j]
-            s.filter_P[i, j] = along * uu + across * ((1.0 if i == j else 0.0) - uu)
 
 
 @kernel
 def _leave_still(m, s):
-    """The leader moved after all: back to tracking, the leader's step uncertain again."""
+    """The leader moved after all: back to tracking (the filter has run all along)."""
     s.still, s.done = False, False
-    for i in range(3):
-        s.filter_P[3 + i, 3 + i] += m.initial_velocity ** 2
 
 
 @kernel
 def _settle_step(m, s, f):
     """The robust follower's step while the leader is still (um): the wire-law correction of the
-    filtered force's error beyond its uncertainty, on the stage's grid; done once the averaged
-    force is known to ``settle_error`` and needs no move (planners/endgame.py)."""
+    mean force's (``f``) error beyond its uncertainty, on the stage's grid; done once the mean is
+    known to ``settle_error`` and needs no move (planners/endgame.py)."""
     K, l0 = s.stiffness_est, s.natural_length_est
     fd = vec3.load(m.desired_force)
     zero = (0.0, 0.0, 0.0)
-    d = (s.filter_x[0], s.filter_x[1], s.filter_x[2])
+    d = wire_vector3(f, K, l0)                 # the mean force's wire
     u = vec3.unit(d)
     length = vec3.norm(d)
-    var_along = along_variance(s.filter_P, u)
-    var_across = max(s.filter_P[0, 0] + s.filter_P[1, 1] + s.filter_P[2, 2] - var_along, 0.0) / 2.0
     fn = vec3.norm(f)
-    sd_force = math.sqrt(K * K * var_along + 2.0 * var_across * (fn / length) ** 2)
+    # the mean's variance per axis (mN²) as the wire's length (um²) and across it (um²)
+    var_along = s.still_var / (K * K)
+    var_across = s.still_var * (length / fn) ** 2
+    sd_force = math.sqrt(3.0 * s.still_var)
     # The correction: a turn towards the desired direction (eqs. 8-9: an arc, the length kept),
     # of the angle error less what the filter's spread explains and at most max_step long, then
     # the length's error less the same along the turned wire.
@@ -328,7 +309,6 @@ def _settle_step(m, s, f):
     stretch = length - vec3.norm(wire_vector3(fd, K, l0))
     stretch = math.copysign(max(abs(stretch) - sigmas * math.sqrt(var_along), 0.0), stretch)
     correction = vec3.axpy(stretch, rotate(rot, u), turn)
-    s.still_count += 1
     error = vec3.norm(vec3.sub(f, fd))
     known = s.still_count >= m.settle_readings and sd_force <= m.settle_error
     hold = s.still_count < m.settle_readings or error <= m.done_tolerance + sigmas * sd_force
@@ -359,17 +339,28 @@ def _settle_step(m, s, f):
 
 @kernel
 def _still_check(m, s, reading, executed):
-    """While the leader is still, before the filter's update: learn the stiffness from the
-    follower's own last move (once the still phase has held for ``settle_readings``), then test
-    the reading against the filter's prediction; a reading that does not fit ends the still
-    phase. ``reading``: the raw force (mN)."""
+    """While the leader is still: carry the mean force through the follower's own last move,
+    learn the stiffness from that move (once the still phase has held for ``settle_readings``),
+    test the reading against the mean (a reading that does not fit ends the still phase), and
+    average it in. ``reading``: the raw force (mN); ``executed``: the last move (um)."""
     K, l0 = s.stiffness_est, s.natural_length_est
-    d = (s.filter_x[0], s.filter_x[1], s.filter_x[2])
+    sigma2 = m.filter_force_noise ** 2
+    if s.still_count == 0:                       # the first reading of the still phase
+        vec3.store(s.still_mean, reading)
+        s.still_var, s.still_count = sigma2, 1
+        return
+    mean = vec3.load(s.still_mean)
+    d = wire_vector3(mean, K, l0)
     u = vec3.unit(d)
-    var_along = along_variance(s.filter_P, u)
-    residual = vec3.norm(reading) - K * (vec3.norm(d) - l0)
-    var = m.filter_force_noise ** 2 + K * K * var_along
     own = -vec3.dot(executed, u)                 # how much the follower's move lengthened the wire (um)
+    if vec3.norm(executed) > 0.0:
+        # The move, by the wire law; across the wire the mean's direction is uncertain by
+        # sqrt(var)/|F| (rad), so a move of s across changes the length by an uncertain s theta.
+        across = vec3.norm(vec3.axpy(own, u, executed))
+        s.still_var += (K * across) ** 2 * s.still_var / max(vec3.dot(mean, mean), 1e-12)
+        mean = tension3(vec3.sub(d, executed), K, l0)
+    residual = vec3.norm(reading) - vec3.norm(mean)
+    var = sigma2 + s.still_var
     # Only a move that changes the force by several of the residual's standard deviations
     # teaches anything (a stage step's rounding across the wire does not), and only a residual
     # that a stiffness error of the size still believed possible could make.
@@ -382,12 +373,19 @@ def _still_check(m, s, reading, executed):
                                                      STIFFNESS_RANGE[0] * m.stiffness,
                                                      STIFFNESS_RANGE[1] * m.stiffness)
             rescale_wire(s.filter_x, K, k_new, l0)
+            # the move's effect with the new stiffness (the mean before the move keeps its force)
+            mean = tension3(vec3.sub(wire_vector3(vec3.load(s.still_mean), k_new, l0), executed), k_new, l0)
             s.stiffness_est = k_new
-            residual = vec3.norm(reading) - k_new * (vec3.norm((s.filter_x[0], s.filter_x[1], s.filter_x[2])) - l0)
-            var = m.filter_force_noise ** 2 + k_new * k_new * var_along
+            residual = vec3.norm(reading) - vec3.norm(mean)
     s.still_ewma = still_residual(s.still_ewma, residual, math.sqrt(var), STILL_WEIGHT)
     if abs(s.still_ewma) > STILL_LIMIT:
         _leave_still(m, s)
+        return
+    # average the reading in: weights by variance (the mean's per axis, a reading's sigma^2)
+    w = s.still_var / (s.still_var + sigma2)
+    vec3.store(s.still_mean, vec3.axpy(w, vec3.sub(reading, mean), mean))
+    s.still_var = s.still_var * sigma2 / (s.still_var + sigma2)
+    s.still_count += 1
 
 
 @kernel
@@ -462,17 +460,17 @@ def follower_step(model, state, history, errors, force, position):
         slack_level = max(slack_level, m.slack_sigmas * math.sqrt(3.0) * m.force_noise)
         if fn > slack_level:
             if s.filter_initialised:
-                if s.still:     # the leader's step is zero; only the stage's own noise moves the wire
-                    kalman_predict(s.filter_x, s.filter_P, executed, 0.0, 0.0, STILL_NOISE_SHARE * m.stage_noise)
-                else:
-                    kalman_predict(s.filter_x, s.filter_P, executed, m.leader_accel, m.leader_accel_along,
-                                   m.stage_noise)
-                if s.still:
-                    _still_check(m, s, f, executed)
+                kalman_predict(s.filter_x, s.filter_P, executed, m.leader_accel, m.leader_accel_along,
+                               m.stage_noise)
             vec3.store(s.innovation, kalman_update(s.filter_x, s.filter_P, s.filter_work, s.filter_initialised, f,
                                              m.filter_force_noise, s.stiffness_est, s.natural_length_est))
             s.filter_initialised = True
-            f = tension3((s.filter_x[0], s.filter_x[1], s.filter_x[2]), s.stiffness_est, s.natural_length_est)
+            if s.still:                  # the end game: the mean of the readings (_still_check)
+                _still_check(m, s, f, executed)
+            if s.still:
+                f = vec3.load(s.still_mean)
+            else:
+                f = tension3((s.filter_x[0], s.filter_x[1], s.filter_x[2]), s.stiffness_est, s.natural_length_est)
             fn = vec3.norm(f)
         else:
             if s.still:
