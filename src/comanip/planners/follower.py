@@ -49,9 +49,11 @@ __all__ = ["FollowerPlanner", "CompensationFollower", "FollowerDiagnostics", "ca
 FOLLOWER_MODES = ("idle", "initial", "track", "slack", "resume", "done", "settle")
 IDLE, INITIAL, TRACK, SLACK, RESUME, DONE, SETTLE = range(7)
 #: The robust end game (planners/endgame.py): the weight of the still test's newest residual, the
-#: test's limit, and the stiffness estimate's bounds (shares of the stiffness told).
+#: test's limit, the clip of a residual (in its standard deviations; a reading beyond it is not
+#: averaged), and the stiffness estimate's bounds (shares of the stiffness told).
 STILL_WEIGHT = 0.2
 STILL_LIMIT = 2.5
+STILL_CLIP = 4.0
 STIFFNESS_RANGE = (0.5, 2.0)
 
 #: What the follower knows and is tuned by: constant over an episode (mN, um, mN/um, rad).
@@ -69,7 +71,7 @@ FOLLOWER_MODEL = np.dtype([
     ("force_noise", "f8"), ("filter_force_noise", "f8"), ("leader_accel", "f8"), ("leader_accel_along", "f8"),
     ("stage_noise", "f8"), ("initial_velocity", "f8"), ("filter_confidence", "?"), ("slack_sigmas", "f8"),
     ("stage_resolution", "f8"), ("settle_readings", "i8"), ("settle_error", "f8"), ("direction_share", "f8"),
-    ("direction_sigmas", "f8"), ("stiffness_learning", "?"), ("stiffness_prior", "f8"),
+    ("direction_sigmas", "f8"), ("stiffness_learning", "?"), ("stiffness_prior", "f8"), ("leader_trend", "f8"),
 ])
 
 #: What changes each step, and the last decision. The eq. 14 error history (n1 x 3) and the
@@ -88,6 +90,7 @@ FOLLOWER_STATE = np.dtype([
     ("filter_x", "f8", 6), ("filter_P", "f8", (6, 6)), ("filter_work", "f8", (4, 6, 6)), ("filter_initialised", "?"), ("innovation", "f8", 3),
     # the robust end game: the leader believed still, steps since, the still test's mean, and
     # what is learned of the wire (stiffness mN/um and its variance, natural length um)
+    ("along_prev", "f8"), ("has_along_prev", "?"),   # the leader's step along the wire, last step (robust)
     ("still", "?"), ("still_count", "i8"), ("still_ewma", "f8"), ("still_mean", "f8", 3), ("still_var", "f8"),
     ("stiffness_est", "f8"), ("stiffness_var", "f8"), ("natural_length_est", "f8"),
     # the last decision (FollowerDiagnostics)
@@ -174,6 +177,15 @@ def _taut_step(m, s, history, errors, f, executed):
             reconstructed = vec3.load(s.innovation)
             s.confidence = kalman_confidence(s.filter_x, s.filter_P) if m.filter_confidence else 1.0
             follow = following_motion(s.confidence, _leader_estimate(m, s), follow_prev)
+            # The leader's pace law changes its step a little every step (eq. 3); the filter knows
+            # the last step, so the follower adds the last change of its part along the wire (which
+            # the filter knows to hundredths of a um): a steady acceleration is then followed
+            # without the lag that would stretch the wire.
+            u = vec3.unit(d)
+            along = vec3.dot(_leader_estimate(m, s), u)
+            if s.has_along_prev:
+                follow = vec3.axpy(m.leader_trend * (along - s.along_prev), u, follow)
+            s.along_prev, s.has_along_prev = along, True
         elif m.following:
             reconstructed = reconstruct_leader_step(executed, f, f_prev, K, l0)                # eq. 13
             expected = expected_force(f_prev, vec3.load(s.compensation_prev), K, l0, m.expected_force,
@@ -377,9 +389,17 @@ def _still_check(m, s, reading, executed):
             mean = tension3(vec3.sub(wire_vector3(vec3.load(s.still_mean), k_new, l0), executed), k_new, l0)
             s.stiffness_est = k_new
             residual = vec3.norm(reading) - vec3.norm(mean)
-    s.still_ewma = still_residual(s.still_ewma, residual, math.sqrt(var), STILL_WEIGHT)
+    # One wild reading (a spike) must neither end the still phase nor enter the mean: the test
+    # takes each residual clipped to STILL_CLIP of its standard deviations (a real change of the
+    # force still ends the phase within a few readings), and a reading beyond it is left out.
+    sd = math.sqrt(var)
+    clipped = min(max(residual, -STILL_CLIP * sd), STILL_CLIP * sd)
+    s.still_ewma = still_residual(s.still_ewma, clipped, sd, STILL_WEIGHT)
     if abs(s.still_ewma) > STILL_LIMIT:
         _leave_still(m, s)
+        return
+    if abs(residual) > STILL_CLIP * sd:
+        vec3.store(s.still_mean, mean)           # carried through the move, without this reading
         return
     # average the reading in: weights by variance (the mean's per axis, a reading's sigma^2)
     w = s.still_var / (s.still_var + sigma2)
@@ -430,6 +450,7 @@ def _slack_step(m, s):
         step = vec3.scale(vec3.load(s.slack_direction), s.slack_length)
     zero = (0.0, 0.0, 0.0)
     s.has_force_prev = False
+    s.has_along_prev = False
     vec3.store(s.following_prev, zero)
     vec3.store(s.compensation_prev, zero)
     s.done = False
@@ -508,7 +529,7 @@ def follower_model(desired_force_mN, stiffness: float, natural_length: float, ma
                  "leader_still", "slack_force", "slack_repeat_step", "slack_min_away", "slack_confidence",
                  "force_noise", "leader_accel", "leader_accel_along", "stage_noise", "initial_velocity",
                  "slack_sigmas", "stage_resolution", "settle_readings", "settle_error", "direction_share",
-                 "direction_sigmas", "stiffness_learning", "stiffness_prior"):
+                 "direction_sigmas", "stiffness_learning", "stiffness_prior", "leader_trend"):
         r[name] = getattr(params, name)
     r["expected_force"] = EXPECTED_FORCE_MODELS.index(params.expected_force)
     r["filter_force_noise"] = max(float(params.force_noise), 1e-3)

@@ -146,7 +146,7 @@ def leader_step(model, state, force, position):
         step, mode = (0.0, 0.0, 0.0), DONE
     elif fn >= m.max_force:
         step, mode = (0.0, 0.0, 0.0), HOLD
-    elif m.robust and s.started and dist <= math.sqrt(3.0) * m.stage_resolution:
+    elif m.robust and s.started and dist <= math.sqrt(3.0) * m.stage_resolution * (1.0 + 1e-6):
         step, mode = remaining, APPROACH        # one stage step or less on each axis: onto the point
         s.approaching = True
     elif not s.started:                                                     # eqs. 22-23
@@ -165,7 +165,15 @@ def leader_step(model, state, force, position):
         # eqs. 26-27: from the first step that would pass the goal on, every step is planned by
         # eq. 26, so that passing the goal and coming back is one smooth change of velocity (a
         # re-aimed eq. 2 step would reverse it at once).
-        if s.approaching or length > dist:
+        if m.robust and (s.approaching or length > dist):
+            # Robust: no pass and come back (eq. 26 with a gain below 1 reverses the leader past
+            # its goal, and the reversal slackens the wire): each step goes approach_gain_max of
+            # the way left, never longer than the planned one, so the leader slows to a stop.
+            step = vec3.scale(remaining, min(length, m.approach_gain_max * dist) / dist)
+            xi = math.nan
+            mode = APPROACH
+            s.approaching = True
+        elif s.approaching or length > dist:
             step, xi = approach_step(previous, remaining, fn, m.stiffness, m.max_force,
                                      m.approach_gain_min, m.approach_gain_max)
             mode = APPROACH

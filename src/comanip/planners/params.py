@@ -144,6 +144,9 @@ class FollowerParams:
     direction_sigmas: float = field(_d("follower", "direction_sigmas"), check="nonneg",
                                     doc="robust: the part of the angle error within this many of its standard "
                                         "deviations is not compensated")
+    leader_trend: float = field(_d("follower", "leader_trend"), check="nonneg",
+                                doc="robust: share of the last change of the leader's step along the wire "
+                                    "added to the following motion")
     stiffness_learning: bool = field(_d("follower", "stiffness_learning"), check="bool",
                                      doc="robust: learn the wire's stiffness from the end game's own moves")
     stiffness_prior: float = field(_d("follower", "stiffness_prior"), check="positive",

@@ -197,17 +197,6 @@ def kalman_update(x, P, work, initialised, force_mN, force_noise_mN, stiffness, 
     for r in range(3):
         for c in range(3):
             S[r, c] = B[r][0] * PH[0, c] + B[r][1] * PH[1, c] + B[r][2] * PH[2, c] + (Rm[r] if r == c else 0.0)
-    # The length |d| is curved in d: its second-order term (a second-order EKF's) adds
-    # tr((H'' P)^2) / 2 = (a11^2 + a22^2 + 2 a12^2) / (2 |d|^2) to the length's variance, with a the
-    # 2 x 2 across-wire block of P. Without it, each precise length reading, linearised along a
-    # slightly different estimated direction, removes variance across the wire too, and after a
-    # few readings the filter believes a direction it has hardly measured (at 8 mN, 200 um of
-    # across error held to 7 um).
-    a11, a22, a12 = S[1, 1] - Rm[1], S[2, 2] - Rm[2], S[1, 2]
-    n2 = max(x[0] * x[0] + x[1] * x[1] + x[2] * x[2], 1e-12)
-    curvature = (a11 * a11 + a22 * a22 + 2.0 * a12 * a12) / (2.0 * n2)
-    S[0, 0] += curvature
-    Rm = (along + curvature, across, across)
     for i in range(6):
         g = _solve3(S, (PH[i, 0], PH[i, 1], PH[i, 2]))
         G[i, 0], G[i, 1], G[i, 2] = g[0], g[1], g[2]
