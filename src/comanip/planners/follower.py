@@ -183,8 +183,10 @@ def _taut_step(m, s, history, errors, f, executed):
             # without the lag that would stretch the wire.
             u = vec3.unit(d)
             along = vec3.dot(_leader_estimate(m, s), u)
-            if s.has_along_prev:
-                follow = vec3.axpy(m.leader_trend * (along - s.along_prev), u, follow)
+            if s.has_along_prev:        # at most leader_accel_along: a trend, never a runaway
+                trend = min(max(m.leader_trend * (along - s.along_prev), -m.leader_accel_along),
+                            m.leader_accel_along)
+                follow = vec3.axpy(trend, u, follow)
             s.along_prev, s.has_along_prev = along, True
         elif m.following:
             reconstructed = reconstruct_leader_step(executed, f, f_prev, K, l0)                # eq. 13
