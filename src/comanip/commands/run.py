@@ -1,7 +1,7 @@
 """``comanip run``: one episode of any scenario and method; prints its metrics, saves its log.
 
 Exit status: 0 if the episode succeeded, 1 if not (one line on stderr says which criterion
-failed), 2 for a bad scenario, option, ``--out`` or ``--mcap`` (checked before the episode runs).
+failed and, when an arm stopped, why: its ``arm_reason``), 2 for a bad scenario, option, ``--out`` or ``--mcap`` (checked before the episode runs).
 """
 
 from __future__ import annotations
@@ -44,6 +44,9 @@ def run(args) -> int:
         print(f"wrote {result.to_mcap(args.mcap)}")
     if result.metrics["success"]:
         return 0
-    why = "; ".join(failed_criteria(result.metrics, scenario)) or "success is 0"
+    reasons = failed_criteria(result.metrics, scenario)
+    if result.extras.get("arm_reason"):
+        reasons.append(result.extras["arm_reason"])
+    why = "; ".join(reasons) or "success is 0"
     print(f"comanip: the episode did not succeed: {why}", file=sys.stderr)
     return 1
