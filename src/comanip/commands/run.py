@@ -1,7 +1,8 @@
 """``comanip run``: one episode of any scenario and method; prints its metrics, saves its log.
 
 Exit status: 0 if the episode succeeded, 1 if not (one line on stderr says which criterion
-failed and, when an arm stopped, why: its ``arm_reason``), 2 for a bad scenario, option, ``--out`` or ``--mcap`` (checked before the episode runs).
+failed and, when an arm stopped, why: its ``arm_reason``), 2 for a bad scenario, option,
+``--out`` or ``--mcap`` (checked before the episode runs).
 """
 
 from __future__ import annotations

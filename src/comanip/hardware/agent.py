@@ -3,8 +3,9 @@
 The agent reads only its own Net F/T endpoint (:class:`~comanip.hardware.netft.NetFTClient`)
 and drives only its own stage endpoint (:class:`~comanip.hardware.stage.LineStageDriver`,
 ``socket://host:port`` or a serial device; with ``--stage-protocol ds102`` a Suruga Seiki
-DS102/DS112 controller, :class:`~comanip.hardware.ds102.DS102Stage`). It shares nothing with
-the other arm.
+DS102/DS112 controller, :class:`~comanip.hardware.ds102.DS102Stage`; with ``--stage-protocol
+arm-sim`` the scenario's ``[leader.arm]``/``[follower.arm]`` on simulated joints,
+:class:`~comanip.hardware.arm_stage.ArmStage`). It shares nothing with the other arm.
 
 Each cycle, on a deadline scheduler at ``--rate`` Hz (``time.monotonic``; it sleeps until the
 next tick; after a cycle that overran, the next one starts at once if its tick is less than
@@ -78,6 +79,10 @@ __all__ = ["make_planner", "make_guard", "make_sensor", "make_stage", "Agent", "
 ROLES = ("leader", "follower")
 #: The agent's Net F/T clients (``--sensor-backend``): comanip's own and pyNetFT's.
 SENSOR_BACKENDS = ("netft", "pynetft")
+#: What the agent's stage is (``--stage-protocol``): a controller of
+#: :data:`comanip.hardware.stage.STAGE_PROTOCOLS`, or ``arm-sim``, the scenario's arm of this
+#: role on simulated joints (:class:`~comanip.hardware.arm_stage.ArmStage`, no connection).
+ARM_SIM = "arm-sim"
 EXIT_OK, EXIT_SENSOR, EXIT_FORCE, EXIT_STAGE = 0, 3, 4, 5
 EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
@@ -500,9 +505,10 @@ def add_stage_arguments(p) -> None:
     from comanip.hardware.ds102 import add_arguments as add_ds102_arguments
     from comanip.hardware.stage import STAGE_PROTOCOLS
     p.add_argument("--stage-url", default=None, help="a pyserial URL of the stage instead (e.g. /dev/ttyUSB0)")
-    p.add_argument("--stage-protocol", choices=STAGE_PROTOCOLS, default="line",
+    p.add_argument("--stage-protocol", choices=(*STAGE_PROTOCOLS, ARM_SIM), default="line",
                    help="what the stage controller speaks: comanip's line protocol (default) or a Suruga "
-                        "Seiki DS102/DS112's dialect (the --ds102-* options)")
+                        "Seiki DS102/DS112's dialect (the --ds102-* options); arm-sim: no controller, the "
+                        "scenario's [ROLE.arm] on simulated joints (docs/arms.md)")
     p.add_argument("--baud", type=int, default=None,
                    help="serial baud rate of --stage-url (default: 115200 for the line protocol, 9600 for a DS102)")
     p.add_argument("--stage-timeout", type=float, default=1.0,
@@ -518,12 +524,43 @@ def check_stage_options(args) -> None:
     if args.stage_protocol == "ds102":
         from comanip.hardware.ds102 import settings_from_args
         settings_from_args(args)
+    if args.stage_protocol == ARM_SIM and args.stage_url is not None:
+        from comanip.config import ConfigError
+        raise ConfigError(f"--stage-url: not used with --stage-protocol {ARM_SIM} (the arm's joints are simulated)")
+
+
+def arm_spec(args, scenario: Scenario):
+    """The scenario's arm of ``args.role`` (an :class:`~comanip.scenarios.ArmSpec`) for
+    ``--stage-protocol arm-sim``; a one-line ConfigError when its table is not set."""
+    spec = getattr(scenario, args.role).arm
+    if spec is None:
+        from comanip.config import ConfigError
+        raise ConfigError(f"--stage-protocol {ARM_SIM}: scenario {scenario.name!r} has no [{args.role}.arm] table")
+    return spec
+
+
+def make_arm_stage(args, scenario: Scenario):
+    """``--stage-protocol arm-sim``: this role's arm of the scenario as an
+    :class:`~comanip.hardware.arm_stage.ArmStage` on :class:`~comanip.hardware.arm_stage.SimulatedJoints`,
+    its tool where the episode starts it (:func:`comanip.engine.initial_positions`, um), its
+    positions from the stage's origin (the follower's ``frame_offset_um``), its encoders' noise
+    from the role's child of ``SeedSequence(scenario.seed)``."""
+    from comanip.engine import initial_positions
+    from comanip.hardware.arm_stage import ArmStage
+    spec = arm_spec(args, scenario)
+    i = ROLES.index(args.role)
+    origin = (0.0, 0.0, 0.0) if args.role == "leader" else scenario.follower.frame_offset_um
+    rng = np.random.default_rng(np.random.SeedSequence(scenario.seed).spawn(2)[i])
+    return ArmStage(spec, start_um=initial_positions(scenario)[i], origin_um=origin, rng=rng)
 
 
 def make_stage(args, url: str, scenario: Scenario):
     """This arm's stage driver as the options say: a :class:`LineStageDriver`, or with
     ``--stage-protocol ds102`` a :class:`~comanip.hardware.ds102.DS102Stage` whose travel is
-    the scenario's ``stage.travel_um`` (+- per axis, um). Connecting errors raise StageError."""
+    the scenario's ``stage.travel_um`` (+- per axis, um), or with ``arm-sim`` the scenario's
+    arm (:func:`make_arm_stage`; ``url`` unused). Connecting errors raise StageError."""
+    if args.stage_protocol == ARM_SIM:
+        return make_arm_stage(args, scenario)
     if args.stage_protocol == "ds102":
         from comanip.hardware.ds102 import DS102Stage, settings_from_args
         t = float(scenario.stage.travel_um)
@@ -661,11 +698,15 @@ def _endpoints(args) -> tuple[str, int, str]:
         except (ValueError, KeyError, IndexError, TypeError) as e:
             raise ConfigError(f"--ports-file {args.ports_file}: not a bench's ports file "
                               f"({e.__class__.__name__}: {e})") from None
-        if served != args.stage_protocol and args.stage_url is None:
+        if served != args.stage_protocol and args.stage_url is None and args.stage_protocol != ARM_SIM:
             raise ConfigError(f"--stage-protocol: the bench of --ports-file {args.ports_file} serves its stages "
                               f"as {served!r}, not {args.stage_protocol!r}")
     else:
         stage_host = host
+    if args.stage_protocol == ARM_SIM:
+        if sensor_port is None:
+            raise SystemExit("comanip agent: give --ports-file or --sensor-port")
+        return host, int(sensor_port), ARM_SIM
     if sensor_port is None or (stage_port is None and args.stage_url is None):
         raise SystemExit("comanip agent: give --ports-file, or --sensor-port and --stage-port (or --stage-url)")
     url = args.stage_url or f"socket://{stage_host}:{stage_port}"
@@ -721,6 +762,8 @@ def run(args) -> int:
     from_environment()       # started by `comanip demo`: SIGTERM (stop the stage, exit) once it is gone
     check_arguments(args)
     scenario = scenario_from_args(args)
+    if args.stage_protocol == ARM_SIM:
+        arm_spec(args, scenario)
     sched = set_realtime() if args.realtime else "normal"
     host, sensor_port, url = _endpoints(args)
     try:

@@ -168,3 +168,15 @@ class ArmStage:
         stop = getattr(self.joints, "stop", None)
         if callable(stop):
             stop()
+
+    def close(self) -> None:
+        """The controller's own ``close()`` if it has one (simulated joints hold nothing)."""
+        close = getattr(self.joints, "close", None)
+        if callable(close):
+            close()
+
+    def __enter__(self) -> "ArmStage":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
