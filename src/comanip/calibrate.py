@@ -843,9 +843,10 @@ class SensorStageArm:
         (``move_to_and_wait``, whose answer is the new read-back) where the driver has it, else
         ``move_to`` and ``wait_move``; with ``axis_by_axis`` one such move an axis."""
         from comanip.hardware.netft import SensorTimeout
+        from comanip.hardware.stage import shortening_first
         delta = np.asarray(delta_um, float)
         if self.axis_by_axis:
-            for i in sorted(range(3), key=lambda j: -self._last_force[j] * delta[j]):   # shortening first
+            for i in shortening_first(delta, self._last_force):
                 if delta[i] != 0:
                     self._move_to(self.read_position() + delta[i] * np.eye(3)[i])
         else:

@@ -70,7 +70,7 @@ import numpy as np
 from comanip.cycle import cycle
 from comanip.episode import HELD_STEPS
 from comanip.hardware.netft import NetFTClient, SensorTimeout
-from comanip.hardware.stage import LineStageDriver, StageError
+from comanip.hardware.stage import LineStageDriver, StageError, shortening_first
 from comanip.scenarios import Scenario
 
 __all__ = ["make_planner", "make_guard", "make_sensor", "make_stage", "Agent", "add_arguments",
@@ -409,6 +409,8 @@ class Agent:
                         self._sleep(wait)
                     t_move = self._clock()
                     expected = position + step
+                    if hasattr(self.stage, "axis_order"):     # a controller that runs its axes in turn
+                        self.stage.axis_order = shortening_first(step, reading.force_mN)
                     known_position = self._move(expected)
                     move_s = self._clock() - t_move
                     if move_s > self.move_timeout_s:

@@ -234,6 +234,10 @@ class DS102Stage:
         self._fault = ""          # why the driver stopped the stage; moves are refused once set
         self._outbox = b""        # commands waiting to go out with the next query
         self._sent: list[str | None] = [None, None, None]   # the GOABS argument last sent per frame axis
+        #: The frame axes (indices 0-2) in the order their ``GOABS`` go out, as the controller
+        #: then runs them one after another (None: x, y, z). ``comanip agent`` sets it before each
+        #: move to :func:`~comanip.hardware.stage.shortening_first` of its step and its reading.
+        self.axis_order: list[int] | None = None
         self._pending: set[int] = set()       # controller axes sent a GOABS since the last wait
         self.stop_count = 0
         try:
@@ -455,7 +459,9 @@ class DS102Stage:
         with self._lock:
             self._refuse_if_faulted()
             args = self.settings.to_controller(target)
-            for i, (axis, arg) in enumerate(zip(self.settings.axes, args)):
+            order = self.axis_order if self.axis_order is not None else (0, 1, 2)
+            for i in order:
+                axis, arg = self.settings.axes[i], args[i]
                 if arg != self._sent[i]:
                     self._queue(f"AXI{abs(axis)}:GOABS {arg}")
                     self._sent[i] = arg

@@ -28,6 +28,7 @@ from comanip.hardware.stage.base import (
     check_timeout,
     check_travel,
     one_line,
+    shortening_first,
 )
 from comanip.hardware.stage.line import MAX_LINE_BYTES, MOVW_TIMEOUT_S, LineStageDriver, answer_line, parse_numbers
 from comanip.hardware.stage.server import LineServer, StageServer, StageServerStats
@@ -55,6 +56,7 @@ __all__ = [
     "check_timeout",
     "check_travel",
     "one_line",
+    "shortening_first",
     "SimulatedStage",
     "LineStageDriver",
     "answer_line",

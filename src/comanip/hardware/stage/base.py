@@ -29,6 +29,7 @@ __all__ = [
     "check_travel",
     "check_timeout",
     "one_line",
+    "shortening_first",
 ]
 
 AXES = ("x", "y", "z")
@@ -149,6 +150,19 @@ def check_timeout(name: str, value: Any, *, allow_zero: bool = True) -> float:
         want = "a finite number >= 0" if allow_zero else "a positive finite number"
         raise ValueError(f"{name}: expected {want} (s), got {value!r}")
     return t
+
+
+def shortening_first(delta_um: Any, force_mN: Any) -> list[int]:
+    """The order (axis indices 0-2) in which a controller that runs its axes one after another
+    should move them by ``delta_um`` (um): the axes that shorten the wire first, that is those
+    whose part of the move points along ``force_mN`` (the wire's pull on this gripper, towards
+    the other arm), the ones that lengthen it last. Then no state on the way stretches the wire
+    more than the start or the end of the move, which the guard judged."""
+    delta = np.asarray(delta_um, float)
+    force = np.asarray(force_mN, float)
+    if not (np.all(np.isfinite(delta)) and np.all(np.isfinite(force))):
+        return [0, 1, 2]
+    return sorted(range(3), key=lambda j: -force[j] * delta[j])
 
 
 def one_line(text: Any, limit: int = 200) -> str:
