@@ -117,7 +117,7 @@ def _log_follower_planner(follower, vectors, scalars, codes, k):
     scalars[k, CONFIDENCE], scalars[k, XI_C], scalars[k, CASE] = s.diag_confidence, s.xi_c, s.case
     scalars[k, THETA], scalars[k, ANGLE_STEP], scalars[k, PREDICTION_ERROR] = s.theta, s.angle_step, s.prediction_error
     scalars[k, FOLLOWER_DONE] = 1.0 if s.done else 0.0
-    scalars[k, STIFFNESS_ESTIMATE] = s.stiffness_est if s.stiffness_est > 0.0 else follower[0].stiffness
+    scalars[k, STIFFNESS_ESTIMATE] = s.stiffness_est
     codes[k, FOLLOWER_MODE] = s.mode
 
 

@@ -99,20 +99,8 @@ def random_scenario(seed: int, index: int, noise_mN: float, quantum_mN: float = 
         "sensor.sample_rate_hz": SAMPLE_RATE_HZ, "sensor.planning_rate_hz": PLANNING_RATE_HZ,
         "seed": bench_seed, "max_steps": 1500,
     }
-    kind = "none"
-    if faults == "mild":
-        kind = ["missed", "spikes", "blocked", "reverse", "dropout"][int(rng.integers(0, 5))]
-        start = int(rng.integers(5, 60))
-        over.update({
-            "missed": {"faults.missed_step_rate": 0.05},
-            "spikes": {"sensor.spike_rate": 0.002, "sensor.spike_mN": 300.0},
-            "blocked": {"faults.block_start": start, "faults.block_steps": 20},
-            "reverse": {"faults.reverse_start": start, "faults.reverse_steps": 5},
-            "dropout": {"faults.dropout_start": start, "faults.dropout_steps": 3},
-        }[kind])
-    elif faults != "none":
-        raise ValueError(f"faults must be none or mild, got {faults!r}")
-    s = _paper_scenario().with_overrides(**over)
+    kind, fault = _fault(rng, faults, spike_mN=300.0)
+    s = _paper_scenario().with_overrides(**over, **fault)
     return _bench_and_belief(s, stage_resolution_um, belief_stiffness, belief_length), kind
 
 
@@ -155,20 +143,27 @@ def _around(name: str, rng, noise_mN: float, quantum_mN: float, faults: str):
     over = {"leader.goal_um": goal.tolist(), "follower.desired_force_mN": fd.tolist(),
             "follower.initial_force_mN": f0.tolist(), "seed": int(rng.integers(0, 2**31 - 1)),
             "sensor.noise_mN": float(noise_mN) * math.sqrt(base.sensor.samples), "sensor.quantum_mN": float(quantum_mN)}
-    kind = "none"
-    if faults == "mild":
-        kind = ["missed", "spikes", "blocked", "reverse", "dropout"][int(rng.integers(0, 5))]
-        start_step = int(rng.integers(5, 60))
-        over.update({
-            "missed": {"faults.missed_step_rate": 0.05},
-            "spikes": {"sensor.spike_rate": 0.002, "sensor.spike_mN": 300.0 * base.force_scale},
-            "blocked": {"faults.block_start": start_step, "faults.block_steps": 20},
-            "reverse": {"faults.reverse_start": start_step, "faults.reverse_steps": 5},
-            "dropout": {"faults.dropout_start": start_step, "faults.dropout_steps": 3},
-        }[kind])
-    elif faults != "none":
+    kind, fault = _fault(rng, faults, spike_mN=300.0 * base.force_scale)
+    return base.with_overrides(**over, **fault), kind
+
+
+def _fault(rng, faults: str, spike_mN: float) -> tuple[str, dict]:
+    """The fault of an episode and its scenario overrides: none, or with ``faults="mild"`` one
+    drawn from ``rng`` (missed stage steps, spikes of ``spike_mN`` mN, a leader blocked for 20 or
+    reversing for 5 steps, or a 3-step sensor dropout, starting at step 5-59)."""
+    if faults == "none":
+        return "none", {}
+    if faults != "mild":
         raise ValueError(f"faults must be none or mild, got {faults!r}")
-    return base.with_overrides(**over), kind
+    kind = ["missed", "spikes", "blocked", "reverse", "dropout"][int(rng.integers(0, 5))]
+    start = int(rng.integers(5, 60))
+    return kind, {
+        "missed": {"faults.missed_step_rate": 0.05},
+        "spikes": {"sensor.spike_rate": 0.002, "sensor.spike_mN": spike_mN},
+        "blocked": {"faults.block_start": start, "faults.block_steps": 20},
+        "reverse": {"faults.reverse_start": start, "faults.reverse_steps": 5},
+        "dropout": {"faults.dropout_start": start, "faults.dropout_steps": 3},
+    }[kind]
 
 
 @functools.lru_cache(maxsize=8)

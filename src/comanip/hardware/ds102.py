@@ -75,6 +75,7 @@ __all__ = [
     "DS102Settings",
     "DS102Stage",
     "parse_axes",
+    "axes_option",
     "limit_text",
     "add_arguments",
     "settings_from_args",
@@ -566,13 +567,19 @@ def add_arguments(p) -> None:
                    help="do not ask SB3? on connecting (a controller without it)")
 
 
+def axes_option(values) -> tuple[int, int, int]:
+    """``--ds102-axes``' three values as :func:`parse_axes` reads them; a one-line ConfigError."""
+    from comanip.config import ConfigError
+    try:
+        return parse_axes(values)
+    except ValueError as e:
+        raise ConfigError(f"--ds102-axes: {str(e).removeprefix('axes: ')}") from None
+
+
 def settings_from_args(args) -> DS102Settings:
     """:class:`DS102Settings` from :func:`add_arguments`' options; one-line ConfigError naming the flag."""
     from comanip.config import ConfigError
-    try:
-        axes = parse_axes(args.ds102_axes)
-    except ValueError as e:
-        raise ConfigError(f"--ds102-axes: {str(e).removeprefix('axes: ')}") from None
+    axes = axes_option(args.ds102_axes)
     if args.ds102_unit == "pulse" and args.ds102_pulses_per_um is None:
         raise ConfigError("--ds102-pulses-per-um: required with --ds102-unit pulse (pulses per um; see RESOLUT?)")
     from comanip.hardware import options

@@ -32,6 +32,7 @@ from comanip.hardware.ds102 import (
     SB2_NO_STAGE,
     SB3_READY,
     UNITS,
+    axes_option,
     parse_axes,
 )
 from comanip.hardware.stage.base import Stage, as_travel
@@ -313,11 +314,7 @@ def add_arguments(p) -> None:
 
 def server_options(args) -> dict:
     """The :class:`DS102Controller` keywords of :func:`add_arguments`' options; one-line ConfigError."""
-    from comanip.config import ConfigError
     from comanip.hardware import options
-    try:
-        axes = parse_axes(args.ds102_axes)
-    except ValueError as e:
-        raise ConfigError(f"--ds102-axes: {str(e).removeprefix('axes: ')}") from None
+    axes = axes_option(args.ds102_axes)
     options.number("--ds102-pulses-per-um", args.ds102_pulses_per_um, 0, 1e9, low_open=True, unit="pulses/um")
     return {"axes": axes, "pulses_per_um": args.ds102_pulses_per_um}

@@ -4,11 +4,11 @@ While the leader moves, the robust follower tracks it (eqs. 5-12 on the filtered
 :mod:`comanip.planners.robust`). Once the filter believes the leader still, three things change
 (``docs/robust.md``, "The end game"):
 
-1. **The wire is still, so the filter averages.** Its process noise drops to a small share of
-   the moving one, and the filtered force becomes the mean of the readings: its standard error
-   falls as ``sigma_F / sqrt(n)``. A reading that does not fit that mean (:func:`still_residual`,
-   an exponentially weighted test of the normalised residual) ends the still phase: the leader
-   moved after all.
+1. **The wire is still, so the follower averages.** Its force is the variance-weighted mean of
+   its raw readings, carried through its own moves by the wire law (the follower's
+   ``_still_check``); its standard error falls as ``sigma_F / sqrt(n)``. A reading that does not
+   fit that mean (:func:`still_residual`, an exponentially weighted test of the normalised
+   residual) ends the still phase: the leader moved after all.
 2. **Moves by the wire law, onto the stage's grid.** The follower's step is the correction of
    the part of the error its uncertainty cannot explain (a turn by eqs. 8-9, then the length),
    placed on a point the stage can reach whose wire gives the desired force best
@@ -16,7 +16,7 @@ While the leader moves, the robust follower tracks it (eqs. 5-12 on the filtered
    dense, so some point gives the force to a few mN where plain rounding could miss by 35 mN.
 3. **The stiffness is learned from the follower's own moves** (:func:`learn_stiffness`): with
    the leader still, the force's change after a move of ``p`` um along the wire is ``K p``
-   exactly, so the residual of the filter's prediction measures the error of the stiffness it
+   exactly, so the residual of the mean's prediction measures the error of the stiffness it
    was told.
 
 Units: um, mN, mN/um.
@@ -30,21 +30,10 @@ from comanip import vec3
 from comanip.jit import kernel
 from comanip.wire import tension3
 
-__all__ = ["still_residual", "learn_stiffness", "rescale_wire", "grid_step",
-           "along_variance", "GRID_REACH"]
+__all__ = ["still_residual", "learn_stiffness", "rescale_wire", "grid_step", "GRID_REACH"]
 
 #: The grid points tried around a correction: offsets of -GRID_REACH..GRID_REACH stage steps per axis.
 GRID_REACH = 2
-
-
-@kernel
-def along_variance(P, u):
-    """``u^T P_d u`` (um²): the filter's variance of the wire's length along the unit ``u``."""
-    acc = 0.0
-    for i in range(3):
-        for j in range(3):
-            acc += u[i] * P[i, j] * u[j]
-    return acc
 
 
 @kernel

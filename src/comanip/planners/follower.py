@@ -32,13 +32,13 @@ from comanip.config import build, record_to_dict
 from comanip.jit import kernel, records
 from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, PlannerInputError, positive, vector3, vector3_tuple
 from comanip.planners.compensation import angle_to_desired, compensate, direction_compensation, rodrigues, rotate
-from comanip.planners.endgame import along_variance, grid_step, learn_stiffness, rescale_wire, still_residual
+from comanip.planners.endgame import grid_step, learn_stiffness, rescale_wire, still_residual
 from comanip.planners.confidence import (EXPECTED_FORCE_MODELS, confidence_factor, expected_force, force_offset,
                                          update_confidence)
 from comanip.planners.estimation import estimator_update, following_motion, reconstruct_leader_step
 from comanip.planners.params import FollowerParams
-from comanip.planners.robust import (kalman_confidence, kalman_done_tolerances, kalman_predict, kalman_reset,
-                                     kalman_update)
+from comanip.planners.robust import (along_variance, kalman_confidence, kalman_done_tolerances, kalman_predict,
+                                     kalman_reset, kalman_update)
 from comanip.planners.slack import EQ31, NO_RULE, REPEAT, RETREAT, SLACK_RULES, recovery_step
 from comanip.wire import tension3, wire_vector3
 
@@ -88,8 +88,9 @@ FOLLOWER_STATE = np.dtype([
     ("slack_active", "?"), ("slack_direction", "f8", 3), ("slack_length", "f8"),
     ("done", "?"),
     ("filter_x", "f8", 6), ("filter_P", "f8", (6, 6)), ("filter_work", "f8", (4, 6, 6)), ("filter_initialised", "?"), ("innovation", "f8", 3),
-    # the robust end game: the leader believed still, steps since, the still test's mean, and
-    # what is learned of the wire (stiffness mN/um and its variance, natural length um)
+    # the robust end game: the leader believed still, the readings in the mean, the still test's
+    # weighted mean, the mean force (mN) and its variance per axis (mN²), and the wire planned
+    # with (stiffness mN/um as learned and its variance, natural length um as told)
     ("along_prev", "f8"), ("has_along_prev", "?"),   # the leader's step along the wire, last step (robust)
     ("still", "?"), ("still_count", "i8"), ("still_ewma", "f8"), ("still_mean", "f8", 3), ("still_var", "f8"),
     ("stiffness_est", "f8"), ("stiffness_var", "f8"), ("natural_length_est", "f8"),
@@ -226,8 +227,8 @@ def _taut_step(m, s, history, errors, f, executed):
                                          and vec3.norm(follow) < still_tol)
     if m.robust and m.following:
         # The robust follower ends only through the end game: once the leader seems still (and
-        # the filter has run long enough to say so), the filter averages and the step is the
-        # wire law's (_settle_step).
+        # the filter has run long enough to say so), the force is the mean of the readings and
+        # the step is the wire law's (_settle_step).
         if mode == TRACK and s.k >= 2 * window and _leader_seems_still(m, s):
             _enter_still(m, s)
     elif s.done and newest > 2 * done_tol:
@@ -313,7 +314,7 @@ def _settle_step(m, s, f):
     var_across = s.still_var * (length / fn) ** 2
     sd_force = math.sqrt(3.0 * s.still_var)
     # The correction: a turn towards the desired direction (eqs. 8-9: an arc, the length kept),
-    # of the angle error less what the filter's spread explains and at most max_step long, then
+    # of the angle error less what the mean's spread explains and at most max_step long, then
     # the length's error less the same along the turned wire.
     sigmas = m.direction_sigmas
     theta = angle_to_desired(f, fd)
@@ -467,9 +468,6 @@ def follower_step(model, state, history, errors, force, position):
     (mN) and position (um). ``state``, the eq. 14 ``history`` (n1 x 3) and the eq. 25
     ``errors`` window (n2 + 1) are advanced in place; the state records why."""
     m, s = model, state
-    if s.stiffness_est == 0.0:                      # the wire as told, until learned otherwise
-        s.stiffness_est, s.natural_length_est = m.stiffness, m.natural_length
-        s.stiffness_var = (m.stiffness_prior * m.stiffness) ** 2
     f = force
     fn = vec3.norm(f)
     if s.has_position_prev:
@@ -539,11 +537,15 @@ def follower_model(desired_force_mN, stiffness: float, natural_length: float, ma
     return m
 
 
-def follower_state(params: FollowerParams, n: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``n`` fresh follower states: the records, the eq. 14 histories (n x n1 x 3) and the eq. 25
-    windows (n x (n2 + 1))."""
+def follower_state(params: FollowerParams, model: np.ndarray, n: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` fresh follower states for ``model`` (a :func:`follower_model`): the records, the eq. 14
+    histories (n x n1 x 3) and the eq. 25 windows (n x (n2 + 1)). The wire is as the model was
+    told until the robust end game learns otherwise."""
     state = records(FOLLOWER_STATE, n)
     state["confidence"] = params.initial_confidence
+    m = model[0]
+    state["stiffness_est"], state["natural_length_est"] = m["stiffness"], m["natural_length"]
+    state["stiffness_var"] = (m["stiffness_prior"] * m["stiffness"]) ** 2
     for name in ("xi_c", "theta", "angle_step", "prediction_error", "diag_confidence", "force_error_sd"):
         state[name] = np.nan
     state["case"] = -1
@@ -557,13 +559,13 @@ class FollowerDiagnostics:
 
     ``mode``: ``"initial"`` (compensation only), ``"track"`` (eq. 5), ``"slack"`` (eqs. 28-31;
     ``slack_rule`` names which), ``"resume"`` (first taut step after a slack wire:
-    compensation only), ``"settle"`` (the robust end game: the leader seems still, the filter
-    averages, the step is the wire law's) or ``"done"``. ``case`` is 0 when the prediction was
+    compensation only), ``"settle"`` (the robust end game: the leader seems still, the force is
+    the mean of the readings, the step is the wire law's) or ``"done"``. ``case`` is 0 when the prediction was
     within ε (eq. 19, first branch), else the case 1-8 of Sec. III-C (9: none). ``stiffness``
     (mN/um) and ``natural_length`` (um) are the wire as the planner now believes it: the values
     told, and for the robust follower the stiffness as learned in its end game (the natural
-    length is not learned); ``force_error_sd`` is the robust filter's standard error of the
-    force (mN) in the end game.
+    length is not learned); ``force_error_sd`` is the standard error (mN, the norm) of the end
+    game's mean force.
     """
 
     step: int = -1
@@ -636,7 +638,7 @@ class FollowerPlanner:
         self.params = base
         self.model = follower_model(self.desired_force, self.stiffness, self.natural_length, self.max_force,
                                     self.max_step, base, self.following)
-        self.state, history, errors = follower_state(base)
+        self.state, history, errors = follower_state(base, self.model)
         # the eq. 14 error history (n1 x 3, um) and the eq. 25 window of force errors (n2 + 1, mN)
         self.history, self.errors = history[0], errors[0]
 

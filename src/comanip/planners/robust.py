@@ -38,7 +38,7 @@ from comanip.jit import kernel
 from comanip.wire import tension3, wire_vector3
 
 __all__ = ["WireKalmanFilter", "measurement_covariance", "kalman_reset", "kalman_predict", "kalman_update",
-           "kalman_confidence", "kalman_done_tolerances", "kalman_velocity_variance"]
+           "kalman_confidence", "kalman_done_tolerances", "kalman_velocity_variance", "along_variance"]
 
 
 @kernel
@@ -75,6 +75,16 @@ def kalman_reset(x, P, initial_velocity_um, accel_along_um, keep_velocity):
             x[i] = 0.0
     for i in range(3, 6):
         P[i, i] += accel_along_um ** 2 if keep_velocity else initial_velocity_um ** 2
+
+
+@kernel
+def along_variance(P, u):
+    """``u^T P_d u`` (um²): the filter's variance of the wire vector (um) along the unit vector ``u``."""
+    acc = 0.0
+    for i in range(3):
+        for j in range(3):
+            acc += u[i] * P[i, j] * u[j]
+    return acc
 
 
 @kernel
