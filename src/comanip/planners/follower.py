@@ -38,7 +38,7 @@ from comanip.planners.confidence import (EXPECTED_FORCE_MODELS, confidence_facto
 from comanip.planners.estimation import estimator_update, following_motion, reconstruct_leader_step
 from comanip.planners.params import FollowerParams
 from comanip.planners.robust import (along_variance, kalman_confidence, kalman_done_tolerances, kalman_predict,
-                                     kalman_reset, kalman_update)
+                                     kalman_reset, kalman_update, predicted_force, taut_log_odds)
 from comanip.planners.slack import EQ31, NO_RULE, REPEAT, RETREAT, SLACK_RULES, recovery_step
 from comanip.wire import tension3, wire_vector3
 
@@ -72,6 +72,7 @@ FOLLOWER_MODEL = np.dtype([
     ("stage_noise", "f8"), ("initial_velocity", "f8"), ("filter_confidence", "?"), ("slack_sigmas", "f8"),
     ("stage_resolution", "f8"), ("settle_readings", "i8"), ("settle_error", "f8"), ("direction_share", "f8"),
     ("direction_sigmas", "f8"), ("stiffness_learning", "?"), ("stiffness_prior", "f8"), ("leader_trend", "f8"),
+    ("slack_prior", "f8"),
 ])
 
 #: What changes each step, and the last decision. The eq. 14 error history (n1 x 3) and the
@@ -275,13 +276,21 @@ def _robust_angle_limit(m, s, f, fd):
 @kernel
 def _leader_seems_still(m, s):
     """The robust follower's test that the leader stopped: its estimated step along the wire
-    (which the filter knows to hundredths of a um) below ``leader_still``, and the whole step
-    within ``leader_still`` plus twice the filter's standard deviation of it (across the wire a
-    noisy sensor knows the step only roughly)."""
+    below ``leader_still`` and known to better than that (its standard deviation, which the
+    filter brings to hundredths of a um once it has run a while), and the whole step within
+    ``leader_still`` plus twice the filter's standard deviation of it (across the wire a noisy
+    sensor knows the step only roughly)."""
     v = (s.filter_x[3], s.filter_x[4], s.filter_x[5])
-    along = abs(vec3.dot(v, vec3.unit((s.filter_x[0], s.filter_x[1], s.filter_x[2]))))
+    u = vec3.unit((s.filter_x[0], s.filter_x[1], s.filter_x[2]))
+    along = abs(vec3.dot(v, u))
+    along_sd = 0.0                                # the along-wire step's variance, u^T P_v u
+    for i in range(3):
+        for j in range(3):
+            along_sd += u[i] * s.filter_P[3 + i, 3 + j] * u[j]
+    along_sd = math.sqrt(max(along_sd, 0.0))
     spread = math.sqrt(s.filter_P[3, 3] + s.filter_P[4, 4] + s.filter_P[5, 5])
-    return along < m.leader_still and vec3.norm(v) < m.leader_still + 2.0 * spread
+    return (along < m.leader_still and along_sd < m.leader_still
+            and vec3.norm(v) < m.leader_still + 2.0 * spread)
 
 
 @kernel
@@ -360,8 +369,11 @@ def _still_check(m, s, reading, executed):
     average it in. ``reading``: the raw force (mN); ``executed``: the last move (um)."""
     K, l0 = s.stiffness_est, s.natural_length_est
     sigma2 = m.filter_force_noise ** 2
-    if s.still_count == 0:                       # the first reading of the still phase
-        vec3.store(s.still_mean, reading)
+    if s.still_count == 0:
+        # The first reading of the still phase: the mean starts from the filter's force (just
+        # updated with this reading), not from the reading, which may be a low one that only
+        # the filter calls taut.
+        vec3.store(s.still_mean, tension3((s.filter_x[0], s.filter_x[1], s.filter_x[2]), K, l0))
         s.still_var, s.still_count = sigma2, 1
         return
     mean = vec3.load(s.still_mean)
@@ -412,6 +424,32 @@ def _still_check(m, s, reading, executed):
 
 
 @kernel
+def _taut_more_likely(m, s, reading, executed):
+    """Whether a reading (mN) below the noise-aware slack level but above ``slack_force`` is
+    likelier a taut wire's (``executed``: the follower's last move, um) than a slack one's (:func:`~comanip.planners.robust.taut_log_odds`):
+    a raw Nano-43 reads a taut 40-60 mN wire below 3 sqrt(3) sigma (42 mN at 8 mN) now and then,
+    and a slack recovery from such a reading steps the wire slack for real. The prediction is the
+    end game's mean while the leader is still (known to a few mN), else the predicted filter's
+    force (known to tens of mN at a raw Nano-43). A prediction of at most ``slack_sigmas`` sigma
+    (the size of a slack wire's own noise, whose norm is about 1.6 sigma) vouches for nothing: a
+    filter fed a slack wire's readings would otherwise call it taut at the noise's level for ever."""
+    S = s.filter_work[0]
+    sigma2 = m.filter_force_noise ** 2
+    if s.still and s.still_count > 0:         # the mean, carried through the last move
+        K, l0 = s.stiffness_est, s.natural_length_est
+        predicted = tension3(vec3.sub(wire_vector3(vec3.load(s.still_mean), K, l0), executed), K, l0)
+        for i in range(3):
+            for j in range(3):
+                S[i, j] = (s.still_var + sigma2) if i == j else 0.0
+        shorter = 0.5 * math.erfc(vec3.norm(predicted) / math.sqrt(2.0 * s.still_var))
+    else:
+        predicted, shorter = predicted_force(s.filter_x, s.filter_P, S, m.filter_force_noise, s.stiffness_est,
+                                             s.natural_length_est)
+    return taut_log_odds(predicted, S, reading, m.filter_force_noise, shorter, m.slack_prior,
+                         m.slack_sigmas * m.filter_force_noise) > 0.0
+
+
+@kernel
 def _slack_step(m, s):
     """The follower's step on a slack wire (um): the first by eqs. 28-31 (or a retreat), then the
     same direction again, each at most ``slack_repeat_step`` and ``max_step`` um."""
@@ -450,6 +488,10 @@ def _slack_step(m, s):
         s.history_count = 0
         s.estimated = False
     else:
+        if m.robust:
+            # Robust: each repeat doubles, from eq. 30's shortfall up to slack_repeat_step, so a
+            # leader that walked into the follower faster than the shortfall is caught up with.
+            s.slack_length = min(2.0 * s.slack_length, repeat)
         step = vec3.scale(vec3.load(s.slack_direction), s.slack_length)
     zero = (0.0, 0.0, 0.0)
     s.has_force_prev = False
@@ -477,12 +519,16 @@ def follower_step(model, state, history, errors, force, position):
     vec3.store(s.position_prev, position)
     s.has_position_prev = True
     slack_level = m.slack_force
+    taut = fn > slack_level
     if m.robust:                           # a noise-aware slack test, and the filtered force
         slack_level = max(slack_level, m.slack_sigmas * math.sqrt(3.0) * m.force_noise)
-        if fn > slack_level:
-            if s.filter_initialised:
-                kalman_predict(s.filter_x, s.filter_P, executed, m.leader_accel, m.leader_accel_along,
-                               m.stage_noise)
+        taut = fn > slack_level
+        if s.filter_initialised:
+            kalman_predict(s.filter_x, s.filter_P, executed, m.leader_accel, m.leader_accel_along,
+                           m.stage_noise)
+            if not taut and fn > m.slack_force:
+                taut = _taut_more_likely(m, s, f, executed)
+        if taut:
             vec3.store(s.innovation, kalman_update(s.filter_x, s.filter_P, s.filter_work, s.filter_initialised, f,
                                              m.filter_force_noise, s.stiffness_est, s.natural_length_est))
             s.filter_initialised = True
@@ -496,13 +542,15 @@ def follower_step(model, state, history, errors, force, position):
         else:
             if s.still:
                 _leave_still(m, s)
-            kalman_reset(s.filter_x, s.filter_P, m.initial_velocity, m.leader_accel_along, s.k > 0)
+            # A slack wire forgets the leader's step too: the leader that slackened it has
+            # slowed, stopped or turned, and the step it had says nothing of the one it takes next.
+            kalman_reset(s.filter_x, s.filter_P, m.initial_velocity, m.leader_accel_along, False)
             s.filter_initialised = False
     window = errors.shape[0]
     errors[s.errors_head] = vec3.norm(vec3.sub(f, vec3.load(m.desired_force)))
     s.errors_head = (s.errors_head + 1) % window
     s.errors_count = min(s.errors_count + 1, window)
-    if fn <= slack_level:
+    if not taut or fn <= m.slack_force:
         step = _slack_step(m, s)
     else:
         step = _taut_step(m, s, history, errors, f, executed)
@@ -529,7 +577,7 @@ def follower_model(desired_force_mN, stiffness: float, natural_length: float, ma
                  "leader_still", "slack_force", "slack_repeat_step", "slack_min_away", "slack_confidence",
                  "force_noise", "leader_accel", "leader_accel_along", "stage_noise", "initial_velocity",
                  "slack_sigmas", "stage_resolution", "settle_readings", "settle_error", "direction_share",
-                 "direction_sigmas", "stiffness_learning", "stiffness_prior", "leader_trend"):
+                 "direction_sigmas", "stiffness_learning", "stiffness_prior", "leader_trend", "slack_prior"):
         r[name] = getattr(params, name)
     r["expected_force"] = EXPECTED_FORCE_MODELS.index(params.expected_force)
     r["filter_force_noise"] = max(float(params.force_noise), 1e-3)

@@ -27,7 +27,7 @@ from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, positive
 from comanip.planners.params import LeaderParams
 
 __all__ = ["LeaderPlanner", "LeaderDiagnostics", "pace_factor", "initial_step", "approach_step",
-           "reachable_goal", "force_change",
+           "reachable_goal", "force_change", "grow_back", "GROW_BACK_UM",
            "leader_step", "LEADER_MODEL", "LEADER_STATE", "LEADER_MODES", "leader_model"]
 
 #: The leader's modes, as the state's ``mode`` code indexes them.
@@ -49,7 +49,13 @@ LEADER_STATE = np.dtype([
     ("approaching", "?"),      # eqs. 26-27 once begun, until the goal is reached
     ("started", "?"),          # the first step (eqs. 22-23) taken; a hold delays it
     ("mode", "i8"), ("xi", "f8"), ("force_norm", "f8"), ("remaining", "f8"), ("step", "f8", 3),
+    ("position_prev", "f8", 3), ("has_position_prev", "?"),   # um: the read-back at the last step
 ])
+
+#: How much longer (um) than the step its stage last made the robust leader's next step may be
+#: after a step was cut short (by its guard, or a stage that lags): at least one stage step. It
+#: matches the follower's leader_accel_along, the change of the leader's step its filter follows.
+GROW_BACK_UM = 0.2
 
 
 @kernel
@@ -123,6 +129,23 @@ def force_change(force_norm, force_norm_prev, force_noise):
 
 
 @kernel
+def grow_back(step_um, made_um, commanded_um, stage_resolution_um):
+    """The robust leader's step (um) after its last one was cut short: at most the step its stage
+    made (``made_um``, from the read-back) plus ``max(GROW_BACK_UM, one stage step)``, so that
+    a step its guard cut grows back gently rather than jumping to the planned one (each such jump
+    is a rise of the force its partner meets unannounced). A step made in full (within the
+    stage's rounding) or not at all (a stage that did not move says nothing of a cut) leaves
+    ``step_um`` as planned."""
+    made = vec3.norm(made_um)
+    rounding = math.sqrt(3.0) * 0.5 * stage_resolution_um + 1e-9
+    if made <= 0.0 or made >= vec3.norm(commanded_um) - rounding:
+        return step_um
+    allowed = made + max(GROW_BACK_UM, stage_resolution_um)
+    n = vec3.norm(step_um)
+    return vec3.scale(step_um, allowed / n) if n > allowed else step_um
+
+
+@kernel
 def leader_step(model, state, force, position):
     """One step of the leader (eqs. 2-4, 22-24, 26-27): the increment (um) from its own force
     (mN) and position (um); ``state`` is advanced in place and records why.
@@ -191,11 +214,17 @@ def leader_step(model, state, force, position):
         n = vec3.norm(step)
         if n > ramp:
             step = vec3.scale(step, ramp / n)
+    planned = step
+    if m.robust and s.has_position_prev and (mode == TRANSPORT or mode == APPROACH):
+        step = grow_back(step, vec3.sub(position, vec3.load(s.position_prev)), vec3.load(s.step),
+                         m.stage_resolution)
     s.mode, s.xi, s.force_norm, s.remaining = mode, xi, fn, dist
     s.step[0], s.step[1], s.step[2] = step[0], step[1], step[2]
+    vec3.store(s.position_prev, position)
+    s.has_position_prev = True
     s.force_prev = fn
-    if mode != DONE:
-        s.step_prev[0], s.step_prev[1], s.step_prev[2] = step[0], step[1], step[2]
+    if mode != DONE:      # eq. 2 goes on from the planned step
+        s.step_prev[0], s.step_prev[1], s.step_prev[2] = planned[0], planned[1], planned[2]
     s.k += 1
     return step
 

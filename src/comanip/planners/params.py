@@ -163,6 +163,9 @@ class FollowerParams:
                                    doc="robust: C from the filter's covariance, or C = 1")
     slack_sigmas: float = field(_d("follower", "slack_sigmas"), check="nonneg",
                                 doc="robust: a reading below this many noise norms is slack too")
+    slack_prior: float = field(_d("follower", "slack_prior"), check="unit_positive",
+                               doc="robust: prior chance of a slack wire when a low reading is weighed "
+                                   "against the wire filter's prediction")
 
     def __post_init__(self):
         # eq. 19's factor is at most exp(k_xi1 eps); beyond exp(700) a float overflows

@@ -38,7 +38,8 @@ from comanip.jit import kernel
 from comanip.wire import tension3, wire_vector3
 
 __all__ = ["WireKalmanFilter", "measurement_covariance", "kalman_reset", "kalman_predict", "kalman_update",
-           "kalman_confidence", "kalman_done_tolerances", "kalman_velocity_variance", "along_variance"]
+           "kalman_confidence", "kalman_done_tolerances", "kalman_velocity_variance", "along_variance",
+           "taut_log_odds", "predicted_force"]
 
 
 @kernel
@@ -184,7 +185,9 @@ def kalman_update(x, P, work, initialised, force_mN, force_noise_mN, stiffness, 
                 P[i, 3 + j] = 0.0
                 P[3 + i, j] = 0.0
         return (0.0, 0.0, 0.0)
-    u = vec3.unit((x[0], x[1], x[2]))
+    d_prev = (x[0], x[1], x[2])
+    length_prev = vec3.norm(d_prev)
+    u = vec3.unit(d_prev)
     a0, a1, a2 = abs(u[0]), abs(u[1]), abs(u[2])
     axis = (1.0, 0.0, 0.0) if (a0 <= a1 and a0 <= a2) else ((0.0, 1.0, 0.0) if a1 <= a2 else (0.0, 0.0, 1.0))
     e1 = vec3.cross(u, axis)
@@ -212,6 +215,14 @@ def kalman_update(x, P, work, initialised, force_mN, force_noise_mN, stiffness, 
         G[i, 0], G[i, 1], G[i, 2] = g[0], g[1], g[2]
     for i in range(6):
         x[i] += G[i, 0] * innovation[0] + G[i, 1] * innovation[1] + G[i, 2] * innovation[2]
+    # The wire keeps the length that the update's part along the predicted wire says: a turn of
+    # t um across it would also lengthen it by t²/2|d| (a noisy reading turns the wire by tens of
+    # um, which would stretch a 3 mm wire by tenths of a um, tens of mN on a stiff one).
+    kept = length_prev + vec3.dot((x[0] - d_prev[0], x[1] - d_prev[1], x[2] - d_prev[2]), u)
+    now = vec3.norm((x[0], x[1], x[2]))
+    if kept > 0.0 and now > 0.0:
+        for i in range(3):
+            x[i] *= kept / now
     for i in range(6):
         for j in range(6):
             h = (G[i, 0] * B[0][j] + G[i, 1] * B[1][j] + G[i, 2] * B[2][j]) if j < 3 else 0.0
@@ -231,6 +242,64 @@ def kalman_update(x, P, work, initialised, force_mN, force_noise_mN, stiffness, 
     return (B[0][0] * innovation[0] + B[1][0] * innovation[1] + B[2][0] * innovation[2],
             B[0][1] * innovation[0] + B[1][1] * innovation[1] + B[2][1] * innovation[2],
             B[0][2] * innovation[0] + B[1][2] * innovation[1] + B[2][2] * innovation[2])
+
+
+@kernel
+def _cholesky_log_det3(S):
+    """``log det S`` (S symmetric positive 3x3, its Cholesky factor's diagonal)."""
+    l00 = math.sqrt(S[0, 0])
+    l10 = S[1, 0] / l00
+    l20 = S[2, 0] / l00
+    l11 = math.sqrt(S[1, 1] - l10 * l10)
+    l21 = (S[2, 1] - l20 * l10) / l11
+    l22 = math.sqrt(S[2, 2] - l20 * l20 - l21 * l21)
+    return 2.0 * (math.log(l00) + math.log(l11) + math.log(l22))
+
+
+@kernel
+def taut_log_odds(predicted_mN, S, reading_mN, force_noise_mN, shorter_chance, slack_prior, vouch_mN):
+    """The log odds that a low reading (mN) came from a taut wire rather than a slack one.
+
+    Taut: the reading is the predicted force plus noise, with the covariance ``S`` (mN², 3x3:
+    the prediction's own and a reading's ``sigma² I``). Slack: the reading is noise about zero,
+    ``sigma² I``. The prior chance of a slack wire: ``slack_prior`` plus ``shorter_chance``, the
+    prediction's own chance that the wire is no longer than its natural length. A prediction of
+    at most ``vouch_mN`` vouches for nothing (-inf: slack).
+    """
+    if vec3.norm(predicted_mN) <= vouch_mN:
+        return -math.inf
+    sigma2 = force_noise_mN * force_noise_mN
+    r = vec3.sub(reading_mN, predicted_mN)
+    taut = -0.5 * (vec3.dot(r, _solve3(S, r)) + _cholesky_log_det3(S))
+    slack = -0.5 * (vec3.dot(reading_mN, reading_mN) / sigma2 + 3.0 * math.log(sigma2))
+    prior = min(max(slack_prior + shorter_chance, 1e-12), 1.0 - 1e-12)
+    return taut - slack + math.log((1.0 - prior) / prior)
+
+
+@kernel
+def predicted_force(x, P, S, force_noise_mN, stiffness, natural_length):
+    """The filter's predicted force (mN) and its chance that the wire is no longer than
+    ``natural_length``; fills ``S`` (3x3, mN²) with the covariance a reading then has:
+    ``J P_d J^T + sigma² I``, ``J = dF/dd = K u u^T + |F̂|/|d̂| (I - u u^T)`` (the wire law's
+    Jacobian; the length's variance is ``u^T P_d u``). um, mN, mN/um."""
+    d = (x[0], x[1], x[2])
+    length = vec3.norm(d)
+    force = tension3(d, stiffness, natural_length)
+    u = vec3.unit(d)
+    a, b = stiffness, vec3.norm(force) / max(length, 1e-12)    # J along and across the wire
+    sigma2 = force_noise_mN * force_noise_mN
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for r in range(3):
+                jr = a * u[i] * u[r] + b * ((1.0 if i == r else 0.0) - u[i] * u[r])
+                for c in range(3):
+                    jc = a * u[j] * u[c] + b * ((1.0 if j == c else 0.0) - u[j] * u[c])
+                    acc += jr * P[r, c] * jc
+            S[i, j] = acc + (sigma2 if i == j else 0.0)
+    sd_length = math.sqrt(max(along_variance(P, u), 1e-18))
+    shorter = 0.5 * math.erfc((length - natural_length) / (sd_length * math.sqrt(2.0)))
+    return force, shorter
 
 
 class WireKalmanFilter:
