@@ -72,7 +72,7 @@ FOLLOWER_MODEL = np.dtype([
     ("stage_noise", "f8"), ("initial_velocity", "f8"), ("filter_confidence", "?"), ("slack_sigmas", "f8"),
     ("stage_resolution", "f8"), ("settle_readings", "i8"), ("settle_error", "f8"), ("direction_share", "f8"),
     ("direction_sigmas", "f8"), ("stiffness_learning", "?"), ("stiffness_prior", "f8"), ("leader_trend", "f8"),
-    ("slack_prior", "f8"),
+    ("slack_prior", "f8"), ("settle_rise", "f8"),
 ])
 
 #: What changes each step, and the last decision. The eq. 14 error history (n1 x 3) and the
@@ -327,7 +327,13 @@ def _settle_step(m, s, f):
     # the length's error less the same along the turned wire.
     sigmas = m.direction_sigmas
     theta = angle_to_desired(f, fd)
-    turn_angle = min(max(theta - sigmas * math.sqrt(var_across) / length, 0.0), m.max_step / length)
+    # A move of t um across the mean's wire changes its length by t times the direction's error,
+    # sqrt(var_across)/length: each turn is at most what keeps that rise of the force within
+    # settle_rise of the desired force at two standard deviations (a turn planned on a mean of a
+    # few raw readings would otherwise stretch the wire by tens of mN a move).
+    across_limit = m.settle_rise * m.desired_norm * length / (2.0 * K * math.sqrt(var_across))
+    turn_angle = min(max(theta - sigmas * math.sqrt(var_across) / length, 0.0), m.max_step / length,
+                     across_limit / length)
     rot = rodrigues(f, fd, turn_angle)
     turn = direction_compensation(f, rot, K, l0)
     stretch = length - vec3.norm(wire_vector3(fd, K, l0))
@@ -577,7 +583,7 @@ def follower_model(desired_force_mN, stiffness: float, natural_length: float, ma
                  "leader_still", "slack_force", "slack_repeat_step", "slack_min_away", "slack_confidence",
                  "force_noise", "leader_accel", "leader_accel_along", "stage_noise", "initial_velocity",
                  "slack_sigmas", "stage_resolution", "settle_readings", "settle_error", "direction_share",
-                 "direction_sigmas", "stiffness_learning", "stiffness_prior", "leader_trend", "slack_prior"):
+                 "direction_sigmas", "stiffness_learning", "stiffness_prior", "leader_trend", "slack_prior", "settle_rise"):
         r[name] = getattr(params, name)
     r["expected_force"] = EXPECTED_FORCE_MODELS.index(params.expected_force)
     r["filter_force_noise"] = max(float(params.force_noise), 1e-3)

@@ -138,6 +138,9 @@ class FollowerParams:
     settle_error: float = field(_d("follower", "settle_error"), check="positive", unit="mN",
                                 doc="robust: standard error of the averaged force below which it is known "
                                     "well enough to end on")
+    settle_rise: float = field(_d("follower", "settle_rise"), check="positive",
+                               doc="robust: an end-game turn raises the force by at most this share of the "
+                                   "desired force at two standard deviations of the mean's direction")
     direction_share: float = field(_d("follower", "direction_share"), check="positive",
                                    doc="robust: the direction compensation's step is at most this share of "
                                        "the leader's estimated step while the leader moves")

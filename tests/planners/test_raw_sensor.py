@@ -1,0 +1,174 @@
+"""The robust pair at a raw sensor (a Nano-43 read without averaging, about 8 mN per axis): each
+rule that keeps a low reading of a taut wire from being taken for a slack one, and the rules
+around it, against values worked by hand."""
+
+import math
+
+import numpy as np
+import pytest
+
+from comanip import FollowerPlanner
+from comanip.planners.follower import _leader_seems_still
+from comanip.planners.leader import GROW_BACK_UM, grow_back
+from comanip.planners.robust import WireKalmanFilter, kalman_update, predicted_force, taut_log_odds
+from comanip.wire import tension3, wire_vector3
+
+pytestmark = pytest.mark.plain_python   # also run as plain Python (NUMBA_DISABLE_JIT=1)
+
+K, L0 = 69.3, 3200.0
+FD = [70.0, 50.0, 30.0]
+
+
+# ------------------------------------------------------------ a low reading: taut or slack?
+
+def test_taut_log_odds_by_hand():
+    sigma, p = 8.0, 36.0                       # a reading's noise per axis; the prediction's variance
+    S = np.eye(3) * (sigma ** 2 + p)
+    predicted, reading = (45.0, 0.0, 0.0), (30.0, 5.0, 0.0)
+    r2 = 15.0 ** 2 + 5.0 ** 2
+    taut = -0.5 * (r2 / (sigma ** 2 + p) + 3 * math.log(sigma ** 2 + p))
+    slack = -0.5 * ((30.0 ** 2 + 5.0 ** 2) / sigma ** 2 + 3 * math.log(sigma ** 2))
+    prior = 0.01 + 0.02
+    want = taut - slack + math.log((1 - prior) / prior)
+    assert taut_log_odds(predicted, S, reading, sigma, 0.02, 0.01, 24.0) == pytest.approx(want, rel=1e-12)
+    assert want > 0                            # 30 mN against a 45 mN prediction: taut
+    # near zero against the same prediction: slack
+    assert taut_log_odds(predicted, S, (3.0, -2.0, 1.0), sigma, 0.02, 0.01, 24.0) < 0
+    # a prediction at or below the vouching level says nothing: slack whatever the reading
+    assert taut_log_odds((20.0, 0.0, 0.0), S, (30.0, 0.0, 0.0), sigma, 0.0, 0.01, 24.0) == -math.inf
+
+
+def test_predicted_force_by_hand():
+    F = 50.0
+    length = L0 + F / K
+    x = np.array([length, 0.0, 0.0, 0.0, 0.0, 0.0])
+    P = np.zeros((6, 6))
+    P[0, 0], P[1, 1], P[2, 2] = 0.04, 900.0, 400.0      # um²: the length, and across it
+    S = np.zeros((3, 3))
+    force, shorter = predicted_force(x, P, S, 8.0, K, L0)
+    assert force == pytest.approx((F, 0.0, 0.0))
+    b = F / length                                       # the wire law's gain across the wire
+    np.testing.assert_allclose(np.diag(S), [K * K * 0.04 + 64.0, b * b * 900.0 + 64.0, b * b * 400.0 + 64.0])
+    assert shorter == pytest.approx(0.5 * math.erfc((F / K) / (0.2 * math.sqrt(2.0))))
+
+
+def test_the_filter_update_keeps_the_length_its_along_part_says():
+    """A reading of the predicted |F| turned 0.02 rad: the along innovation is zero, so the wire's
+    length must stay; turning the wire vector by the update's across part alone would lengthen it
+    by t²/2|d| (t: the turn in um)."""
+    F = np.array([90.0, 0.0, 0.0])
+    kf = WireKalmanFilter(K, L0, 8.0, 0.2, 0.05, 3.0, 0.2)
+    kf.update(F)
+    before = np.linalg.norm(kf.wire_um)
+    a = 0.02
+    turned = 90.0 * np.array([math.cos(a), math.sin(a), 0.0])
+    kf.update(turned)
+    d = kf.wire_um
+    assert np.linalg.norm(d) == pytest.approx(before, abs=1e-9)
+    t = before * math.atan2(d[1], d[0])              # how far the update turned it (um)
+    assert t > 5.0                                   # it did turn: the across gain is not zero
+    assert t * t / (2 * before) > 0.004              # what the length would have gained
+
+
+def _tracked(planner, force, steps=40):
+    """Feed ``planner`` the same force ``steps`` times from a still stage."""
+    for _ in range(steps):
+        planner.step(force, [0.0, 0.0, 0.0])
+
+
+def test_a_low_reading_of_a_tracked_taut_wire_is_not_slack():
+    f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=8.0)
+    taut = np.array(FD) * 50.0 / np.linalg.norm(FD)      # 50 mN along the desired direction
+    _tracked(f, taut)
+    low = taut * 34.0 / 50.0                             # below 3 sqrt(3) 8 = 41.6 mN
+    f.step(low, [0.0, 0.0, 0.0])
+    assert f.diagnostics.mode != "slack"
+    # the same reading to a follower that has seen nothing yet is slack: nothing vouches for it
+    g = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=8.0)
+    g.step(low, [0.0, 0.0, 0.0])
+    assert g.diagnostics.mode == "slack"
+    # and a reading near zero after the same tracking is slack
+    h = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=8.0)
+    _tracked(h, taut)
+    h.step([2.0, -1.0, 0.5], [0.0, 0.0, 0.0])
+    assert h.diagnostics.mode == "slack"
+
+
+def test_a_slack_wire_forgets_the_leaders_step_and_the_robust_repeats_double():
+    f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=0.05, slack_repeat_step=8.0)
+    taut = np.array(FD) * 80.0 / np.linalg.norm(FD)
+    x = np.zeros(3)
+    for _ in range(10):
+        x = x + f.step(taut, x)
+    lengths = []
+    for _ in range(6):
+        step = f.step([0.0, 0.0, 0.0], x)
+        lengths.append(float(np.linalg.norm(step)))
+        x = x + step
+    s = f.state[0]
+    assert np.all(s["filter_x"][3:] == 0.0)                       # the leader's step forgotten
+    np.testing.assert_allclose(np.diag(s["filter_P"])[3:], 3.0 ** 2)   # initial_velocity²
+    first = lengths[0]                 # eq. 30's step; each repeat doubles, up to slack_repeat_step
+    assert 0.0 < first < 2.0
+    want = [min(first * 2 ** i, 8.0) for i in range(6)]
+    np.testing.assert_allclose(lengths, want, rtol=1e-9)
+    # the paper's follower repeats the same step
+    p = FollowerPlanner(FD, K, L0, 500, 10, slack_repeat_step=1.0)
+    x = np.zeros(3)
+    for _ in range(10):
+        x = x + p.step(taut, x)
+    steps = [np.linalg.norm(p.step([0.0, 0.0, 0.0], x)) for _ in range(4)]
+    assert steps[1] == pytest.approx(steps[2]) and steps[2] == pytest.approx(steps[3])
+
+
+def test_the_leader_is_still_only_once_its_along_step_is_known():
+    f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=8.0)
+    s = f.state[0]
+    s["filter_x"][:3] = [L0 + 1.0, 0.0, 0.0]
+    s["filter_x"][3:] = [0.1, 0.0, 0.0]          # 0.1 um along: below leader_still (0.3)
+    P = np.zeros((6, 6))
+    P[3, 3], P[4, 4], P[5, 5] = 0.2 ** 2, 1.0, 1.0   # along sd 0.2 < 0.3: known well enough
+    s["filter_P"] = P
+    assert _leader_seems_still(f.model[0], s)
+    P[3, 3] = 0.4 ** 2                           # along sd 0.4: not known to better than 0.3
+    s["filter_P"] = P
+    assert not _leader_seems_still(f.model[0], s)
+
+
+# ------------------------------------------------------------ the leader's grow-back
+
+def test_a_cut_step_grows_back_from_the_step_the_stage_made():
+    # cut to 1 um: the next step is at most 1 + 0.2 um on a fine stage, 1 + 0.5 um on a coarse one
+    assert grow_back((5.0, 0.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.05) == pytest.approx((1.0 + GROW_BACK_UM, 0, 0))
+    assert grow_back((3.0, 4.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5) == pytest.approx((0.9, 1.2, 0.0))
+    # a step made in full, within the stage's rounding, is no cut; nor is a stage that did not move
+    assert grow_back((5.0, 0.0, 0.0), (4.6, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5) == (5.0, 0.0, 0.0)
+    assert grow_back((5.0, 0.0, 0.0), (0.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5) == (5.0, 0.0, 0.0)
+    # a planned step already short enough stays
+    assert grow_back((1.1, 0.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.05) == (1.1, 0.0, 0.0)
+
+
+# ------------------------------------------------------------ the end game's turns
+
+def test_an_end_game_turn_risks_at_most_settle_rise_of_the_desired_force():
+    """In the still phase with a mean of 5 readings, a turn of t um across the wire changes its
+    length by t sqrt(var)/|F| at one standard deviation; the turn is at most what makes that
+    settle_rise |F_d| at two."""
+    sigma = 8.0
+    f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=sigma, settle_rise=0.5,
+                       stage_resolution=0.0)   # a continuous stage: no grid rounding to allow for
+    fd = np.array(FD)
+    turned = np.array([fd[0], fd[1] + 25.0, fd[2] - 20.0])     # far off the desired direction
+    mean = turned * np.linalg.norm(fd) / np.linalg.norm(turned)  # the desired magnitude
+    s = f.state[0]
+    s["k"] = 100
+    s["has_force_prev"], s["has_position_prev"] = True, True
+    s["filter_initialised"] = True
+    s["filter_x"][:3] = wire_vector3(tuple(mean), K, L0)
+    s["filter_P"] = np.eye(6) * 1e-4
+    s["still"], s["still_count"], s["still_mean"], s["still_var"] = True, 5, mean, sigma ** 2 / 5
+    step = f.step(mean, [0.0, 0.0, 0.0])      # a reading on the mean: the mean stays, its var falls
+    var = (sigma ** 2 / 5) * sigma ** 2 / (sigma ** 2 / 5 + sigma ** 2)
+    bound = 0.5 * np.linalg.norm(fd) * np.linalg.norm(mean) / (2 * K * math.sqrt(var))
+    assert 0.5 * bound < np.linalg.norm(step) <= bound + 1e-9    # the bound is what limits it
+    assert bound < 10.0                                           # below max_step
