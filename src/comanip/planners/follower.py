@@ -35,6 +35,7 @@ from comanip.planners.compensation import angle_to_desired, compensate, directio
 from comanip.planners.endgame import grid_step, learn_stiffness, rescale_wire, still_residual
 from comanip.planners.confidence import (EXPECTED_FORCE_MODELS, confidence_factor, expected_force, force_offset,
                                          update_confidence)
+from comanip.planners.grid import grid_move
 from comanip.planners.estimation import estimator_update, following_motion, reconstruct_leader_step
 from comanip.planners.params import FollowerParams
 from comanip.planners.robust import (along_variance, kalman_confidence, kalman_done_tolerances, kalman_predict,
@@ -242,6 +243,8 @@ def _taut_step(m, s, history, errors, f, executed):
     else:
         first = vec3.add(follow, magnitude)
         step, share = cap_step(first, direction, m.max_step)                                  # eq. 5
+        if m.robust and m.following and m.stage_resolution > 0.0 and mode == TRACK:
+            step = _on_grid(m, s, step)
         n_first = vec3.norm(first)
         scale = min(1.0, m.max_step / n_first) if n_first > 0 else 1.0
         applied = vec3.add(vec3.scale(magnitude, scale), vec3.scale(direction, share))
@@ -255,6 +258,14 @@ def _taut_step(m, s, history, errors, f, executed):
     _record(s, mode, applied, direction, magnitude, follow, reconstructed, _leader_estimate(m, s), xi_c, case,
             theta, dtheta, expected, prediction_error, NO_RULE, step)
     return step
+
+
+@kernel
+def _on_grid(m, s, step):
+    """The robust follower's tracking step placed on its stage's grid (um): the move of whole
+    stage steps that changes the filter's wire by the planned length (:func:`grid_move`)."""
+    return grid_move(step, vec3.unit((s.filter_x[0], s.filter_x[1], s.filter_x[2])), m.stage_resolution,
+                     m.max_step)
 
 
 @kernel

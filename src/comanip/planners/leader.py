@@ -24,6 +24,7 @@ from comanip import vec3
 from comanip.config import build, record_to_dict
 from comanip.jit import kernel, records
 from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, positive, vector3, vector3_tuple
+from comanip.planners.grid import grid_move
 from comanip.planners.params import LeaderParams
 
 __all__ = ["LeaderPlanner", "LeaderDiagnostics", "pace_factor", "initial_step", "approach_step",
@@ -218,6 +219,12 @@ def leader_step(model, state, force, position):
     if m.robust and s.has_position_prev and (mode == TRANSPORT or mode == APPROACH):
         step = grow_back(step, vec3.sub(position, vec3.load(s.position_prev)), vec3.load(s.step),
                          m.stage_resolution)
+    if m.robust and mode == TRANSPORT:
+        # On the stage's grid, the move whose length along the wire (the reading's direction) is
+        # the planned one's: the rounding the stage would do changes the wire's length by up to
+        # sqrt(3)/2 of a stage step, a jump in the force the follower cannot foresee. (Not in the
+        # approach: there the steps shrink to the goal, and the stage's own rounding gets there.)
+        step = grid_move(step, vec3.unit(force), m.stage_resolution, m.max_step)
     s.mode, s.xi, s.force_norm, s.remaining = mode, xi, fn, dist
     s.step[0], s.step[1], s.step[2] = step[0], step[1], step[2]
     vec3.store(s.position_prev, position)

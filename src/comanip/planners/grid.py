@@ -1,0 +1,52 @@
+"""Moves on a stage's grid: a stage of resolution ``q`` (um per axis) moves by whole steps.
+
+A stage rounds each commanded increment to its grid, so the length it adds to or takes from the
+wire differs from the planned one by up to ``sqrt(3) q / 2`` (0.43 um on a 0.5 um stage: 30 mN on
+a 69.3 mN/um wire). The part of a move that matters to the force is its component along the
+wire; among the moves of whole steps near the planned one, some match that component to within
+hundredths of a um while erring a little across the wire, which barely changes the force and
+which the next step corrects. A planner that picks that move itself knows what its stage will do.
+
+Units: um. Vectors are 3-tuples.
+"""
+
+from __future__ import annotations
+
+import math
+
+from comanip import vec3
+from comanip.jit import kernel
+
+__all__ = ["grid_move", "ACROSS_WEIGHT"]
+
+#: How much an error across the wire (um) counts against one along it in :func:`grid_move`:
+#: a 1 um sideways error weighs as 0.05 um along the wire (3.5 mN on a 69.3 mN/um wire).
+ACROSS_WEIGHT = 0.05
+
+
+@kernel
+def grid_move(step_um, direction, resolution_um, max_step_um):
+    """The move of whole stage steps nearest ``step_um`` along the unit vector ``direction`` (the
+    wire, um). The moves within one stage step of the per-axis rounding of ``step_um`` and within
+    ``max_step_um`` are tried; the cost is the error along ``direction`` plus
+    :data:`ACROSS_WEIGHT` times the whole error. A continuous stage (``resolution_um`` 0) moves
+    by the step itself; a zero step is no move."""
+    if resolution_um <= 0.0 or vec3.norm(step_um) == 0.0:
+        return step_um
+    q = resolution_um
+    c0, c1, c2 = round(step_um[0] / q), round(step_um[1] / q), round(step_um[2] / q)
+    best = (c0 * q, c1 * q, c2 * q)
+    if vec3.norm(best) > max_step_um:
+        best = (0.0, 0.0, 0.0)
+    best_cost = math.inf
+    for i in range(-1, 2):
+        for j in range(-1, 2):
+            for k in range(-1, 2):
+                move = ((c0 + i) * q, (c1 + j) * q, (c2 + k) * q)
+                if vec3.norm(move) > max_step_um:
+                    continue
+                error = vec3.sub(move, step_um)
+                cost = abs(vec3.dot(error, direction)) + ACROSS_WEIGHT * vec3.norm(error)
+                if cost < best_cost:
+                    best, best_cost = move, cost
+    return best
