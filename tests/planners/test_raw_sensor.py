@@ -7,9 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from comanip import FollowerPlanner
+from comanip import FollowerPlanner, LeaderPlanner
 from comanip.planners.follower import _leader_seems_still
-from comanip.planners.leader import GROW_BACK_UM, grow_back
+from comanip.planners.leader import BRAKE_UM, GROW_BACK_UM, grow_back
+from comanip.planners.slack import SLACK_RULES, recovery_step
 from comanip.planners.robust import WireKalmanFilter, kalman_update, predicted_force, taut_log_odds
 from comanip.wire import tension3, wire_vector3
 
@@ -94,29 +95,43 @@ def test_a_low_reading_of_a_tracked_taut_wire_is_not_slack():
     assert h.diagnostics.mode == "slack"
 
 
-def test_a_slack_wire_forgets_the_leaders_step_and_the_robust_repeats_double():
+def test_on_a_slack_wire_the_robust_follower_goes_on_with_the_leader_then_backs_away_doubling():
+    """The first slack step is the last following motion plus eq. 30's correction (the leader is
+    taken to go on at its step less the shortfall); the filter keeps the leader's step (widened by
+    leader_accel_along² a slack reading); the repeats back away, each twice the last, up to
+    slack_repeat_step."""
     f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=0.05, slack_repeat_step=8.0)
-    taut = np.array(FD) * 80.0 / np.linalg.norm(FD)
+    fd = np.array(FD)
+    d = wire_vector3(tuple(fd * 80.0 / np.linalg.norm(fd)), K, L0)
     x = np.zeros(3)
-    for _ in range(10):
-        x = x + f.step(taut, x)
-    lengths = []
-    for _ in range(6):
-        step = f.step([0.0, 0.0, 0.0], x)
-        lengths.append(float(np.linalg.norm(step)))
-        x = x + step
+    lead = np.array([1.0, 0.5, 0.2])                  # the leader's step (um)
+    for _ in range(30):                               # a taut wire, the leader moving
+        step = f.step(tension3(tuple(d), K, L0), x)
+        x, d = x + step, d + lead - step
     s = f.state[0]
-    assert np.all(s["filter_x"][3:] == 0.0)                       # the leader's step forgotten
-    np.testing.assert_allclose(np.diag(s["filter_P"])[3:], 3.0 ** 2)   # initial_velocity²
-    first = lengths[0]                 # eq. 30's step; each repeat doubles, up to slack_repeat_step
-    assert 0.0 < first < 2.0
-    want = [min(first * 2 ** i, 8.0) for i in range(6)]
-    np.testing.assert_allclose(lengths, want, rtol=1e-9)
-    # the paper's follower repeats the same step
+    wire, following = tuple(s["wire_prev"]), tuple(s["following_prev"])
+    velocity, pv = s["filter_x"][3:].copy(), np.diag(s["filter_P"])[3:].copy()
+    correction, rule, _ = recovery_step(wire, following, L0, 10.0)
+    lengths = []
+    first = f.step([0.0, 0.0, 0.0], x)
+    np.testing.assert_allclose(first, np.add(following, correction), atol=1e-12)
+    assert f.diagnostics.slack_rule == SLACK_RULES[rule]
+    length = f.state[0]["slack_length"]
+    for _ in range(5):
+        lengths.append(float(np.linalg.norm(f.step([0.0, 0.0, 0.0], x))))
+    np.testing.assert_allclose(lengths, [min(length * 2 ** i, 8.0) for i in range(1, 6)], rtol=1e-9)
+    s = f.state[0]
+    np.testing.assert_allclose(s["filter_x"][3:], velocity, atol=1e-12)          # the leader's step kept
+    # widened by the prediction before the first slack reading (Q_v = 0.2² I with equal process
+    # noise across and along) and by each of the six resets
+    np.testing.assert_allclose(np.diag(s["filter_P"])[3:], pv + 7 * 0.2 ** 2, rtol=1e-9)
+    # the paper's follower steps back by eq. 30 and repeats the same step
     p = FollowerPlanner(FD, K, L0, 500, 10, slack_repeat_step=1.0)
+    d = wire_vector3(tuple(fd * 80.0 / np.linalg.norm(fd)), K, L0)
     x = np.zeros(3)
-    for _ in range(10):
-        x = x + p.step(taut, x)
+    for _ in range(30):
+        step = p.step(tension3(tuple(d), K, L0), x)
+        x, d = x + step, d + lead - step
     steps = [np.linalg.norm(p.step([0.0, 0.0, 0.0], x)) for _ in range(4)]
     assert steps[1] == pytest.approx(steps[2]) and steps[2] == pytest.approx(steps[3])
 
@@ -172,3 +187,27 @@ def test_an_end_game_turn_risks_at_most_settle_rise_of_the_desired_force():
     bound = 0.5 * np.linalg.norm(fd) * np.linalg.norm(mean) / (2 * K * math.sqrt(var))
     assert 0.5 * bound < np.linalg.norm(step) <= bound + 1e-9    # the bound is what limits it
     assert bound < 10.0                                           # below max_step
+
+
+def test_the_robust_leader_speeds_up_and_brakes_by_at_most_a_fixed_change_a_step():
+    """Eq. 3 lets a step grow by xi_max (30 %) at once; the robust leader's grows by at most
+    GROW_BACK_UM a step, and it brakes along sqrt(2 BRAKE_UM r) (r: the distance left), so that the
+    follower's filter, whose model lets the leader's step change by 0.2 um a step, keeps up."""
+    leader = LeaderPlanner([400.0, 500.0, 100.0], K, 500, 5, method="robust", stage_resolution=0.0)
+    x = np.zeros(3)
+    lengths, left = [], []
+    force = -np.array([55.1, 42.8, 37.4])        # a steady pull towards the follower
+    for _ in range(400):
+        r = np.linalg.norm(np.array([400.0, 500.0, 100.0]) - x)
+        step = leader.step(force * (1.0 + 0.3 * np.sin(len(lengths))), x)   # a force that swings
+        if leader.done:
+            break
+        lengths.append(float(np.linalg.norm(step)))
+        left.append(r)
+        x = x + step
+    assert leader.done
+    lengths, left = np.array(lengths), np.array(left)
+    assert np.max(np.diff(lengths)) <= GROW_BACK_UM + 1e-9
+    transport = left > lengths                    # not the last step onto the goal
+    assert np.all(lengths[transport] <= np.maximum(np.sqrt(2 * BRAKE_UM * left[transport]), 0.2) + 1e-9)
+    assert lengths.max() == pytest.approx(5.0)

@@ -172,6 +172,10 @@ def _taut_step(m, s, history, errors, f, executed):
     if not s.has_force_prev:                         # start, or first reading after slack
         mode = INITIAL if s.k == 0 else RESUME
         f_prev, theta_prev = f, angle_to_desired(f, fd)    # no P term yet
+        if mode == RESUME and m.robust and m.following:
+            # Robust: the filter kept the leader's step through the slack wire; follow it at once
+            # (a leader still moving away would otherwise stretch the wire by its whole step).
+            follow = _leader_estimate(m, s)
     else:
         mode = TRACK
         f_prev, theta_prev = vec3.load(s.force_prev), s.theta_prev
@@ -497,6 +501,16 @@ def _slack_step(m, s):
             if rule == EQ31 or vec3.dot(direction, away) < m.slack_min_away:
                 direction = away
             length = min(max(n, 1e-3), repeat)
+            if m.robust:
+                # Robust: the leader is taken to go on at its step less the shortfall (eqs. 29-31
+                # say where it fell short, not that it stopped), so the first step is the last
+                # following motion plus eq. 30's (or 31's) correction. A leader still moving away
+                # at a few um a step would otherwise meet a follower stepping back: a stretch of
+                # both steps at once. If the leader did stop, the repeats back away.
+                step = vec3.add(vec3.load(s.following_prev), step)
+                n = vec3.norm(step)
+                if n > m.max_step:
+                    step = vec3.scale(step, m.max_step / n)
         s.slack_active = True
         vec3.store(s.slack_direction, direction)
         s.slack_length = length
@@ -559,9 +573,9 @@ def follower_step(model, state, history, errors, force, position):
         else:
             if s.still:
                 _leave_still(m, s)
-            # A slack wire forgets the leader's step too: the leader that slackened it has
-            # slowed, stopped or turned, and the step it had says nothing of the one it takes next.
-            kalman_reset(s.filter_x, s.filter_P, m.initial_velocity, m.leader_accel_along, False)
+            # A slack wire keeps the leader's step, widened (the slack steps take the leader to
+            # go on at it, less the shortfall of eqs. 29-31).
+            kalman_reset(s.filter_x, s.filter_P, m.initial_velocity, m.leader_accel_along, s.k > 0)
             s.filter_initialised = False
     window = errors.shape[0]
     errors[s.errors_head] = vec3.norm(vec3.sub(f, vec3.load(m.desired_force)))

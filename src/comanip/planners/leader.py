@@ -28,7 +28,7 @@ from comanip.planners.grid import grid_move
 from comanip.planners.params import LeaderParams
 
 __all__ = ["LeaderPlanner", "LeaderDiagnostics", "pace_factor", "initial_step", "approach_step",
-           "reachable_goal", "force_change", "grow_back", "GROW_BACK_UM",
+           "reachable_goal", "force_change", "grow_back", "GROW_BACK_UM", "BRAKE_UM",
            "leader_step", "LEADER_MODEL", "LEADER_STATE", "LEADER_MODES", "leader_model"]
 
 #: The leader's modes, as the state's ``mode`` code indexes them.
@@ -53,10 +53,16 @@ LEADER_STATE = np.dtype([
     ("position_prev", "f8", 3), ("has_position_prev", "?"),   # um: the read-back at the last step
 ])
 
-#: How much longer (um) than the step its stage last made the robust leader's next step may be
-#: after a step was cut short (by its guard, or a stage that lags): at least one stage step. It
-#: matches the follower's leader_accel_along, the change of the leader's step its filter follows.
+#: How much longer (um) the robust leader's step may be than its last planned one, and than the
+#: step its stage last made after a step was cut short (by its guard, or a stage that lags; then
+#: at least one stage step). It matches the follower's leader_accel_along, the change of the
+#: leader's step its filter follows.
 GROW_BACK_UM = 0.2
+#: The robust leader's braking (um per step, per step): near its goal a step is at most
+#: sqrt(2 BRAKE_UM r), r the distance left, so it slows to a stop over about 5 um / BRAKE_UM
+#: steps instead of halving its step at once (a drop the follower meets one step late, which
+#: slackens the wire).
+BRAKE_UM = 0.3
 
 
 @kernel
@@ -186,6 +192,11 @@ def leader_step(model, state, force, position):
         xi = min(max(xi, m.xi_min), m.xi_max)
         previous = (s.step_prev[0], s.step_prev[1], s.step_prev[2])
         length = min(max(xi * vec3.norm(previous), min_step), m.max_step)     # eqs. 2, 4
+        if m.robust:
+            # Robust: the step grows by at most GROW_BACK_UM a step (eq. 3 lets it grow by up to
+            # xi_max, 30 %, at once: a jump of the force the follower meets one step late).
+            length = min(length, max(vec3.norm(previous) + GROW_BACK_UM, min_step),
+                         max(math.sqrt(2.0 * BRAKE_UM * dist), min_step))   # and brakes gently
         # eqs. 26-27: from the first step that would pass the goal on, every step is planned by
         # eq. 26, so that passing the goal and coming back is one smooth change of velocity (a
         # re-aimed eq. 2 step would reverse it at once).
