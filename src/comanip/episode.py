@@ -24,6 +24,7 @@ from typing import Callable
 
 import numpy as np
 
+from comanip.bench.sensor import rounding_bias
 from comanip.config import MAX_STEPS, ConfigError, check_seed
 from comanip.engine import (FOLLOWER_BAD_FORCE, FOLLOWER_BAD_POSITION, LEADER_BAD_FORCE, LEADER_BAD_POSITION,
                             RUNNING, Episode, metrics_of)
@@ -213,18 +214,27 @@ def make_guard(role: str, scenario: Scenario, guard: bool | dict = True,
     ``reserve_fraction`` of ``max_force``, half the room below the limit for each arm, the
     sensor's saturation level, the arm's step limit, a latch after :data:`HELD_STEPS` steps
     held near the limit. It is told the ``[belief]`` stiffness and natural length and
-    predicts for a wire up to 1.5 times as stiff. ``guard`` may be a dict of SafetyGuard
-    keywords that override these.
+    predicts for a wire up to 1.5 times as stiff. Its wire direction is averaged over its
+    readings (``partner_max_step_um``: the other arm's ``max_step_um`` plus its stage's
+    rounding, ``sqrt(3)/2`` of ``stage.resolution_um``), the sensor's bias and, for an
+    undithered sensor, its rounding (:func:`~comanip.bench.sensor.rounding_bias`) kept out
+    of the averaging (``systematic_noise_mN``). ``guard`` may be a dict of SafetyGuard
+    keywords that override these (``partner_max_step_um=None``: the single reading's rule).
     """
     if role not in ("leader", "follower"):
         raise ValueError(f"role must be leader or follower, got {role!r}")
     s = scenario
-    noise = reading_error_mN(s) + np.linalg.norm(s.sensor.bias_mN) / (3.0 * np.sqrt(3.0))
+    bias = np.linalg.norm(s.sensor.bias_mN) / (3.0 * np.sqrt(3.0))
+    noise = reading_error_mN(s) + bias
+    systematic = bias + rounding_bias(s.sensor.noise_mN, s.sensor.quantum_mN)
+    step = s.leader.max_step_um if role == "leader" else s.follower.max_step_um
+    partner = s.follower.max_step_um if role == "leader" else s.leader.max_step_um
     kw = dict(noise_mN=noise, reserve_mN=reserve_fraction * s.max_force_mN,
-              saturation_mN=s.sensor.saturation_mN, max_held_steps=HELD_STEPS)
+              saturation_mN=s.sensor.saturation_mN, max_held_steps=HELD_STEPS,
+              partner_max_step_um=partner + np.sqrt(3.0) / 2.0 * s.stage.resolution_um,
+              systematic_noise_mN=systematic)
     if isinstance(guard, dict):
         kw.update(guard)
-    step = s.leader.max_step_um if role == "leader" else s.follower.max_step_um
     return SafetyGuard(s.believed_stiffness, s.believed_natural_length, s.max_force_mN, max_step_um=step, **kw)
 
 

@@ -19,8 +19,8 @@ import numpy as np
 
 from comanip.jit import kernel, records
 
-__all__ = ["ForceSensor", "NANO43_QUANTUM_MN", "reading_noise", "SENSOR_MODEL", "SENSOR_STATE", "sensor_read",
-           "sensor_tare", "sensor_model"]
+__all__ = ["ForceSensor", "NANO43_QUANTUM_MN", "reading_noise", "rounding_bias", "SENSOR_MODEL", "SENSOR_STATE",
+           "sensor_read", "sensor_tare", "sensor_model"]
 
 #: One count of an ATI Nano-43 (1/128 N), in mN.
 NANO43_QUANTUM_MN = 1000.0 / 128.0
@@ -49,6 +49,17 @@ def reading_noise(sample_noise_mN: float, quantum_mN: float = 0.0, samples: int 
     if s >= q / 2:
         return math.sqrt((s * s + q * q / 12.0) / n)
     return math.sqrt(s * s / n + q * q / 12.0)
+
+
+def rounding_bias(sample_noise_mN: float, quantum_mN: float = 0.0) -> float:
+    """The part (mN, per axis, a standard deviation) of :func:`reading_noise` that averaging
+    readings does not reduce: an undithered sensor's rounding (``q/sqrt(12)`` when
+    ``sigma < q/2``, every sample of a still force rounding the same way), else 0 (the sample
+    noise dithers the rounding, which then averages out with it)."""
+    s, q = float(sample_noise_mN), float(quantum_mN)
+    if q <= 0 or s >= q / 2:
+        return 0.0
+    return q / math.sqrt(12.0)
 
 
 @kernel

@@ -377,6 +377,8 @@ class Agent:
                 t_start = self._clock()
                 starts.append(t_start)
                 scheduled.append(next_t)
+                if self.guard is not None and t_start > next_t + self.move_phase * period:
+                    self.guard.partner_steps(1)     # reads after the other arm's move of this period
                 try:
                     reading = (self.sensor.read_mean(self.sensor_timeout_s) if self.average
                                else self.sensor.read(self.sensor_timeout_s))
@@ -457,6 +459,8 @@ class Agent:
                     missed = math.ceil((now - next_t) / period)
                     self.skipped += missed
                     next_t += missed * period
+                    if self.guard is not None:
+                        self.guard.partner_steps(missed)   # the other arm moved on meanwhile
                 # else: a small overrun, this tick's cycle starts at once (late) and still
                 # moves in the same period as the other arm: no step is lost
             else:

@@ -65,7 +65,8 @@ from comanip.planners._inputs import PlannerInputError, positive
 from comanip.wire import tension3, wire_vector3
 
 __all__ = ["SafetyGuard", "FAULT_REASONS", "GUARD_MODEL", "GUARD_STATE", "guard_filter", "reading_fault",
-           "predicted_force_norm", "guard_model", "reason_text"]
+           "predicted_force_norm", "predicted_force_norm_along", "track_direction", "averaged_direction",
+           "guard_model", "reason_text"]
 
 #: Every reason the guard can give for holding or stopping an arm.
 FAULT_REASONS = ("missing_reading", "nan_reading", "inf_reading", "bad_reading", "stale_reading",
@@ -90,6 +91,10 @@ GUARD_MODEL = np.dtype([
     ("stiffness_high", "f8"), ("stiffness_low", "f8"),   # mN/um: the stiffest and the softest wire believed
     ("error", "f8"),                                     # mN: margin_sigmas sqrt(3) noise
     ("limit", "f8"),                                     # mN: max_force - reserve
+    ("averaging", "?"),                                  # the averaged direction is on
+    ("partner_step", "f8"),                              # um: the other arm's largest move a step
+    ("direction_weight", "f8"),                          # the newest reading's share; 0: the tightest
+    ("random_error", "f8"), ("systematic_error", "f8"),  # mN: the parts of `error` that do / do not average
 ])
 
 #: What the guard remembers from step to step.
@@ -101,6 +106,13 @@ GUARD_STATE = np.dtype([
     ("prev_position", "f8", 3), ("has_prev_position", "?"),  # um: this arm's position then
     ("last_out", "f8", 3),                                # um: the increment let through last
     ("holds", "i8"), ("scaled", "i8"), ("last_scale", "f8"),
+    # The averaged direction: the other end's position (um, this arm's frame) and the bound
+    # of its error across the wire, in parts (um): the other arm's moves since, the systematic
+    # reading error, the random one (squared); the along-wire error (um).
+    ("far_end", "f8", 3), ("far_readings", "i8"), ("far_steps", "i8"),
+    ("far_lag", "f8"), ("far_systematic", "f8"), ("far_random2", "f8"), ("far_along", "f8"),
+    ("far_position", "f8", 3),                           # um: this arm's position at the last update
+    ("far_tilt", "f8"),                                  # the direction error used last step (-1: none)
 ])
 
 
@@ -187,6 +199,16 @@ def predicted_force_norm(model, force, step, offset):
     and the wire points somewhere between the reading and the offset (their sum lies in the
     cone they span): the step's stretch is taken for the worst direction of that cone.
     """
+    return predicted_force_norm_along(model, force, step, offset, (0.0, 0.0, 0.0), -1.0)
+
+
+@kernel
+def predicted_force_norm_along(model, force, step, offset, direction, tilt):
+    """:func:`predicted_force_norm` with the wire along ``direction`` (a unit 3-tuple) within a
+    chord of ``tilt`` (>= 0) of the true one, in place of the reading's own direction within
+    ``min(1, 2e/|F|)``: the averaged direction of :func:`track_direction`. A ``tilt`` below 0,
+    a reading within ``e``, or a suspected offset: :func:`predicted_force_norm`'s rule.
+    The force's size is still the reading's, within ``e``."""
     m = model
     fn = vec3.norm(force)
     e = m.error
@@ -209,10 +231,131 @@ def predicted_force_norm(model, force, step, offset):
         return max(worst + change, 0.0) + e + k_high * sn * min(1.0, 2.0 * e / max(worst, 1e-9))
     if fn <= max(1.0, 2.0 * e):
         return fn + e + k_high * sn
-    d = wire_vector3(force, m.stiffness, m.natural_length)
+    if tilt >= 0:
+        d = vec3.scale(direction, fn / m.stiffness + m.natural_length)
+    else:
+        d = wire_vector3(force, m.stiffness, m.natural_length)
+        tilt = min(1.0, 2.0 * e / fn)
     rise = vec3.norm(tension3(vec3.sub(d, step), m.stiffness, m.natural_length)) - fn
     rise *= (k_high if rise > 0 else m.stiffness_low) / m.stiffness   # the worst wire of the range
-    return fn + rise + e + k_high * sn * min(1.0, 2.0 * e / fn)
+    return fn + rise + e + k_high * sn * tilt
+
+
+@kernel
+def _gain(lag, systematic, random2, reading_systematic, reading_random):
+    """The newest reading's share ``g`` of the average that makes the averaged bound
+    ``(1-g)(lag + systematic) + g reading_systematic + sqrt((1-g)^2 random2 + g^2 reading_random^2)``
+    (um) smallest, ``g`` in [0, 1]: the bound is convex in ``g``, and its slope is zero where the
+    point ``((1-g) rho, g b)`` of the segment from ``(rho, 0)`` to ``(0, b)`` sees the segment at
+    the angle whose cosine is ``c / D`` (``c`` the linear parts' fall per unit ``g``, ``D`` the
+    segment's length)."""
+    rho2, b2 = random2, reading_random * reading_random
+    c = lag + systematic - reading_systematic
+    d2 = rho2 + b2
+    if d2 <= 1e-24:
+        return 1.0 if c > 0 else 0.0
+    dd = math.sqrt(d2)
+    if c >= reading_random:
+        return 1.0
+    if c <= -math.sqrt(rho2):
+        return 0.0
+    g0 = rho2 / d2                                        # the segment's point nearest the origin
+    h0 = math.sqrt(rho2) * reading_random / dd            # its distance
+    g = g0 + h0 * c / (dd * math.sqrt(max(d2 - c * c, 1e-300)))
+    return min(max(g, 0.0), 1.0)
+
+
+@kernel
+def track_direction(model, state, reading, has_position, position):
+    """Update the averaged position of the other end of the wire (um, this arm's frame) from a
+    good ``reading`` (mN) taken at this arm's read-back ``position`` (um); the bound of its
+    error across the wire grows by the other arm's largest move each step since the last.
+
+    A reading's other end is ``position + d`` (``d`` the wire law's vector from the reading):
+    across the wire it is off by ``|d| n/|F|`` (``n`` the part of the reading's error across
+    the wire, at most ``e``): so ``|d| e_r/|F|`` of random and ``|d| e_s/|F|`` of systematic
+    error (um, at that reading's own force); along the wire by at most ``|d| (1 - cos)`` of
+    the tilt plus the length the force's error and the stiffness range leave open. The average
+    ``sum g_i p_i`` (shares ``g_i`` summing to 1) is then off across the wire by at most
+    ``sum g_i lag_i + sum g_i sys_i + sqrt(sum g_i^2 rand_i^2)`` (the random parts add as
+    independent errors), plus the along-wire errors turned across it by the moves since (at
+    most their sum over ``l0``). This arm's own moves do not enter the position of the other
+    end: it is carried by the read-back. No read-back, a suspected offset, or a reading that
+    does not fit the average (farther from it than both bounds allow) restarts it; a reading
+    within ``e`` (or 1 mN) has no direction and only ages it.
+    """
+    m, s = model, state
+    steps = s.far_steps
+    s.far_steps = 0
+    ok = has_position and math.isfinite(position[0]) and math.isfinite(position[1]) and math.isfinite(position[2])
+    if not ok or _nonzero(vec3.load(s.offset)):
+        s.far_readings = 0
+        return
+    if s.far_readings > 0:
+        moved = vec3.norm(vec3.sub(position, vec3.load(s.far_position)))
+        partner = steps * m.partner_step
+        s.far_lag += partner + s.far_along * (moved + partner) / m.natural_length
+    vec3.store(s.far_position, position)
+    fn = vec3.norm(reading)
+    e = m.error
+    if fn <= max(1.0, 2.0 * e):
+        return
+    length = m.natural_length + fn / m.stiffness          # um, |d| of this reading
+    p = vec3.add(position, wire_vector3(reading, m.stiffness, m.natural_length))
+    b_r = length * m.random_error / fn                    # um across the wire, at this reading's force
+    b_s = length * m.systematic_error / fn
+    x = min(1.0, e / fn)
+    stretch = max((fn + e) / m.stiffness_low - fn / m.stiffness, fn / m.stiffness - max(fn - e, 0.0) / m.stiffness_high)
+    along = length * x * x / (1.0 + math.sqrt(1.0 - x * x)) + stretch    # |d| (1 - cos) + the length's
+    g = 1.0
+    if s.far_readings > 0:
+        mean = vec3.load(s.far_end)
+        bound = s.far_lag + s.far_systematic + math.sqrt(s.far_random2) + s.far_along
+        if vec3.norm(vec3.sub(p, mean)) <= bound + b_r + b_s + along:    # it fits: averaged in
+            if m.direction_weight > 0:
+                g = m.direction_weight
+            else:
+                g = _gain(s.far_lag, s.far_systematic, s.far_random2, b_s, b_r)
+    if g >= 1.0:
+        vec3.store(s.far_end, p)
+        s.far_readings = 1
+        s.far_lag, s.far_systematic, s.far_random2, s.far_along = 0.0, b_s, b_r * b_r, along
+        return
+    h = 1.0 - g
+    vec3.store(s.far_end, vec3.add(vec3.scale(vec3.load(s.far_end), h), vec3.scale(p, g)))
+    s.far_readings += 1
+    s.far_lag *= h
+    s.far_systematic = h * s.far_systematic + g * b_s
+    s.far_random2 = h * h * s.far_random2 + g * g * b_r * b_r
+    s.far_along = h * s.far_along + g * along
+
+
+@kernel
+def averaged_direction(model, state, force, has_position, position):
+    """``(direction, tilt)``: the wire's direction from the averaged other end (a unit 3-tuple)
+    and the chord (>= 0) within which it holds the true one, when that is tighter than the
+    reading's own ``min(1, 2e/|F|)``; else ``tilt`` -1 (the reading's own rule).
+
+    With the other end's error across the wire at most ``r`` and the end at ``a`` from this
+    arm, the sine of the angle to the true direction is at most ``r/|a|``: the chord is at most
+    ``sqrt(2 - 2 sqrt(1 - (r/|a|)^2))``."""
+    m, s = model, state
+    zero = (0.0, 0.0, 0.0)
+    if not m.averaging or s.far_readings == 0 or not has_position:
+        return zero, -1.0
+    fn = vec3.norm(force)
+    if fn <= max(1.0, 2.0 * m.error):
+        return zero, -1.0
+    a = vec3.sub(vec3.load(s.far_end), position)
+    na = vec3.norm(a)
+    r = s.far_lag + s.far_systematic + math.sqrt(s.far_random2)
+    if not na > 2.0 * r:
+        return zero, -1.0
+    x = r / na
+    tilt = x * math.sqrt(2.0 / (1.0 + math.sqrt(1.0 - x * x)))     # sqrt(2 - 2 cos), no cancellation
+    if tilt >= min(1.0, 2.0 * m.error / fn):
+        return zero, -1.0
+    return (a[0] / na, a[1] / na, a[2] / na), tilt
 
 
 @kernel
@@ -277,6 +420,7 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     s.last_scale = 1.0
     if s.stopped:
         return zero
+    s.far_steps += 1                                      # the other arm may move once a step, held or not
     fault = input_fault if input_fault != NO_FAULT else reading_fault(m, s, force, has_sequence, sequence, True)
     if fault != NO_FAULT:
         s.reason = fault
@@ -289,6 +433,11 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     s.faults_in_row = 0
     lost = track_offset(m, s, force, has_position, position) if m.tare_watch else 0.0   # mN lost to a tare
     offset = vec3.load(s.offset)
+    direction, tilt = zero, -1.0
+    if m.averaging:
+        track_direction(m, s, force, has_position, position)
+        direction, tilt = averaged_direction(m, s, force, has_position, position)
+    s.far_tilt = tilt
     if not (step_ok and math.isfinite(step[0]) and math.isfinite(step[1]) and math.isfinite(step[2])):
         s.reason = BAD_STEP
         s.held_in_row = 0
@@ -300,18 +449,18 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         step = vec3.scale(step, m.max_step / n) if math.isfinite(n) else zero
     fn = vec3.norm(force) + lost + m.error               # the worst true force now
     target = fn + m.share * (m.limit - fn) if fn < m.limit else fn   # above: no rise
-    if predicted_force_norm(m, force, step, offset) <= target:
+    if predicted_force_norm_along(m, force, step, offset, direction, tilt) <= target:
         s.held_in_row = 0
         return step
     # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
     lo, hi = 0.0, 1.0
-    if predicted_force_norm(m, force, zero, offset) > target:
+    if predicted_force_norm_along(m, force, zero, offset, direction, tilt) > target:
         lo = hi = 0.0
     for _ in range(40):
         if hi - lo < 1e-6:
             break
         mid = 0.5 * (lo + hi)
-        if predicted_force_norm(m, force, vec3.scale(step, mid), offset) <= target:
+        if predicted_force_norm_along(m, force, vec3.scale(step, mid), offset, direction, tilt) <= target:
             lo = mid
         else:
             hi = mid
@@ -344,9 +493,10 @@ def guard_filter(model, state, step, step_ok, force, input_fault, has_sequence, 
 
 def guard_model(stiffness, natural_length, max_force, reserve_mN, noise_mN, margin_sigmas, saturation_mN,
                 max_step_um, max_fault_steps, max_held_steps, held_fraction, share, stiffness_margin, tare_watch,
-                tare_fraction) -> np.ndarray:
+                tare_fraction, partner_max_step_um=None, systematic_noise_mN=0.0,
+                direction_weight=None) -> np.ndarray:
     """A one-element :data:`GUARD_MODEL` array (inputs already checked; ``None`` for no step
-    limit or no latch)."""
+    limit, no latch, no averaged direction, or the tightest averaging weight)."""
     g = records(GUARD_MODEL)
     r = g[0]
     r["stiffness"], r["natural_length"], r["max_force"] = stiffness, natural_length, max_force
@@ -360,6 +510,13 @@ def guard_model(stiffness, natural_length, max_force, reserve_mN, noise_mN, marg
     r["stiffness_low"] = stiffness / (1.0 + stiffness_margin)
     r["error"] = margin_sigmas * math.sqrt(3) * noise_mN
     r["limit"] = max_force - reserve_mN
+    r["averaging"] = partner_max_step_um is not None
+    r["partner_step"] = 0.0 if partner_max_step_um is None else partner_max_step_um
+    r["direction_weight"] = 0.0 if direction_weight is None else direction_weight
+    # The random part is what the systematic one leaves of the noise, in quadrature: never less
+    # than the noise a reading's own averaging leaves, and the two parts add up to at least e.
+    r["systematic_error"] = margin_sigmas * math.sqrt(3) * systematic_noise_mN
+    r["random_error"] = margin_sigmas * math.sqrt(3) * math.sqrt(max(noise_mN ** 2 - systematic_noise_mN ** 2, 0.0))
     return g
 
 
@@ -449,14 +606,26 @@ def _predicted_at(models, force, step, offset):
 
 
 class SafetyGuard:
-    """Keeps one arm's increments within the force limit and stops it on a sensor fault."""
+    """Keeps one arm's increments within the force limit and stops it on a sensor fault.
+
+    The averaged direction (:func:`track_direction`) is on when ``partner_max_step_um`` is
+    given: the most (um) the other arm's end may move between two of this arm's readings,
+    its stage's rounding included (``sqrt(3) res/2`` for a resolution ``res``; the caller adds
+    it: :func:`comanip.episode.make_guard` does). ``systematic_noise_mN`` (per axis, in the
+    units of ``noise_mN``): the part of the reading error that averaging does not reduce (a
+    bias, an undithered sensor's rounding). ``direction_weight`` (in (0, 1]): the share of the
+    average the newest reading takes; ``None``: the share that makes the bound tightest.
+    It needs ``filter``'s ``position_um`` (the read-back) each step: without one the guard
+    keeps the single reading's rule.
+    """
 
     def __init__(self, stiffness: float, natural_length: float, max_force: float, *,
                  reserve_mN: float = 0.0, noise_mN: float = 0.0, margin_sigmas: float = 3.0,
                  saturation_mN: float = 0.0, max_step_um: float | None = None,
                  max_fault_steps: int = 5, share: float = 0.5, max_held_steps: int | None = None,
                  held_fraction: float = 0.9, stiffness_margin: float = 0.5, tare_watch: bool = False,
-                 tare_fraction: float = 0.1):
+                 tare_fraction: float = 0.1, partner_max_step_um: float | None = None,
+                 systematic_noise_mN: float = 0.0, direction_weight: float | None = None):
         self.stiffness = positive(stiffness, "stiffness", "mN/um")
         self.natural_length = positive(natural_length, "natural_length", "um")
         self.max_force = positive(max_force, "max_force", "mN")
@@ -474,10 +643,15 @@ class SafetyGuard:
         if not isinstance(tare_watch, (bool, np.bool_)):
             raise PlannerInputError(f"tare_watch must be true or false, got {tare_watch!r}")
         self.tare_watch = bool(tare_watch)
+        self.partner_max_step_um = (None if partner_max_step_um is None
+                                    else _nonneg(partner_max_step_um, "partner_max_step_um", "um"))
+        self.systematic_noise_mN = _nonneg(systematic_noise_mN, "systematic_noise_mN", "mN")
+        self.direction_weight = None if direction_weight is None else _fraction(direction_weight, "direction_weight")
         self.model = guard_model(self.stiffness, self.natural_length, self.max_force, self.reserve_mN,
                                  self.noise_mN, self.margin_sigmas, self.saturation_mN, self.max_step_um,
                                  self.max_fault_steps, self.max_held_steps, self.held_fraction, self.share,
-                                 self.stiffness_margin, self.tare_watch, self.tare_fraction)
+                                 self.stiffness_margin, self.tare_watch, self.tare_fraction,
+                                 self.partner_max_step_um, self.systematic_noise_mN, self.direction_weight)
         m = self.model[0]
         self.stiffness_high = float(m["stiffness_high"])     # mN/um, the stiffest wire
         self.stiffness_low = float(m["stiffness_low"])       # mN/um, the softest
@@ -488,6 +662,7 @@ class SafetyGuard:
                                     f"noise margin (limit {self.limit_mN:.1f} mN)")
         self.state = records(GUARD_STATE)
         self.state[0]["last_scale"] = 1.0
+        self.state[0]["far_tilt"] = -1.0
 
     # -- read-only views ------------------------------------------------------------------
     @property
@@ -500,6 +675,20 @@ class SafetyGuard:
         """The suspected offset (mN): force the sensor may have lost to a tare, added to each
         reading before it is judged (zero until a reading falls to near zero)."""
         return self.state[0]["offset"].copy()
+
+    @property
+    def direction_tilt(self) -> float:
+        """The bound (a chord of unit vectors) on the wire direction's error that the last step
+        was judged with, from the averaged direction; -1 when the single reading's rule was used."""
+        return float(self.state[0]["far_tilt"])
+
+    @property
+    def direction_bound_um(self) -> float:
+        """The averaged other end's error bound across the wire (um; inf with no average)."""
+        s = self.state[0]
+        if not s["far_readings"]:
+            return math.inf
+        return float(s["far_lag"] + s["far_systematic"] + math.sqrt(s["far_random2"]))
 
     @property
     def stopped(self) -> bool:
@@ -549,6 +738,12 @@ class SafetyGuard:
         s = tuple(float(v) for v in step_um)
         o = (0.0, 0.0, 0.0) if offset_mN is None else tuple(float(v) for v in offset_mN)
         return float(_predicted_at(self.model, f, s, o))
+
+    def partner_steps(self, steps: int) -> None:
+        """The other arm may move ``steps`` more times before this arm's next reading than the
+        once a step the averaged direction counts (a caller that skipped cycles, or reads late,
+        after the other arm's move): its bound grows by that many of ``partner_max_step_um``."""
+        self.state[0]["far_steps"] += max(int(steps), 0)
 
     def filter(self, step_um, force_mN, sequence: int | None = None, position_um=None) -> np.ndarray:
         """The safe increment (um, shape (3,), always finite) for a commanded ``step_um``.
