@@ -73,13 +73,21 @@ def test_bad_step_is_zeroed_and_long_step_capped():
 @pytest.mark.parametrize("kw", [dict(stiffness=0), dict(natural_length=-1), dict(max_force=np.nan),
                                 dict(reserve_mN=-1), dict(max_fault_steps=0), dict(share=0),
                                 dict(reserve_mN=600.0), dict(max_held_steps=0), dict(max_held_steps=2.5),
-                                dict(held_fraction=0), dict(held_fraction=1.5)])
+                                dict(held_fraction=0), dict(held_fraction=1.5),
+                                dict(partner_max_step_um=-1.0), dict(partner_max_step_um=np.nan),
+                                dict(partner_max_step_um="far"), dict(systematic_noise_mN=-0.1),
+                                dict(systematic_noise_mN=np.inf), dict(direction_weight=0),
+                                dict(direction_weight=1.5), dict(direction_weight="half")])
 def test_bad_guard_parameters(kw):
     args = dict(stiffness=K, natural_length=L0, max_force=FM)
     args.update({k: v for k, v in kw.items() if k in args})
     rest = {k: v for k, v in kw.items() if k not in args}
-    with pytest.raises(PlannerInputError):
+    with pytest.raises(PlannerInputError) as info:
         SafetyGuard(args["stiffness"], args["natural_length"], args["max_force"], **rest)
+    message = str(info.value)
+    assert "\n" not in message
+    for name in ("partner_max_step_um", "systematic_noise_mN", "direction_weight"):
+        assert name not in rest or name in message
 
 
 def test_check_reading_names_the_fault_and_changes_nothing():
@@ -254,3 +262,127 @@ def test_without_tare_watch_a_fall_to_zero_is_taken_as_it_reads():
     assert not np.any(g.offset_mN) and g.tare_watch is False
     with pytest.raises(PlannerInputError, match="tare_watch"):
         guard(tare_watch="yes")
+
+
+# -- the averaged direction ---------------------------------------------------------------------
+
+E = 10.0                                   # mN: the reading error e of these guards
+NOISE = E / (3.0 * np.sqrt(3.0))           # its noise_mN at 3 sigma
+LENGTH = L0 + 100.0 / K                    # um: the wire at 100 mN
+
+
+def _chord(x):
+    """The chord between unit vectors at most ``asin(x)`` apart: ``sqrt(2 - 2 sqrt(1 - x^2))``."""
+    return x * np.sqrt(2.0 / (1.0 + np.sqrt(1.0 - x * x)))
+
+
+def _read(g, n, force, position=np.zeros(3)):
+    for _ in range(n):
+        g.filter(np.zeros(3), force, position_um=position)
+
+
+@pytest.mark.parametrize("n", [1, 4, 16])
+def test_the_averaged_bound_falls_as_one_over_the_root_of_the_readings(n):
+    """A still partner (``partner_max_step_um`` 0) and the same reading of 100 mN: the other end
+    is ``|d| = 3200 + 100/69.3 = 3201.443`` um away, one reading puts it within
+    ``|d| e/|F| = 320.144`` um across the wire, and n readings (the tightest shares are then
+    equal) within ``320.144/sqrt(n)``: 320.144, 160.072, 80.036 um. The direction's chord is
+    ``_chord(0.1/sqrt(n))`` (0.1000, 0.0500, 0.0250) against one reading's ``2e/|F|`` = 0.2."""
+    g = guard(noise_mN=NOISE, partner_max_step_um=0.0)
+    _read(g, n, np.array([100.0, 0.0, 0.0]))
+    assert g.direction_bound_um == pytest.approx(LENGTH * 0.1 / np.sqrt(n), rel=1e-9)
+    assert g.direction_bound_um == pytest.approx({1: 320.144, 4: 160.072, 16: 80.036}[n], abs=1e-3)
+    assert g.direction_tilt == pytest.approx(_chord(0.1 / np.sqrt(n)), rel=1e-9)
+
+
+def test_the_averaged_bound_grows_by_the_partners_step():
+    """Two readings of 100 mN, each taking half the average (``direction_weight`` 0.5), the
+    partner moving up to 2 um a step. Between them the first reading's end may have moved
+    2 um, and its along-wire error (the tilt's ``|d|(1 - cos)`` at sin 0.1,
+    ``3201.443 x 0.01 / (1 + sqrt(0.99)) = 16.0474``, plus the length the force's error and the
+    stiffness range leave, ``110/46.2 - 100/69.3 = 0.9380``: 16.9854 um) may have turned
+    across it by the 2 um over 3200 um: lag ``2 + 16.9854 x 2/3200 = 2.010616`` um. The average
+    is then within ``0.5 x 2.010616 + sqrt(0.25 + 0.25) x 320.1443 = 227.381`` um."""
+    g = guard(noise_mN=NOISE, partner_max_step_um=2.0, direction_weight=0.5)
+    _read(g, 2, np.array([100.0, 0.0, 0.0]))
+    assert g.direction_bound_um == pytest.approx(227.381, abs=1e-3)
+    assert g.direction_tilt == pytest.approx(_chord(227.381 / LENGTH), rel=1e-5)
+
+
+def test_without_a_read_back_the_guard_keeps_the_single_readings_rule():
+    rng = np.random.default_rng(3)
+    today, averaging = guard(noise_mN=8.0, max_step_um=5.0), guard(noise_mN=8.0, max_step_um=5.0, partner_max_step_um=5.0)
+    for _ in range(200):
+        reading = F * 4.0 + rng.normal(0.0, 8.0, 3)
+        step = rng.normal(0.0, 3.0, 3)
+        assert np.array_equal(today.filter(step, reading), averaging.filter(step, reading))
+        assert averaging.direction_tilt == -1.0
+    without = guard(noise_mN=8.0, max_step_um=5.0)                # no partner_max_step_um: no averaging
+    _read(without, 50, F * 4.0, position=np.zeros(3))
+    assert without.direction_tilt == -1.0 and without.direction_bound_um == np.inf
+
+
+def _biased(systematic, n=500):
+    """A still wire of 100 mN along x read with a bias of 10 mN across it and 1 mN of noise
+    (told as make_guard tells it: the bias as |b|/(3 sqrt 3) of noise): the chord between the
+    averaged and the true direction, and the guard's bound on it."""
+    rng = np.random.default_rng(5)
+    bias = 10.0 / (3.0 * np.sqrt(3.0))
+    g = guard(noise_mN=1.0 + bias, systematic_noise_mN=systematic * bias, partner_max_step_um=0.0)
+    for _ in range(n):
+        g.filter(np.zeros(3), np.array([100.0, 10.0, 0.0]) + rng.normal(0.0, 1.0, 3), position_um=np.zeros(3))
+    a = g.state[0]["far_end"] / np.linalg.norm(g.state[0]["far_end"])
+    return float(np.linalg.norm(a - [1.0, 0.0, 0.0])), g
+
+
+def test_a_bias_is_not_averaged_away():
+    error, g = _biased(1.0)                  # the bias told as systematic
+    assert error == pytest.approx(0.0997, abs=1e-3)            # atan(10/100): averaging cannot remove it
+    assert g.direction_bound_um >= LENGTH * 10.0 / 100.5       # what the bias alone gives, at least
+    assert error <= g.direction_tilt
+    error, g = _biased(0.0)                  # the bias taken for noise: the bound falls below the error
+    assert 0 <= g.direction_tilt < error
+
+
+def _circling(g, partner_step, steps=3000, noise=8.0, seed=0):
+    """A partner that turns the wire about this arm at ``partner_step`` um a step (keeping its
+    length) while this arm, seeded noise on its readings, asks every step for 10 um across the
+    direction its guard believes, on the side that lengthens the true wire: the worst step for
+    a direction error. The wire is 1.5 K (the stiffest the guard allows for). Returns the
+    largest true force (mN)."""
+    kt = 1.5 * K
+    rng = np.random.default_rng(seed)
+    x = np.zeros(3)
+    partner = x + wire_vector(300.0 * np.array([1.0, 0.3, 0.2]) / np.linalg.norm([1.0, 0.3, 0.2]), kt, L0)
+    worst = 0.0
+    for _ in range(steps):
+        d = partner - x
+        u = d / np.linalg.norm(d)
+        reading = tension(d, kt, L0) + rng.normal(0.0, noise, 3)
+        far = g.state[0]["far_end"] - x
+        believed = far / np.linalg.norm(far) if g.state[0]["far_readings"] else reading / np.linalg.norm(reading)
+        across = u - np.dot(u, believed) * believed
+        if np.linalg.norm(across) < 1e-9:
+            across = np.cross(believed, [0.0, 0.0, 1.0])
+        x = x + g.filter(-10.0 * across / np.linalg.norm(across), reading, position_um=x)
+        assert not g.stopped
+        worst = max(worst, float(np.linalg.norm(tension(partner - x, kt, L0))))
+        d = partner - x                                           # the partner's chord about this arm
+        phi = 2.0 * np.arcsin(partner_step / (2.0 * np.hypot(d[0], d[1])))
+        c, s = np.cos(phi), np.sin(phi)
+        partner = x + np.array([c * d[0] - s * d[1], s * d[0] + c * d[1], d[2]])
+    return worst
+
+
+def test_a_partner_circling_at_its_step_limit_never_carries_the_force_past_the_limit():
+    """3,000 steps of a partner at 20 um a step, this arm at 8 mN of noise (limit 400 mN, the
+    whole room this arm's: ``share`` 1). Truthful guards, with and without averaging, hold;
+    one told the partner moves a hundredth of that lets the force past the limit: its average
+    lags the turning wire while it believes it sharp (so this test can fail)."""
+    kw = dict(noise_mN=8.0, max_step_um=10.0, reserve_mN=100.0, share=1.0)
+    single = _circling(guard(**kw), 20.0)
+    truthful = _circling(guard(partner_max_step_um=20.0, **kw), 20.0)
+    lied_to = _circling(guard(partner_max_step_um=0.2, **kw), 20.0)
+    limit = guard(**kw).limit_mN
+    assert single < limit and truthful < limit, (single, truthful)
+    assert lied_to > limit, lied_to
