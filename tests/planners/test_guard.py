@@ -193,13 +193,19 @@ def test_a_reading_against_the_pull_is_an_offset_not_a_push():
 
 
 def test_a_wire_that_stays_slack_while_this_arm_pulls_clears_the_suspicion():
-    """A real slack wire: this arm backs away along the last pull and the reading stays at zero."""
+    """A real slack wire: this arm backs away along the last pull and the reading stays at zero.
+
+    The fall (the first step, 1 um away) is suspected at ``90 + 103.95 + 0.26 + 0.60 = 194.81`` mN
+    (the stiffest wire's rise, ``e`` and the direction term), plus the other arm's share of the
+    room, ``0.5 (500 - (90 - 0.26)) = 205.13``: 399.94 mN. Each later step away is a slack wire's
+    proof of 46.2 mN (the softest wire's ``K/1.5`` over 1 um): 9 of them clear it, 10 steps in all
+    (without the other arm's share, 194.81 mN took 5, 6 steps)."""
     f = 90.0 * F / np.linalg.norm(F)
     u = f / np.linalg.norm(f)
     g = watching(noise_mN=0.05)
     x = np.zeros(3)
     g.filter(np.zeros(3), f, position_um=x)
-    for _ in range(8):
+    for _ in range(10):
         x = x - 1.0 * u                                           # 1 um a step away from the other arm
         g.filter(-1.0 * u, np.array([0.01, -0.02, 0.0]), position_um=x)
     assert not np.any(g.offset_mN)
@@ -233,6 +239,36 @@ def test_a_small_leftover_offset_is_cleared_and_a_later_tare_is_caught():
     g.filter(np.zeros(3), 300.0 * u, position_um=x)               # taut again, read truly
     g.filter(np.zeros(3), np.zeros(3), position_um=x)             # then tared under 300 mN
     assert np.linalg.norm(g.offset_mN) >= 299.0
+
+
+def test_a_second_tare_adds_to_the_offset_already_suspected():
+    """Tared under 300 mN, the wire pulls on by 100 mN (the tared sensor reads just that), and
+    the sensor is tared again: the 100 mN read since are lost too (the offset used to stay)."""
+    g = watching(noise_mN=0.05)
+    u = F / np.linalg.norm(F)
+    x = np.zeros(3)
+    g.filter(np.zeros(3), 300.0 * u, position_um=x)
+    g.filter(np.zeros(3), np.zeros(3), position_um=x)             # the first tare
+    first = float(np.linalg.norm(g.offset_mN))
+    assert first >= 299.0
+    g.filter(np.zeros(3), 100.0 * u, position_um=x)               # 100 mN more since
+    g.filter(np.zeros(3), np.zeros(3), position_um=x)             # the second tare
+    assert np.linalg.norm(g.offset_mN) >= first + 99.0
+
+
+def test_a_tare_counts_what_the_other_arms_guard_let_it_add():
+    """In the step of the tare the other arm backs away as far as its guard lets it (its share of
+    the room: 300 -> 400 mN on the 1.5 K wire its guard allows for); this arm reads about zero.
+    The force it keeps is at least the true one, not the 300 mN it read before."""
+    f = 300.0 * F / np.linalg.norm(F)
+    u = f / np.linalg.norm(f)
+    step = guard().filter(10.0 * u, -f)                           # the other arm, away from this one
+    true = np.linalg.norm(tension(wire_vector(f, 1.5 * K, L0) + step, 1.5 * K, L0))
+    assert true > 390.0
+    g = watching()
+    g.filter(np.zeros(3), f, position_um=np.zeros(3))
+    g.filter(np.zeros(3), np.array([0.2, -0.1, 0.0]), position_um=np.zeros(3))   # tared in that step
+    assert np.linalg.norm(np.array([0.2, -0.1, 0.0]) + g.offset_mN) >= true - 1e-6
 
 
 def test_without_a_read_back_position_the_offset_is_never_cleared():

@@ -393,18 +393,20 @@ def track_offset(model, state, reading, has_position, position):
                 vec3.store(s.offset, vec3.scale(vec3.load(s.offset), left / (left + rise)) if left > near else zero)
         # The reading turns against the last pull (a wire never pushes, whatever the size of the
         # reading), or it falls to near zero and the worst force with it: not yet slack. The force
-        # is taken to be what it was, plus what this arm's own move may have added on the
-        # stiffest wire. While an offset is suspected, a new fall does not add to it
-        # (docs/robust.md says what that costs).
+        # is taken to be what it was (with the offset already suspected: a second tare adds to
+        # the first), plus what this arm's own move may have added on the stiffest wire, plus
+        # what the other arm's guard may have let its move add: its share of the room left
+        # below the limit above the least force the last reading allows.
         pn = vec3.norm(prev)
         rn = vec3.norm(reading)
         fall = nb - vec3.norm(vec3.add(reading, vec3.load(s.offset)))
-        if not slack and pn > 2.0 * near and nb > near and not _nonzero(vec3.load(s.offset)):
+        if not slack and pn > 2.0 * near and nb > near:
             against = vec3.dot(reading, before) / nb < -near
             if against or (fall > near and rn <= max(near, m.tare_fraction * pn)):
                 expected = max(nb, predicted_force_norm(m, before, moved, zero))
                 if not has_moved:                         # unknown move: the largest one let through
                     expected = max(expected, predicted_force_norm(m, before, vec3.load(s.last_out), zero))
+                expected += m.share * max(m.limit - max(pn - m.error, 0.0), 0.0)
                 vec3.store(s.offset, vec3.sub(vec3.scale(before, expected / nb), reading))
     vec3.store(s.prev_reading, reading)
     s.has_prev_reading = True
