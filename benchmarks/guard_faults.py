@@ -25,7 +25,7 @@ from comanip.evaluate import random_scenario
 
 
 def one(job):
-    seed, index, noise, lo, hi, args_tare_watch = job
+    seed, index, noise, lo, hi, args_tare_watch, averaging = job
     rng = np.random.default_rng(np.random.SeedSequence([seed, index, 0x7A5E]))
     scenario, _ = random_scenario(seed, index, noise)
     c = float(rng.uniform(lo, hi))
@@ -37,7 +37,9 @@ def one(job):
     scenario = scenario.with_overrides(**over)
     out = []
     for method in ("proposed", "comparative", "robust"):
-        r = run_episode(scenario, method, guard={"tare_watch": args_tare_watch})
+        guard = {"tare_watch": args_tare_watch} if averaging else {"tare_watch": args_tare_watch,
+                                                                   "partner_max_step_um": None}
+        r = run_episode(scenario, method, guard=guard)
         out.append({"method": method, "index": index, "c": c, "tare": tare,
                     "tare_step": scenario.faults.tare_step, "tare_arm": scenario.faults.tare_arm,
                     "noise": noise, "peak": r.metrics["peak_force_mN"], "max_force": scenario.max_force_mN,
@@ -54,12 +56,16 @@ def main(argv=None) -> int:
     ap.add_argument("--stiffness", type=float, nargs=2, default=[0.7, 1.5], help="bench / told, range")
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--no-tare-watch", action="store_true", help="the guard without its tare rule")
+    ap.add_argument("--single-reading", action="store_true",
+                    help="the guard without its averaged direction (partner_max_step_um None)")
     args = ap.parse_args(argv)
-    jobs = [(args.seed, i, args.noise[i % len(args.noise)], *args.stiffness, not args.no_tare_watch)
+    jobs = [(args.seed, i, args.noise[i % len(args.noise)], *args.stiffness, not args.no_tare_watch,
+             not args.single_reading)
             for i in range(args.episodes)]
     with ProcessPoolExecutor(args.jobs) as pool:
         rows = [r for batch in pool.map(one, jobs, chunksize=4) for r in batch]
-    print(f"{args.episodes} set-ups x 3 methods, guard on (tare_watch {not args.no_tare_watch}), bench stiffness {args.stiffness[0]}-"
+    print(f"{args.episodes} set-ups x 3 methods, guard on (tare_watch {not args.no_tare_watch}, averaged direction "
+          f"{not args.single_reading}), bench stiffness {args.stiffness[0]}-"
           f"{args.stiffness[1]} x the told one, a stray tare in 3 of 4")
     print(f"{'method':12s} {'episodes':>8s} {'worst peak/Fm':>14s} {'over Fm':>8s} {'success':>8s} {'guard stops':>11s}")
     for method in ("proposed", "comparative", "robust", "all"):

@@ -20,6 +20,22 @@ the planner commands (um), and returns the increment that is safe to execute:
   With both arms guarded and ``share = 0.5`` their two rises add up to at most ``L``
   (to first order in the sideways motion), so the pair never passes the limit even
   though neither knows what the other does.
+* an averaged direction (with ``partner_max_step_um``; off by default, on in the guards of
+  :func:`comanip.episode.make_guard`): one reading's direction is uncertain by up to
+  ``2e/|F|`` (0.8 rad for a raw Nano-43 at 100 mN), which cuts every sideways step. The guard keeps the other end's position (this arm's read-back plus
+  the wire law's vector from the reading), averaged over its readings and carried through
+  this arm's own moves by the read-back, with a bound of its error across the wire: each
+  reading's in um at its own force (``|d| e/|F|``), its random part shrinking as readings are
+  averaged (about ``1/sqrt(n)``), its systematic part (``systematic_noise_mN``: a bias, an
+  undithered sensor's rounding) not, and the whole growing every step by the most the other
+  arm may have moved since (``partner_max_step_um``, its stage's rounding included). Where
+  that bound gives a tighter direction than the reading's own, the step's stretch is taken
+  along the averaged direction within it (:func:`track_direction`,
+  :func:`averaged_direction`); a reading that does not fit the average restarts it; no
+  read-back, or a suspected offset, keeps the single reading's rule. The force's size is
+  still the reading's, within ``e``. (Even one reading's bound is then the chord of the cone
+  its error allows, about ``e/|F|``, half the ``2e/|F|`` of the single reading's rule, which
+  bounds the chord for any error vector, along the wire included.)
 * a bad increment (wrong shape, NaN, inf) becomes a zero increment (reason
   ``"bad_step"``); one longer than ``max_step_um`` is scaled to it (no jumps).
 * a stiffness known only roughly: the true stiffness may be up to ``1 + stiffness_margin``
@@ -29,8 +45,10 @@ the planner commands (um), and returns the increment that is safe to execute:
   falls to near zero (within its noise, or to ``tare_fraction`` of what it
   was), or turns against the last pull (a wire never pushes), is not taken for a slack wire
   on its word: a sensor tared under load (a stray ``BIAS`` command to a Net F/T box, which
-  accepts it from any host) reads the same. The guard keeps the force it read before, plus
-  what this arm's own move may have added on the stiffest wire, as a *suspected offset*
+  accepts it from any host) reads the same. The guard keeps the force it read before (with
+  an offset already suspected: their sum, so that a second tare adds to the first), plus
+  what this arm's own move may have added on the stiffest wire, plus what the other arm's
+  guard may have let its move add (``share`` of the room left below ``L``), as a *suspected offset*
   (:attr:`SafetyGuard.offset_mN`): the force is then ``|reading + offset|``, never less than
   the reading, and a step's stretch is taken for the worst direction between the reading
   and the offset (their sum lies in the cone they span). The offset shrinks as the wire
@@ -49,8 +67,9 @@ the planner commands (um), and returns the increment that is safe to execute:
 
 Forces in mN, lengths in um, stiffness in mN/um. The rules are compiled kernels on a
 :data:`GUARD_MODEL` and a :data:`GUARD_STATE` record (:func:`guard_filter`,
-:func:`reading_fault`, :func:`predicted_force_norm`); :class:`SafetyGuard` holds one of
-each and turns any input (``None``, a wrong shape, text) into what the kernels take.
+:func:`reading_fault`, :func:`predicted_force_norm`, :func:`track_offset`,
+:func:`track_direction`); :class:`SafetyGuard` holds one of each and turns any input
+(``None``, a wrong shape, text) into what the kernels take.
 """
 
 from __future__ import annotations
