@@ -48,3 +48,19 @@ def test_run_takes_the_guard_and_the_belief_on_the_command_line(capsys):
     out = capsys.readouterr().out
     assert code in (0, 1) and "peak force (mN)" in out            # 0 or 1: the episode's own outcome
     assert main(["run", "--scenario", "paper", "--set", "belief.stiffness=nan"]) == 2
+
+
+def test_make_guard_tells_the_guard_the_partners_step_and_the_sensors_systematic_error():
+    """The other arm's max_step_um plus its stage's rounding (sqrt(3)/2 of 0.5 um); the bias's
+    norm at 3 sigma and, for a sensor whose noise is below half a count, its rounding."""
+    from comanip.bench.sensor import rounding_bias
+    from comanip.episode import make_guard
+    from comanip.hardware.agent import make_guard as agent_guard
+    s = load_scenario("paper").with_overrides(**{"stage.resolution_um": 0.5, "sensor.bias_mN": [3.0, 4.0, 0.0],
+                                                 "sensor.noise_mN": 1.0, "sensor.quantum_mN": 7.8125})
+    assert make_guard("leader", s).partner_max_step_um == pytest.approx(10.0 + 0.25 * np.sqrt(3.0))
+    assert make_guard("follower", s).partner_max_step_um == pytest.approx(5.0 + 0.25 * np.sqrt(3.0))
+    assert agent_guard("follower", s).partner_max_step_um == pytest.approx(5.0 + 0.25 * np.sqrt(3.0))
+    assert make_guard("leader", s).systematic_noise_mN == pytest.approx(5.0 / (3.0 * np.sqrt(3.0)) + 7.8125 / np.sqrt(12.0))
+    assert rounding_bias(14.14, 7.8125) == 0.0 and rounding_bias(1.0, 0.0) == 0.0      # dithered, or no counts
+    assert make_guard("leader", s, {"partner_max_step_um": None}).partner_max_step_um is None

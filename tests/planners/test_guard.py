@@ -422,3 +422,15 @@ def test_a_partner_circling_at_its_step_limit_never_carries_the_force_past_the_l
     limit = guard(**kw).limit_mN
     assert single < limit and truthful < limit, (single, truthful)
     assert lied_to > limit, lied_to
+
+
+def test_partner_steps_widen_the_bound_by_that_many_partner_steps():
+    """A caller that skipped cycles: the other arm moved 3 more times before the next reading."""
+    on_time, late = (guard(noise_mN=NOISE, partner_max_step_um=2.0, direction_weight=0.5) for _ in range(2))
+    _read(on_time, 1, np.array([100.0, 0.0, 0.0]))
+    _read(late, 1, np.array([100.0, 0.0, 0.0]))
+    late.partner_steps(3)
+    _read(on_time, 1, np.array([100.0, 0.0, 0.0]))
+    _read(late, 1, np.array([100.0, 0.0, 0.0]))
+    # half the lag survives the second reading: 0.5 x 3 x (2 + 16.9854 x 2/3200) = 3.0159 um more
+    assert late.direction_bound_um - on_time.direction_bound_um == pytest.approx(1.5 * 2.010616, abs=1e-5)
