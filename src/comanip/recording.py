@@ -623,7 +623,9 @@ def read_mcap(path) -> Recording:
             else:
                 take(record)
             if isinstance(record, Footer):
-                out.complete = True
+                # whole only with the closing magic too: a file cut inside those last 8 bytes
+                # has its footer but is not whole
+                out.complete = data.endswith(MCAP0_MAGIC)
     except (InvalidMagic, EndOfFile, McapError, ValueError, KeyError, struct.error):
         pass      # the file ends inside a record (its writer was killed): read up to there
     return out
