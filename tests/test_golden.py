@@ -53,7 +53,7 @@ CASES = _index()
 
 def _id(case) -> str:
     fname, name, _ = case
-    return f"{fname.split('.')[0]}/{name}"
+    return f"{fname.removesuffix('.npz.xz')}/{name}"
 
 
 @functools.lru_cache(maxsize=2)        # the cases run file by file: one file's arrays at a time
@@ -224,7 +224,7 @@ def _batches(cases):
         groups.setdefault((fname, key["method"], key["guard"]), []).append(case)
     out = []
     for (fname, method, guard), members in groups.items():
-        label = f"{fname.split('.')[0]}/{method}-{'guard' if guard else 'noguard'}"
+        label = f"{fname.removesuffix('.npz.xz')}/{method}-{'guard' if guard else 'noguard'}"
         marks = (pytest.mark.plain_python,) if fname == "paper.npz.xz" else ()
         out.append(pytest.param(members, id=label, marks=marks))
     return out

@@ -112,13 +112,22 @@ def episode_arrays(name: str, run: dict) -> dict[str, np.ndarray]:
     return arrays
 
 
+#: A scenario's cases in three files, so that a change to one part rewrites only its own: the
+#: paper's equations alone (``<scenario>``: proposed and comparative, no guard), the same behind
+#: the guard (``<scenario>.guarded``) and the robust pair (``<scenario>.robust``, guard off and on).
+SCENARIO_PARTS = {"": (("proposed", "comparative"), (False,)),
+                  ".guarded": (("proposed", "comparative"), (True,)),
+                  ".robust": (("robust",), GUARDS)}
+
+
 def groups() -> dict[str, list[dict]]:
     """Group name -> the keys of its cases, in the order they are recorded."""
     from comanip.scenarios import scenario_names
     out = {}
     for scenario in scenario_names():
-        out[scenario] = [{"kind": "scenario", "scenario": scenario, "method": m, "guard": g, "seed": s}
-                         for m in METHODS for g in GUARDS for s in SEEDS]
+        for part, (methods, guards) in SCENARIO_PARTS.items():
+            out[scenario + part] = [{"kind": "scenario", "scenario": scenario, "method": m, "guard": g, "seed": s}
+                                    for m in methods for g in guards for s in SEEDS]
     for n in EVAL_NOISE:            # one file a noise level: each stays below 5 MB
         out[f"{EVAL_GROUP}-n{n:g}"] = [{"kind": "evaluate", "method": m, "guard": True,
                                         "evaluate": {"seed": EVAL_SEED, "index": i, "noise_mN": n,
@@ -198,7 +207,76 @@ def _write_bytes(path: Path, data: bytes) -> None:
     tmp.replace(path)
 
 
-def make(out: Path, only: list[str] | None = None) -> int:
+def _identity(key: dict) -> str:
+    """What a case is, whatever file holds it: its kind, scenario or evaluation, method, guard, seed."""
+    return json.dumps({k: key.get(k) for k in ("kind", "scenario", "evaluate", "method", "guard", "seed")},
+                      sort_keys=True)
+
+
+class Frozen:
+    """The golden cases already in a folder (by :func:`_identity`), to keep the ones that still hold."""
+
+    def __init__(self, folder: Path):
+        index_path = folder / INDEX
+        self.where: dict[str, tuple[str, str, dict, dict]] = {}
+        self.files: dict[str, bytes] = {}      # read now: the new files replace them as they are made
+        if index_path.exists():
+            for fname, entry in json.loads(index_path.read_text())["files"].items():
+                if not (folder / fname).exists():
+                    continue
+                self.files[fname] = (folder / fname).read_bytes()
+                kept = {name: ks["source"] for ks in _kept_list(entry) for name in ks["cases"]}
+                for name, key in entry["cases"].items():
+                    self.where[_identity(key)] = (fname, name, key, kept.get(name, entry["source"]))
+        self._cache: tuple[str, dict] | None = None
+
+    def _arrays(self, fname: str) -> dict[str, np.ndarray]:
+        if self._cache is None or self._cache[0] != fname:
+            self._cache = (fname, decode(self.files[fname]))
+        return self._cache[1]
+
+    def holds(self, key: dict, name: str, new: dict[str, np.ndarray], new_key: dict):
+        """``(arrays, key, source)`` of the frozen case when ``new`` (its arrays, as
+        :func:`episode_arrays` gives them, named ``name``) reproduces it as the test requires
+        (every value the frozen case logged to 1e-9, NaN where NaN, text and JSON exactly, the
+        same steps and error; columns and metrics newer than it are not compared); else None."""
+        found = self.where.get(_identity(key))
+        if found is None:
+            return None
+        fname, old_name, old_key, source = found
+        if (old_key.get("n_steps"), old_key.get("error")) != (new_key.get("n_steps"), new_key.get("error")):
+            return None
+        arrays = self._arrays(fname)
+        old = {m[len(old_name) + 1:]: a for m, a in arrays.items() if m.startswith(old_name + "/")}
+        fresh = {m[len(name) + 1:]: a for m, a in new.items()}
+        # As the test: a column or a metric the frozen case lacks (newer than it) is not compared.
+        if not old.keys() <= fresh.keys():
+            return None
+        for member, b in old.items():
+            a = fresh[member]
+            if a.dtype.kind in "US" or member in ("metrics", "extras"):
+                if member == "metrics":
+                    ma, mb = json.loads(str(a)), json.loads(str(b))
+                    if not mb.keys() <= ma.keys() or not all(
+                            np.isclose(ma[k], mb[k], rtol=1e-9, atol=1e-9, equal_nan=True) for k in mb):
+                        return None
+                elif not np.array_equal(a, b):
+                    return None
+            elif a.shape != b.shape or not np.allclose(a, b, rtol=1e-9, atol=1e-9, equal_nan=True):
+                return None
+        renamed = {f"{name}/{m}": a for m, a in old.items()}
+        return renamed, old_key, source
+
+
+def _kept_list(entry: dict) -> list[dict]:
+    """An index entry's kept cases as a list of ``{"source", "cases"}`` (one dict in older files)."""
+    kept = entry.get("kept")
+    if not kept:
+        return []
+    return kept if isinstance(kept, list) else [kept]
+
+
+def make(out: Path, only: list[str] | None = None, keep: bool = False) -> int:
     source = _source()
     print(f"comanip: {source['comanip_file']} (commit {source.get('commit')}, dirty {source.get('dirty')})")
     if source.get("dirty"):
@@ -212,18 +290,24 @@ def make(out: Path, only: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     index_path = out / INDEX
     index = json.loads(index_path.read_text()) if only and index_path.exists() else {"format": FORMAT, "files": {}}
+    frozen = Frozen(out) if keep else None
+    on_disk = json.loads(index_path.read_text())["files"] if index_path.exists() else {}
+    # A full run replaces the files of an earlier layout (their cases are in the new files).
+    stale = set() if only else set(on_disk) - {f"{g}{SUFFIX}" for g in all_groups}
     sizes = {"raw": 0, "npz": 0, "xz": 0}
     t0 = time.time()
     for group, keys in all_groups.items():
         if only and group not in only:
             continue
         arrays, cases, steps, errors = {}, {}, 0, 0
+        kept: dict[str, dict] = {}                 # the source's JSON -> {"source", "cases"}
         t = time.time()
         for key in keys:
             run = run_case(key)
             name = case_name(key)
             if name in cases:
                 raise RuntimeError(f"{group}: two cases named {name}")
+            plain = key
             key = dict(key, n_steps=int(run["n_steps"]), scenario_name=run["scenario"],
                        columns=sorted(run["log"]))
             if run["seed"] is not None:
@@ -233,10 +317,18 @@ def make(out: Path, only: list[str] | None = None) -> int:
             if run["error"] is not None:
                 key["error"] = run["error"]
                 errors += 1
+            new = episode_arrays(name, run)
+            held = frozen.holds(plain, name, new, key) if frozen else None
+            if held is not None and held[2] != source:       # the frozen case still holds: keep it
+                new, key, old_source = held
+                slot = kept.setdefault(json.dumps(old_source, sort_keys=True), {"source": old_source, "cases": []})
+                slot["cases"].append(name)
             cases[name] = key
-            arrays.update(episode_arrays(name, run))
+            arrays.update(new)
             steps += run["n_steps"]
         entry = {"format": FORMAT, "group": group, "source": source, "cases": cases}
+        if kept:
+            entry["kept"] = sorted(kept.values(), key=lambda k: json.dumps(k, sort_keys=True))
         arrays = {"__index__": np.asarray(json.dumps(entry, sort_keys=True)), **arrays}
         data = encode(arrays)
         if decode(data).keys() != arrays.keys():                       # pragma: no cover
@@ -251,9 +343,15 @@ def make(out: Path, only: list[str] | None = None) -> int:
             sizes[k] += v
         print(f"{path.name:31s} {len(cases):3d} cases {steps:7d} steps  raw {raw / 1e6:6.2f} MB  "
               f"npz {zbuf.tell() / 1e6:5.2f} MB  xz {len(data) / 1e6:5.2f} MB  ({time.time() - t:.1f} s)"
-              + (f"  {errors} raised" if errors else ""), flush=True)
+              + (f"  {errors} raised" if errors else "")
+              + ("".join(f"; {len(k['cases'])} kept from {k['source'].get('commit', '?')[:12]}" for k in entry.get("kept", []))),
+              flush=True)
     index["files"] = dict(sorted(index["files"].items()))
     _write_bytes(index_path, (json.dumps(index, indent=1, sort_keys=True) + "\n").encode())
+    for name in stale:
+        if (out / name).exists():
+            (out / name).unlink()
+            print(f"removed {name} (an earlier layout's file)")
     print(f"total: raw {sizes['raw'] / 1e6:.2f} MB, as np.savez_compressed {sizes['npz'] / 1e6:.2f} MB, "
           f"written (xz) {sizes['xz'] / 1e6:.2f} MB, in {time.time() - t0:.0f} s; index {index_path}")
     return 0
@@ -293,10 +391,12 @@ def main(argv=None) -> int:
     ap.add_argument("--check", action="store_true", help="write nothing; print the files' sizes and cases")
     ap.add_argument("--only", nargs="+", metavar="GROUP", help="record only these groups (scenario names, "
                                                                f"{EVAL_GROUP}-n<noise>)")
+    ap.add_argument("--keep", action="store_true", help="keep every frozen case that the code still reproduces "
+                                                         "(to the test's 1e-9) as it was, with its source")
     args = ap.parse_args(argv)
     if args.check:
         return check(args.out)
-    return make(args.out, args.only)
+    return make(args.out, args.only, args.keep)
 
 
 if __name__ == "__main__":

@@ -97,9 +97,10 @@ def test_a_low_reading_of_a_tracked_taut_wire_is_not_slack():
 
 def test_on_a_slack_wire_the_robust_follower_goes_on_with_the_leader_then_backs_away_doubling():
     """The first slack step is the last following motion plus eq. 30's correction (the leader is
-    taken to go on at its step less the shortfall); the filter keeps the leader's step (widened by
-    leader_accel_along² a slack reading); the repeats back away, each twice the last, up to
-    slack_repeat_step."""
+    taken to go on at its step less the shortfall), and the filter keeps the leader's step through
+    that reading (widened by leader_accel_along²); a wire still slack at the next reading says the
+    leader did not go on: its step is forgotten, and the repeats back away, each twice the last,
+    up to slack_repeat_step."""
     f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=0.05, slack_repeat_step=8.0)
     fd = np.array(FD)
     d = wire_vector3(tuple(fd * 80.0 / np.linalg.norm(fd)), K, L0)
@@ -115,16 +116,19 @@ def test_on_a_slack_wire_the_robust_follower_goes_on_with_the_leader_then_backs_
     lengths = []
     first = f.step([0.0, 0.0, 0.0], x)
     np.testing.assert_allclose(first, np.add(following, correction), atol=1e-12)
+    s = f.state[0]
+    np.testing.assert_allclose(s["filter_x"][3:], velocity, atol=1e-12)          # the leader's step kept
+    # widened by the prediction before the slack reading (Q_v = 0.2² I: equal process noise
+    # across and along) and by the reset
+    np.testing.assert_allclose(np.diag(s["filter_P"])[3:], pv + 2 * 0.2 ** 2, rtol=1e-9)
     assert f.diagnostics.slack_rule == SLACK_RULES[rule]
     length = f.state[0]["slack_length"]
     for _ in range(5):
         lengths.append(float(np.linalg.norm(f.step([0.0, 0.0, 0.0], x))))
     np.testing.assert_allclose(lengths, [min(length * 2 ** i, 8.0) for i in range(1, 6)], rtol=1e-9)
     s = f.state[0]
-    np.testing.assert_allclose(s["filter_x"][3:], velocity, atol=1e-12)          # the leader's step kept
-    # widened by the prediction before the first slack reading (Q_v = 0.2² I with equal process
-    # noise across and along) and by each of the six resets
-    np.testing.assert_allclose(np.diag(s["filter_P"])[3:], pv + 7 * 0.2 ** 2, rtol=1e-9)
+    assert np.all(s["filter_x"][3:] == 0.0)                               # then forgotten
+    np.testing.assert_allclose(np.diag(s["filter_P"])[3:], 3.0 ** 2)     # initial_velocity²
     # the paper's follower steps back by eq. 30 and repeats the same step
     p = FollowerPlanner(FD, K, L0, 500, 10, slack_repeat_step=1.0)
     d = wire_vector3(tuple(fd * 80.0 / np.linalg.norm(fd)), K, L0)

@@ -94,6 +94,7 @@ FOLLOWER_STATE = np.dtype([
     # weighted mean, the mean force (mN) and its variance per axis (mN²), and the wire planned
     # with (stiffness mN/um as learned and its variance, natural length um as told)
     ("along_prev", "f8"), ("has_along_prev", "?"),   # the leader's step along the wire, last step (robust)
+    ("slack_count", "i8"),                           # slack readings in a row (robust)
     ("still", "?"), ("still_count", "i8"), ("still_ewma", "f8"), ("still_mean", "f8", 3), ("still_var", "f8"),
     ("stiffness_est", "f8"), ("stiffness_var", "f8"), ("natural_length_est", "f8"),
     # the last decision (FollowerDiagnostics)
@@ -560,6 +561,7 @@ def follower_step(model, state, history, errors, force, position):
             if not taut and fn > m.slack_force:
                 taut = _taut_more_likely(m, s, f, executed)
         if taut:
+            s.slack_count = 0
             vec3.store(s.innovation, kalman_update(s.filter_x, s.filter_P, s.filter_work, s.filter_initialised, f,
                                              m.filter_force_noise, s.stiffness_est, s.natural_length_est))
             s.filter_initialised = True
@@ -573,9 +575,12 @@ def follower_step(model, state, history, errors, force, position):
         else:
             if s.still:
                 _leave_still(m, s)
-            # A slack wire keeps the leader's step, widened (the slack steps take the leader to
-            # go on at it, less the shortfall of eqs. 29-31).
-            kalman_reset(s.filter_x, s.filter_P, m.initial_velocity, m.leader_accel_along, s.k > 0)
+            # The first slack reading keeps the leader's step, widened (the first slack step takes
+            # the leader to go on at it, less the shortfall of eqs. 29-31); a wire still slack at
+            # the next reading says the leader did not go on: its step is forgotten.
+            s.slack_count += 1
+            kalman_reset(s.filter_x, s.filter_P, m.initial_velocity, m.leader_accel_along,
+                         s.k > 0 and s.slack_count == 1)
             s.filter_initialised = False
     window = errors.shape[0]
     errors[s.errors_head] = vec3.norm(vec3.sub(f, vec3.load(m.desired_force)))
