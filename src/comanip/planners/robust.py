@@ -137,14 +137,25 @@ def kalman_predict(x, P, executed_um, accel_across_um, accel_along_um, stage_noi
 
 
 @kernel
-def _solve3(S, b):
-    """``S^-1 b`` for a symmetric positive 3x3 ``S`` (Cholesky)."""
-    l00 = math.sqrt(S[0, 0])
+def _cholesky3(S, floor):
+    """The Cholesky factor's entries ``(l00, l10, l20, l11, l21, l22)`` of a symmetric 3x3 ``S``
+    that is a positive semi-definite matrix plus a diagonal of at least ``floor`` (a covariance
+    plus a measurement's): each pivot, a Schur complement of ``S``, is then at least ``floor``,
+    and is kept so where rounding would take it below (a filter told a process noise of 1e9 um
+    adds 1e18 to entries whose difference is 1e-6)."""
+    l00 = math.sqrt(max(S[0, 0], floor))
     l10 = S[1, 0] / l00
     l20 = S[2, 0] / l00
-    l11 = math.sqrt(S[1, 1] - l10 * l10)
+    l11 = math.sqrt(max(S[1, 1] - l10 * l10, floor))
     l21 = (S[2, 1] - l20 * l10) / l11
-    l22 = math.sqrt(S[2, 2] - l20 * l20 - l21 * l21)
+    l22 = math.sqrt(max(S[2, 2] - l20 * l20 - l21 * l21, floor))
+    return l00, l10, l20, l11, l21, l22
+
+
+@kernel
+def _solve3(S, b, floor):
+    """``S^-1 b`` for ``S`` as :func:`_cholesky3` takes it."""
+    l00, l10, l20, l11, l21, l22 = _cholesky3(S, floor)
     y0 = b[0] / l00
     y1 = (b[1] - l10 * y0) / l11
     y2 = (b[2] - l20 * y0 - l21 * y1) / l22
@@ -211,7 +222,7 @@ def kalman_update(x, P, work, initialised, force_mN, force_noise_mN, stiffness, 
         for c in range(3):
             S[r, c] = B[r][0] * PH[0, c] + B[r][1] * PH[1, c] + B[r][2] * PH[2, c] + (Rm[r] if r == c else 0.0)
     for i in range(6):
-        g = _solve3(S, (PH[i, 0], PH[i, 1], PH[i, 2]))
+        g = _solve3(S, (PH[i, 0], PH[i, 1], PH[i, 2]), min(along, across))
         G[i, 0], G[i, 1], G[i, 2] = g[0], g[1], g[2]
     for i in range(6):
         x[i] += G[i, 0] * innovation[0] + G[i, 1] * innovation[1] + G[i, 2] * innovation[2]
@@ -245,14 +256,9 @@ def kalman_update(x, P, work, initialised, force_mN, force_noise_mN, stiffness, 
 
 
 @kernel
-def _cholesky_log_det3(S):
-    """``log det S`` (S symmetric positive 3x3, its Cholesky factor's diagonal)."""
-    l00 = math.sqrt(S[0, 0])
-    l10 = S[1, 0] / l00
-    l20 = S[2, 0] / l00
-    l11 = math.sqrt(S[1, 1] - l10 * l10)
-    l21 = (S[2, 1] - l20 * l10) / l11
-    l22 = math.sqrt(S[2, 2] - l20 * l20 - l21 * l21)
+def _log_det3(S, floor):
+    """``log det S`` for ``S`` as :func:`_cholesky3` takes it (its factor's diagonal)."""
+    l00, _, _, l11, _, l22 = _cholesky3(S, floor)
     return 2.0 * (math.log(l00) + math.log(l11) + math.log(l22))
 
 
@@ -270,7 +276,7 @@ def taut_log_odds(predicted_mN, S, reading_mN, force_noise_mN, shorter_chance, s
         return -math.inf
     sigma2 = force_noise_mN * force_noise_mN
     r = vec3.sub(reading_mN, predicted_mN)
-    taut = -0.5 * (vec3.dot(r, _solve3(S, r)) + _cholesky_log_det3(S))
+    taut = -0.5 * (vec3.dot(r, _solve3(S, r, sigma2)) + _log_det3(S, sigma2))
     slack = -0.5 * (vec3.dot(reading_mN, reading_mN) / sigma2 + 3.0 * math.log(sigma2))
     prior = min(max(slack_prior + shorter_chance, 1e-12), 1.0 - 1e-12)
     return taut - slack + math.log((1.0 - prior) / prior)
