@@ -149,6 +149,29 @@ def test_random_setups_succeed_on_a_coarse_stage(resolution, noise):
     assert (res.metrics["over_limit_steps"] == 0).all()
 
 
+@pytest.mark.parametrize("resolution", [0.5, 0.05])
+def test_random_setups_succeed_at_a_raw_nano43(resolution):
+    """The 8 mN rows (a raw Nano-43, counts of 7.8125 mN) as a seeded copy: 24 of evaluate's
+    random set-ups, guard on; the rows ask 90 % (0.5 um) and 93 % (0.05 um) of 500."""
+    from comanip.batch import run_batch
+    from comanip.evaluate import random_scenario
+    scenarios = [random_scenario(0, i, 8.0, stage_resolution_um=resolution)[0] for i in range(24)]
+    res = run_batch(scenarios, "robust", guard=True)
+    assert res.metrics["success"].sum() >= 22
+    assert (res.metrics["over_limit_steps"] == 0).all()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_paper_scenario_peak_and_steps(seed):
+    """The paper scenario's row: a peak of at most 120 mN (|F_d| is 91 mN) and both done within
+    170 steps."""
+    from comanip.episode import run_episode
+    r = run_episode("paper", "robust", seed=seed)
+    assert r.metrics["success"] == 1.0
+    assert r.metrics["peak_force_mN"] <= 120.0
+    assert r.metrics["done_step"] <= 170
+
+
 def test_paper_scenario_path_is_nearly_straight():
     from comanip.episode import run_episode
     r = run_episode("paper", "robust")
