@@ -218,7 +218,8 @@ def make_guard(role: str, scenario: Scenario, guard: bool | dict = True,
     readings (``partner_max_step_um``: the other arm's ``max_step_um`` plus its stage's
     rounding, ``sqrt(3)/2`` of ``stage.resolution_um``), the sensor's bias and, for an
     undithered sensor, its rounding (:func:`~comanip.bench.sensor.rounding_bias`) kept out
-    of the averaging (``systematic_noise_mN``). ``guard`` may be a dict of SafetyGuard
+    of the averaging (``systematic_noise_mN``); a drifting sensor's readings are not averaged
+    (``sensor.drift_mN`` > 0). ``guard`` may be a dict of SafetyGuard
     keywords that override these (``partner_max_step_um=None``: the single reading's rule).
     """
     if role not in ("leader", "follower"):
@@ -229,9 +230,12 @@ def make_guard(role: str, scenario: Scenario, guard: bool | dict = True,
     systematic = bias + rounding_bias(s.sensor.noise_mN, s.sensor.quantum_mN)
     step = s.leader.max_step_um if role == "leader" else s.follower.max_step_um
     partner = s.follower.max_step_um if role == "leader" else s.leader.max_step_um
+    # A drifting sensor's bias differs from one reading to the next: its readings are not
+    # averaged (their drift is no error the averaging knows of).
+    averaged = s.sensor.drift_mN == 0.0
     kw = dict(noise_mN=noise, reserve_mN=reserve_fraction * s.max_force_mN,
               saturation_mN=s.sensor.saturation_mN, max_held_steps=HELD_STEPS,
-              partner_max_step_um=partner + np.sqrt(3.0) / 2.0 * s.stage.resolution_um,
+              partner_max_step_um=partner + np.sqrt(3.0) / 2.0 * s.stage.resolution_um if averaged else None,
               systematic_noise_mN=systematic)
     if isinstance(guard, dict):
         kw.update(guard)

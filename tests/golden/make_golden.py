@@ -344,7 +344,8 @@ def make(out: Path, only: list[str] | None = None, keep: bool = False) -> int:
         print(f"{path.name:31s} {len(cases):3d} cases {steps:7d} steps  raw {raw / 1e6:6.2f} MB  "
               f"npz {zbuf.tell() / 1e6:5.2f} MB  xz {len(data) / 1e6:5.2f} MB  ({time.time() - t:.1f} s)"
               + (f"  {errors} raised" if errors else "")
-              + ("".join(f"; {len(k['cases'])} kept from {k['source'].get('commit', '?')[:12]}" for k in entry.get("kept", []))),
+              + "".join(f"; {len(k['cases'])} kept from {k['source'].get('commit', '?')[:12]}"
+                        for k in entry.get("kept", [])),
               flush=True)
     index["files"] = dict(sorted(index["files"].items()))
     _write_bytes(index_path, (json.dumps(index, indent=1, sort_keys=True) + "\n").encode())

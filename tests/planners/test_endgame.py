@@ -8,7 +8,8 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from comanip import FollowerPlanner, LeaderPlanner
-from comanip.planners.endgame import GRID_REACH, grid_step, learn_stiffness, rescale_wire, still_residual
+from comanip.planners.endgame import learn_stiffness, rescale_wire, still_residual
+from comanip.planners.grid import GRID_REACH, grid_step
 from comanip.planners.leader import force_change, reachable_goal
 from comanip.wire import tension3, wire_vector3
 

@@ -38,6 +38,5 @@ def test_grid_move_is_whole_stage_steps_within_max_step_and_no_worse_along_than_
     assert np.linalg.norm(move) <= 5.0 + 1e-9
     rounded = q * np.round(np.asarray(step) / q)
     if np.linalg.norm(rounded) <= 5.0:
-        along = abs((move - step) @ u)
-        cost = along + ACROSS_WEIGHT * np.linalg.norm(move - step)
-        assert cost <= abs((rounded - step) @ u) + ACROSS_WEIGHT * np.linalg.norm(rounded - step) + 1e-12
+        # the rounding is the nearest grid point: a cheaper move errs less along the wire too
+        assert abs((move - step) @ u) <= abs((rounded - step) @ u) + 1e-12

@@ -9,9 +9,10 @@ import pytest
 
 from comanip import FollowerPlanner, LeaderPlanner
 from comanip.planners.follower import _leader_seems_still
-from comanip.planners.leader import BRAKE_UM, GROW_BACK_UM, grow_back
+from comanip.planners.leader import GRID_DIRECTION_RAD, grow_back
+from comanip.planners.params import LeaderParams
 from comanip.planners.slack import SLACK_RULES, recovery_step
-from comanip.planners.robust import WireKalmanFilter, kalman_update, predicted_force, taut_log_odds
+from comanip.planners.robust import WireKalmanFilter, _solve3, predicted_force, taut_log_odds
 from comanip.wire import tension3, wire_vector3
 
 pytestmark = pytest.mark.plain_python   # also run as plain Python (NUMBA_DISABLE_JIT=1)
@@ -29,10 +30,11 @@ def test_taut_log_odds_by_hand():
     r2 = 15.0 ** 2 + 5.0 ** 2
     taut = -0.5 * (r2 / (sigma ** 2 + p) + 3 * math.log(sigma ** 2 + p))
     slack = -0.5 * ((30.0 ** 2 + 5.0 ** 2) / sigma ** 2 + 3 * math.log(sigma ** 2))
-    prior = 0.01 + 0.02
+    prior = 0.01 + 0.99 * 0.02                 # slack_prior, or else the prediction's shorter wire
     want = taut - slack + math.log((1 - prior) / prior)
-    assert taut_log_odds(predicted, S, reading, sigma, 0.02, 0.01, 24.0) == pytest.approx(want, rel=1e-12)
-    assert want > 0                            # 30 mN against a 45 mN prediction: taut
+    got = taut_log_odds(predicted, S, reading, sigma, 0.02, 0.01, 24.0)
+    assert got == pytest.approx(want, rel=1e-12)
+    assert got > 0                             # 30 mN against a 45 mN prediction: taut
     # near zero against the same prediction: slack
     assert taut_log_odds(predicted, S, (3.0, -2.0, 1.0), sigma, 0.02, 0.01, 24.0) < 0
     # a prediction at or below the vouching level says nothing: slack whatever the reading
@@ -157,14 +159,76 @@ def test_the_leader_is_still_only_once_its_along_step_is_known():
 # ------------------------------------------------------------ the leader's grow-back
 
 def test_a_cut_step_grows_back_from_the_step_the_stage_made():
+    g = LeaderParams().step_growth                  # 0.2 um
     # cut to 1 um: the next step is at most 1 + 0.2 um on a fine stage, 1 + 0.5 um on a coarse one
-    assert grow_back((5.0, 0.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.05) == pytest.approx((1.0 + GROW_BACK_UM, 0, 0))
-    assert grow_back((3.0, 4.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5) == pytest.approx((0.9, 1.2, 0.0))
+    assert grow_back((5.0, 0.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.05, g) == pytest.approx((1.0 + g, 0, 0))
+    assert grow_back((3.0, 4.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5, g) == pytest.approx((0.9, 1.2, 0.0))
     # a step made in full, within the stage's rounding, is no cut; nor is a stage that did not move
-    assert grow_back((5.0, 0.0, 0.0), (4.6, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5) == (5.0, 0.0, 0.0)
-    assert grow_back((5.0, 0.0, 0.0), (0.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5) == (5.0, 0.0, 0.0)
+    assert grow_back((5.0, 0.0, 0.0), (4.6, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5, g) == (5.0, 0.0, 0.0)
+    assert grow_back((5.0, 0.0, 0.0), (0.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5, g) == (5.0, 0.0, 0.0)
     # a planned step already short enough stays
-    assert grow_back((1.1, 0.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.05) == (1.1, 0.0, 0.0)
+    assert grow_back((1.1, 0.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.05, g) == (1.1, 0.0, 0.0)
+
+
+def test_the_robust_leader_grows_a_cut_step_back_gently_over_several_steps():
+    """A stage that made 1 um of a 5 um step (its guard cut it): the next step is 1.2 um, and the
+    ones after it grow by eq. 3's factor, at most step_growth a step, not back to 5 um once one
+    of them is made in full."""
+    leader = LeaderPlanner([4000.0, 0.0, 0.0], K, 500, 5, method="robust", stage_resolution=0.0)
+    force = np.array([-90.0, 0.0, 0.0])
+    x = np.zeros(3)
+    for _ in range(40):                              # up to x_am
+        x = x + leader.step(force, x)
+    assert np.linalg.norm(leader.diagnostics.step_um) == pytest.approx(5.0)
+    x = x + 0.2 * leader.step(force, x)              # the stage makes a fifth of it
+    lengths = []
+    for _ in range(6):
+        step = leader.step(force, x)
+        lengths.append(float(np.linalg.norm(step)))
+        x = x + step                                 # made in full from now on
+    assert lengths[0] == pytest.approx(1.2)
+    assert np.all(np.diff(lengths) > 0) and np.all(np.diff(lengths) <= 0.2 + 1e-9)
+    assert lengths[-1] < 1.2 + 5 * 0.2 + 1e-9
+
+
+def test_the_robust_leader_places_its_transport_step_on_the_grid_along_its_reading():
+    """In transport on a 0.5 um stage, a whole number of stage steps (grid_move, tested in
+    test_grid.py) while the reading's direction is known (sqrt(2) sigma / |F| below
+    GRID_DIRECTION_RAD); beyond that, the planned step itself, left to the stage's rounding."""
+    goal = np.array([400.0, 500.0, 100.0])
+    force = -np.array([55.1, 42.8, 37.4]) * 1.2
+    leader = LeaderPlanner(goal, K, 500, 5, method="robust", stage_resolution=0.5, force_noise=2.0)
+    x = np.zeros(3)
+    for _ in range(30):
+        step = leader.step(force, x)
+        assert leader.diagnostics.mode in ("initial", "transport")
+        if leader.diagnostics.mode == "transport":
+            np.testing.assert_allclose(step / 0.5, np.round(step / 0.5), atol=1e-9)
+        x = x + step
+    noisy = LeaderPlanner(goal, K, 500, 5, method="robust", stage_resolution=0.5, force_noise=60.0)
+    assert math.sqrt(2) * 60.0 > GRID_DIRECTION_RAD * np.linalg.norm(force)
+    x = np.zeros(3)
+    off_grid = 0
+    for _ in range(30):
+        step = noisy.step(force, x)
+        off_grid += not np.allclose(step / 0.5, np.round(step / 0.5), atol=1e-9)
+        x = x + step
+    assert off_grid > 0                              # left to the stage's rounding
+
+
+def test_the_robust_follower_tracks_on_its_stage_grid():
+    f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=2.0, stage_resolution=0.5)
+    d = np.array(wire_vector3(tuple(np.array(FD) * 0.9), K, L0))
+    x = np.zeros(3)
+    lead = np.array([2.0, 1.5, 0.5])
+    tracked = 0
+    for _ in range(40):
+        step = f.step(tension3(tuple(d), K, L0), x)
+        if f.diagnostics.mode == "track":
+            np.testing.assert_allclose(step / 0.5, np.round(step / 0.5), atol=1e-9)
+            tracked += 1
+        x, d = x + step, d + lead - step
+    assert tracked > 30
 
 
 # ------------------------------------------------------------ the end game's turns
@@ -195,8 +259,9 @@ def test_an_end_game_turn_risks_at_most_settle_rise_of_the_desired_force():
 
 def test_the_robust_leader_speeds_up_and_brakes_by_at_most_a_fixed_change_a_step():
     """Eq. 3 lets a step grow by xi_max (30 %) at once; the robust leader's grows by at most
-    GROW_BACK_UM a step, and it brakes along sqrt(2 BRAKE_UM r) (r: the distance left), so that the
+    step_growth a step, and it brakes along sqrt(2 brake r) (r: the distance left), so that the
     follower's filter, whose model lets the leader's step change by 0.2 um a step, keeps up."""
+    growth, brake = LeaderParams().step_growth, LeaderParams().brake
     leader = LeaderPlanner([400.0, 500.0, 100.0], K, 500, 5, method="robust", stage_resolution=0.0)
     x = np.zeros(3)
     lengths, left = [], []
@@ -211,7 +276,50 @@ def test_the_robust_leader_speeds_up_and_brakes_by_at_most_a_fixed_change_a_step
         x = x + step
     assert leader.done
     lengths, left = np.array(lengths), np.array(left)
-    assert np.max(np.diff(lengths)) <= GROW_BACK_UM + 1e-9
+    assert np.max(np.diff(lengths)) <= growth + 1e-9
     transport = left > lengths                    # not the last step onto the goal
-    assert np.all(lengths[transport] <= np.maximum(np.sqrt(2 * BRAKE_UM * left[transport]), 0.2) + 1e-9)
+    assert np.all(lengths[transport] <= np.maximum(np.sqrt(2 * brake * left[transport]), 0.2) + 1e-9)
     assert lengths.max() == pytest.approx(5.0)
+
+
+def test_the_cholesky_pivots_hold_where_rounding_would_take_them_below_zero():
+    """A covariance of 1e18 um² along one direction plus a measurement's 1e-6: rounding loses the
+    measurement in every pivot, and the last goes negative; each is kept at least the measurement's
+    variance (a Schur complement of S is at least it), and the solution is finite."""
+    v = np.array([0.18881711923692265, -0.19839032737660414, 0.9617636786063786])   # rounds a pivot below 0
+    S = 1e18 * np.outer(v, v) + 1e-6 * np.eye(3)
+    l00 = math.sqrt(S[0, 0])
+    assert S[1, 1] - (S[1, 0] / l00) ** 2 <= 0.0          # what the floor is for
+    with np.errstate(invalid="raise"):
+        x = _solve3(S, (1.0, -1.0, 0.5), 1e-6)
+    assert np.all(np.isfinite(x))
+
+
+def test_the_first_taut_step_after_one_slack_reading_follows_the_kept_step():
+    f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=0.05)
+    d = np.array(wire_vector3(tuple(np.array(FD) * 0.9), K, L0))
+    x = np.zeros(3)
+    lead = np.array([1.0, 0.5, 0.2])
+    for _ in range(30):
+        step = f.step(tension3(tuple(d), K, L0), x)
+        x, d = x + step, d + lead - step
+    f.step([0.0, 0.0, 0.0], x)                       # one slack reading: the step is kept
+    kept = f.state[0]["filter_x"][3:].copy()
+    assert np.linalg.norm(kept) > 0.5
+    f.step(tension3(tuple(d), K, L0), x)
+    assert f.diagnostics.mode == "resume"
+    np.testing.assert_allclose(f.diagnostics.following, kept, atol=1e-12)
+
+
+def test_the_end_games_mean_starts_from_the_filters_force_not_the_reading():
+    f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=8.0)
+    fd = np.array(FD)
+    _tracked(f, fd)
+    s = f.state[0]
+    s["still"], s["still_count"] = True, 0           # the leader just seemed still
+    low = fd * 0.6                                   # a low reading, within the noise of a taut wire
+    f.step(low, [0.0, 0.0, 0.0])
+    s = f.state[0]
+    filtered = tension3(tuple(s["filter_x"][:3]), K, L0)
+    np.testing.assert_allclose(s["still_mean"], filtered, atol=1e-9)
+    assert np.linalg.norm(s["still_mean"] - low) > 1.0           # and not the reading

@@ -15,6 +15,14 @@ slack it steps back by eqs. 28-31 until a force is read again. It reports done
 when the force has stayed at the desired one (eq. 25) and it believes the leader
 has stopped.
 
+The robust method (``method="robust"``, docs/robust.md) replaces eqs. 13-14 by a Kalman
+filter on the wire model (:mod:`comanip.planners.robust`), weighs a low reading against
+the filter's prediction before it calls the wire slack, takes the leader to go on at its
+step less eq. 29's shortfall on the first slack step (its repeats back away, doubling),
+places its tracking moves on its stage's grid (:mod:`comanip.planners.grid`), and ends
+through an end game on the mean of its readings once the leader seems still
+(:mod:`comanip.planners.endgame`).
+
 Timeline: at step k the planner reads ``F_b(k)`` and ``x_b(k)`` and returns
 ``Δx_b(k)``. The move it executed, ``Δx_b(k-1)`` of eq. 13, is taken from its own
 stage's read-back positions, so a missed or rounded step is accounted for.
@@ -32,14 +40,15 @@ from comanip.config import build, record_to_dict
 from comanip.jit import kernel, records
 from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, PlannerInputError, positive, vector3, vector3_tuple
 from comanip.planners.compensation import angle_to_desired, compensate, direction_compensation, rodrigues, rotate
-from comanip.planners.endgame import grid_step, learn_stiffness, rescale_wire, still_residual
+from comanip.planners.endgame import learn_stiffness, rescale_wire, still_residual
 from comanip.planners.confidence import (EXPECTED_FORCE_MODELS, confidence_factor, expected_force, force_offset,
                                          update_confidence)
-from comanip.planners.grid import grid_move
+from comanip.planners.grid import grid_move, grid_step
 from comanip.planners.estimation import estimator_update, following_motion, reconstruct_leader_step
 from comanip.planners.params import FollowerParams
 from comanip.planners.robust import (along_variance, kalman_confidence, kalman_done_tolerances, kalman_predict,
-                                     kalman_reset, kalman_update, predicted_force, taut_log_odds)
+                                     kalman_reset, kalman_update, below_chance, predicted_force,
+                                     taut_log_odds)
 from comanip.planners.slack import EQ31, NO_RULE, REPEAT, RETREAT, SLACK_RULES, recovery_step
 from comanip.wire import tension3, wire_vector3
 
@@ -174,8 +183,9 @@ def _taut_step(m, s, history, errors, f, executed):
         mode = INITIAL if s.k == 0 else RESUME
         f_prev, theta_prev = f, angle_to_desired(f, fd)    # no P term yet
         if mode == RESUME and m.robust and m.following:
-            # Robust: the filter kept the leader's step through the slack wire; follow it at once
-            # (a leader still moving away would otherwise stretch the wire by its whole step).
+            # Robust: the filter kept the leader's step through a wire slack for one reading;
+            # follow it at once (eq. 12 with C = 1: a leader still moving away would otherwise
+            # stretch the wire by its whole step). After a longer slack wire the step is zero.
             follow = _leader_estimate(m, s)
     else:
         mode = TRACK
@@ -299,11 +309,7 @@ def _leader_seems_still(m, s):
     v = (s.filter_x[3], s.filter_x[4], s.filter_x[5])
     u = vec3.unit((s.filter_x[0], s.filter_x[1], s.filter_x[2]))
     along = abs(vec3.dot(v, u))
-    along_sd = 0.0                                # the along-wire step's variance, u^T P_v u
-    for i in range(3):
-        for j in range(3):
-            along_sd += u[i] * s.filter_P[3 + i, 3 + j] * u[j]
-    along_sd = math.sqrt(max(along_sd, 0.0))
+    along_sd = math.sqrt(max(along_variance(s.filter_P[3:, 3:], u), 0.0))   # u^T P_v u
     spread = math.sqrt(s.filter_P[3, 3] + s.filter_P[4, 4] + s.filter_P[5, 5])
     return (along < m.leader_still and along_sd < m.leader_still
             and vec3.norm(v) < m.leader_still + 2.0 * spread)
@@ -448,7 +454,8 @@ def _still_check(m, s, reading, executed):
 @kernel
 def _taut_more_likely(m, s, reading, executed):
     """Whether a reading (mN) below the noise-aware slack level but above ``slack_force`` is
-    likelier a taut wire's (``executed``: the follower's last move, um) than a slack one's (:func:`~comanip.planners.robust.taut_log_odds`):
+    likelier a taut wire's than a slack one's (:func:`~comanip.planners.robust.taut_log_odds`;
+    ``executed``: the follower's last move, um):
     a raw Nano-43 reads a taut 40-60 mN wire below 3 sqrt(3) sigma (42 mN at 8 mN) now and then,
     and a slack recovery from such a reading steps the wire slack for real. The prediction is the
     end game's mean while the leader is still (known to a few mN), else the predicted filter's
@@ -463,7 +470,7 @@ def _taut_more_likely(m, s, reading, executed):
         for i in range(3):
             for j in range(3):
                 S[i, j] = (s.still_var + sigma2) if i == j else 0.0
-        shorter = 0.5 * math.erfc(vec3.norm(predicted) / math.sqrt(2.0 * s.still_var))
+        shorter = below_chance(vec3.norm(predicted), math.sqrt(s.still_var))
     else:
         predicted, shorter = predicted_force(s.filter_x, s.filter_P, S, m.filter_force_noise, s.stiffness_est,
                                              s.natural_length_est)
@@ -474,7 +481,9 @@ def _taut_more_likely(m, s, reading, executed):
 @kernel
 def _slack_step(m, s):
     """The follower's step on a slack wire (um): the first by eqs. 28-31 (or a retreat), then the
-    same direction again, each at most ``slack_repeat_step`` and ``max_step`` um."""
+    same direction again, each at most ``slack_repeat_step`` and ``max_step`` um. Robust: the
+    first is the last following motion plus that correction (the leader taken to go on at its
+    step less the shortfall, at most ``max_step``), and each repeat is twice the last."""
     rule = REPEAT
     repeat = min(m.slack_repeat_step, m.max_step)     # no step on a slack wire exceeds max_step
     if not s.slack_active:

@@ -22,8 +22,9 @@ the planner commands (um), and returns the increment that is safe to execute:
   though neither knows what the other does.
 * an averaged direction (with ``partner_max_step_um``; off by default, on in the guards of
   :func:`comanip.episode.make_guard`): one reading's direction is uncertain by up to
-  ``2e/|F|`` (0.8 rad for a raw Nano-43 at 100 mN), which cuts every sideways step. The guard keeps the other end's position (this arm's read-back plus
-  the wire law's vector from the reading), averaged over its readings and carried through
+  ``2e/|F|`` (0.8 rad for a raw Nano-43 at 100 mN), which cuts every sideways step. The guard
+  keeps the other end's position (this arm's read-back plus the wire law's vector from the
+  reading), averaged over its readings and carried through
   this arm's own moves by the read-back, with a bound of its error across the wire: each
   reading's in um at its own force (``|d| e/|F|``), its random part shrinking as readings are
   averaged (about ``1/sqrt(n)``), its systematic part (``systematic_noise_mN``: a bias, an
@@ -209,8 +210,9 @@ def predicted_force_norm(model, force, step, offset):
     """The largest ``|F|`` (mN) after this arm moves by ``step`` (um), the other arm still.
 
     By the wire law from the reading, its rise (or fall) taken for the stiffest (or softest)
-    wire of the ``stiffness_margin`` range, plus the reading's error ``e`` and what a
-    direction error of ``e/|F|`` does to the step's stretch (``K |step| e/|F|``). A reading
+    wire of the ``stiffness_margin`` range, plus the reading's error ``e`` and what the
+    direction's error does to the step's stretch (``K |step| min(1, 2e/|F|)``: the chord between
+    the reading's direction and the true one, the angle being at most about ``e/|F|``). A reading
     within ``e`` (or 1 mN) has no reliable direction: then ``|F| + e + K |step|`` (the wire
     can be no longer than ``l0 + (|F| + e)/K``; the step lengthens it by at most ``|step|``).
 

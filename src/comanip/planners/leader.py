@@ -28,7 +28,7 @@ from comanip.planners.grid import grid_move
 from comanip.planners.params import LeaderParams
 
 __all__ = ["LeaderPlanner", "LeaderDiagnostics", "pace_factor", "initial_step", "approach_step",
-           "reachable_goal", "force_change", "grow_back", "GROW_BACK_UM", "BRAKE_UM",
+           "reachable_goal", "force_change", "grow_back", "GRID_DIRECTION_RAD",
            "leader_step", "LEADER_MODEL", "LEADER_STATE", "LEADER_MODES", "leader_model"]
 
 #: The leader's modes, as the state's ``mode`` code indexes them.
@@ -41,7 +41,7 @@ LEADER_MODEL = np.dtype([
     ("initial_step_fraction", "f8"), ("k_dF", "f8"), ("k_F", "f8"), ("reference_force", "f8"),
     ("xi_min", "f8"), ("xi_max", "f8"), ("min_step", "f8"), ("goal_tolerance", "f8"),
     ("approach_gain_max", "f8"), ("approach_gain_min", "f8"), ("ramp_steps", "i8"), ("robust", "?"),
-    ("stage_resolution", "f8"), ("force_noise", "f8"),
+    ("stage_resolution", "f8"), ("force_noise", "f8"), ("step_growth", "f8"), ("brake", "f8"),
 ])
 
 #: What changes each step, and the last decision (``mode`` a code into :data:`LEADER_MODES`).
@@ -53,16 +53,11 @@ LEADER_STATE = np.dtype([
     ("position_prev", "f8", 3), ("has_position_prev", "?"),   # um: the read-back at the last step
 ])
 
-#: How much longer (um) the robust leader's step may be than its last planned one, and than the
-#: step its stage last made after a step was cut short (by its guard, or a stage that lags; then
-#: at least one stage step). It matches the follower's leader_accel_along, the change of the
-#: leader's step its filter follows.
-GROW_BACK_UM = 0.2
-#: The robust leader's braking (um per step, per step): near its goal a step is at most
-#: sqrt(2 BRAKE_UM r), r the distance left, so it slows to a stop over about 5 um / BRAKE_UM
-#: steps instead of halving its step at once (a drop the follower meets one step late, which
-#: slackens the wire).
-BRAKE_UM = 0.3
+#: The robust leader places a step on its stage's grid along its reading's direction only while
+#: that direction is known to this much (rad: sqrt(2) sigma / |F|, a reading's error across the
+#: wire); beyond it a move chosen for its length along a wrong direction errs more along the true
+#: one than the stage's own rounding does.
+GRID_DIRECTION_RAD = 0.25
 
 
 @kernel
@@ -136,18 +131,18 @@ def force_change(force_norm, force_norm_prev, force_noise):
 
 
 @kernel
-def grow_back(step_um, made_um, commanded_um, stage_resolution_um):
-    """The robust leader's step (um) after its last one was cut short: at most the step its stage
-    made (``made_um``, from the read-back) plus ``max(GROW_BACK_UM, one stage step)``, so that
-    a step its guard cut grows back gently rather than jumping to the planned one (each such jump
-    is a rise of the force its partner meets unannounced). A step made in full (within the
-    stage's rounding) or not at all (a stage that did not move says nothing of a cut) leaves
-    ``step_um`` as planned."""
+def grow_back(step_um, made_um, commanded_um, stage_resolution_um, growth_um):
+    """The robust leader's step (um; eqs. 2 and 4 planned it) after its last one was cut short:
+    at most the step its stage made (``made_um``, from the read-back) plus ``max(growth_um, one
+    stage step)``, so that a step its guard cut grows back gently rather than jumping to the
+    planned one (each such jump is a rise of the force its partner meets unannounced). A step
+    made in full (within the stage's rounding) or not at all (a stage that did not move says
+    nothing of a cut) leaves ``step_um`` as planned."""
     made = vec3.norm(made_um)
     rounding = math.sqrt(3.0) * 0.5 * stage_resolution_um + 1e-9
     if made <= 0.0 or made >= vec3.norm(commanded_um) - rounding:
         return step_um
-    allowed = made + max(GROW_BACK_UM, stage_resolution_um)
+    allowed = made + max(growth_um, stage_resolution_um)
     n = vec3.norm(step_um)
     return vec3.scale(step_um, allowed / n) if n > allowed else step_um
 
@@ -193,10 +188,11 @@ def leader_step(model, state, force, position):
         previous = (s.step_prev[0], s.step_prev[1], s.step_prev[2])
         length = min(max(xi * vec3.norm(previous), min_step), m.max_step)     # eqs. 2, 4
         if m.robust:
-            # Robust: the step grows by at most GROW_BACK_UM a step (eq. 3 lets it grow by up to
-            # xi_max, 30 %, at once: a jump of the force the follower meets one step late).
-            length = min(length, max(vec3.norm(previous) + GROW_BACK_UM, min_step),
-                         max(math.sqrt(2.0 * BRAKE_UM * dist), min_step))   # and brakes gently
+            # Robust: the step grows by at most step_growth a step (eq. 3 lets it grow by up to
+            # xi_max, 30 %, at once: a jump of the force the follower meets one step late), and
+            # near the goal it brakes along sqrt(2 brake r).
+            length = min(length, max(vec3.norm(previous) + m.step_growth, min_step),
+                         max(math.sqrt(2.0 * m.brake * dist), min_step))
         # eqs. 26-27: from the first step that would pass the goal on, every step is planned by
         # eq. 26, so that passing the goal and coming back is one smooth change of velocity (a
         # re-aimed eq. 2 step would reverse it at once).
@@ -229,8 +225,10 @@ def leader_step(model, state, force, position):
     planned = step
     if m.robust and s.has_position_prev and (mode == TRANSPORT or mode == APPROACH):
         step = grow_back(step, vec3.sub(position, vec3.load(s.position_prev)), vec3.load(s.step),
-                         m.stage_resolution)
-    if m.robust and mode == TRANSPORT:
+                         m.stage_resolution, m.step_growth)
+        if vec3.norm(step) < vec3.norm(planned):
+            planned = step        # eq. 2 goes on from the step grown back, not from the plan
+    if m.robust and mode == TRANSPORT and math.sqrt(2.0) * m.force_noise <= GRID_DIRECTION_RAD * fn:
         # On the stage's grid, the move whose length along the wire (the reading's direction) is
         # the planned one's: the rounding the stage would do changes the wire's length by up to
         # sqrt(3)/2 of a stage step, a jump in the force the follower cannot foresee. (Not in the
@@ -241,7 +239,7 @@ def leader_step(model, state, force, position):
     vec3.store(s.position_prev, position)
     s.has_position_prev = True
     s.force_prev = fn
-    if mode != DONE:      # eq. 2 goes on from the planned step
+    if mode != DONE:      # eq. 2 goes on from the planned step (or the one grown back)
         s.step_prev[0], s.step_prev[1], s.step_prev[2] = planned[0], planned[1], planned[2]
     s.k += 1
     return step
@@ -260,6 +258,7 @@ def leader_model(goal_um, stiffness: float, max_force: float, max_step: float, p
     r["stiffness"], r["max_force"], r["max_step"] = stiffness, max_force, max_step
     for name in ("initial_step_fraction", "k_dF", "k_F", "reference_force", "xi_min", "xi_max", "min_step",
                  "goal_tolerance", "approach_gain_max", "approach_gain_min", "ramp_steps", "stage_resolution",
+                 "step_growth", "brake",
                  "force_noise"):
         r[name] = getattr(params, name)
     r["robust"] = params.method == "robust"

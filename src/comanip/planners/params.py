@@ -70,6 +70,12 @@ class LeaderParams:
     ramp_steps: int = field(_d("leader", "ramp_steps"), check="int_nonneg", high=RAMP_STEPS_MAX,
                             doc="robust method: steps over which the first step ramps up; at most 200,000 "
                                 "(the longest episode)")
+    step_growth: float = field(_d("leader", "step_growth"), check="positive", unit="um",
+                               high=FILTER_NOISE_MAX_UM,
+                               doc="robust: the step grows by at most this a step (and a cut step grows back "
+                                   "by at most this or one stage step)")
+    brake: float = field(_d("leader", "brake"), check="positive", unit="um", high=FILTER_NOISE_MAX_UM,
+                         doc="robust: near the goal a step is at most sqrt(2 brake r), r the distance left")
     stage_resolution: float = field(_d("leader", "stage_resolution"), check="nonneg", unit="um",
                                     doc="the leader's stage's resolution (0: continuous); robust: the goal is "
                                         "the nearest point it can reach, and no planned step is shorter than it")
@@ -160,11 +166,13 @@ class FollowerParams:
                                    doc="robust: relative standard deviation of the stiffness told")
     leader_accel: float = field(_d("follower", "leader_accel"), check="positive", unit="um", high=FILTER_NOISE_MAX_UM,
                                 doc="robust: q_across, change of the leader's step per step across the wire")
-    leader_accel_along: float = field(_d("follower", "leader_accel_along"), check="positive", unit="um", high=FILTER_NOISE_MAX_UM,
+    leader_accel_along: float = field(_d("follower", "leader_accel_along"), check="positive", unit="um",
+                                      high=FILTER_NOISE_MAX_UM,
                                       doc="robust: q_along, the same along the wire")
     stage_noise: float = field(_d("follower", "stage_noise"), check="positive", unit="um", high=FILTER_NOISE_MAX_UM,
                                doc="robust: process noise of the wire vector per step")
-    initial_velocity: float = field(_d("follower", "initial_velocity"), check="positive", unit="um", high=FILTER_NOISE_MAX_UM,
+    initial_velocity: float = field(_d("follower", "initial_velocity"), check="positive", unit="um",
+                                    high=FILTER_NOISE_MAX_UM,
                                     doc="robust: prior std of the leader's step")
     robust_confidence: str = field(_d("follower", "robust_confidence"), check="choice:filter|one",
                                    doc="robust: C from the filter's covariance, or C = 1")

@@ -19,6 +19,11 @@ changes, and that change must be followed at once along the wire (where the
 measurement allows it) while the direction of the leader's motion, seen only
 through noisy directions, is averaged over many steps.
 
+Each update keeps the length that its part along the predicted wire says (a turn across it
+would also lengthen the wire by ``t²/2|d|``). A low reading (below the noise-aware slack level)
+is fused only if the filter's prediction makes a taut wire its likelier cause
+(:func:`predicted_force`, :func:`taut_log_odds`).
+
 The filter gives the follower a filtered force ``tension(d̂)`` for its compensation
 (eqs. 6-11) and its done test (eq. 25), the leader's step ``v̂`` for the following
 motion (eq. 12), and a confidence from its own uncertainty:
@@ -39,7 +44,7 @@ from comanip.wire import tension3, wire_vector3
 
 __all__ = ["WireKalmanFilter", "measurement_covariance", "kalman_reset", "kalman_predict", "kalman_update",
            "kalman_confidence", "kalman_done_tolerances", "kalman_velocity_variance", "along_variance",
-           "taut_log_odds", "predicted_force"]
+           "taut_log_odds", "predicted_force", "below_chance"]
 
 
 @kernel
@@ -184,7 +189,9 @@ def kalman_update(x, P, work, initialised, force_mN, force_noise_mN, stiffness, 
     An extended update in the predicted wire's own frame: the wire's length ``|z|`` (precise)
     and the two components of ``z`` across the predicted direction (noisy). In a fixed frame
     the direction noise would also shorten the measured length by ``l0 θ²/2`` (~1 um at
-    2 mN), a bias the length measurement must not carry. Joseph form: ``P`` stays symmetric.
+    2 mN), a bias the length measurement must not carry; for the same reason the updated wire
+    keeps the length its along part says (the across part alone would lengthen it by
+    ``t²/2|d|``). Joseph form: ``P`` stays symmetric.
     """
     z = wire_vector3(force_mN, stiffness, natural_length)
     if not initialised:
@@ -263,13 +270,22 @@ def _log_det3(S, floor):
 
 
 @kernel
+def below_chance(mean, sd):
+    """The chance that a normal quantity of ``mean`` and standard deviation ``sd`` is below zero
+    (``sd`` 0: 1 or 0)."""
+    if sd <= 0.0:
+        return 1.0 if mean <= 0.0 else 0.0
+    return 0.5 * math.erfc(mean / (sd * math.sqrt(2.0)))
+
+
+@kernel
 def taut_log_odds(predicted_mN, S, reading_mN, force_noise_mN, shorter_chance, slack_prior, vouch_mN):
     """The log odds that a low reading (mN) came from a taut wire rather than a slack one.
 
     Taut: the reading is the predicted force plus noise, with the covariance ``S`` (mN², 3x3:
     the prediction's own and a reading's ``sigma² I``). Slack: the reading is noise about zero,
-    ``sigma² I``. The prior chance of a slack wire: ``slack_prior`` plus ``shorter_chance``, the
-    prediction's own chance that the wire is no longer than its natural length. A prediction of
+    ``sigma² I``. The prior chance of a slack wire: ``slack_prior``, or else the prediction's own
+    chance that the wire is no longer than its natural length (``shorter_chance``). A prediction of
     at most ``vouch_mN`` vouches for nothing (-inf: slack).
     """
     if vec3.norm(predicted_mN) <= vouch_mN:
@@ -278,7 +294,7 @@ def taut_log_odds(predicted_mN, S, reading_mN, force_noise_mN, shorter_chance, s
     r = vec3.sub(reading_mN, predicted_mN)
     taut = -0.5 * (vec3.dot(r, _solve3(S, r, sigma2)) + _log_det3(S, sigma2))
     slack = -0.5 * (vec3.dot(reading_mN, reading_mN) / sigma2 + 3.0 * math.log(sigma2))
-    prior = min(max(slack_prior + shorter_chance, 1e-12), 1.0 - 1e-12)
+    prior = min(max(slack_prior + (1.0 - slack_prior) * shorter_chance, 1e-12), 1.0 - 1e-12)
     return taut - slack + math.log((1.0 - prior) / prior)
 
 
@@ -303,9 +319,7 @@ def predicted_force(x, P, S, force_noise_mN, stiffness, natural_length):
                     jc = a * u[j] * u[c] + b * ((1.0 if j == c else 0.0) - u[j] * u[c])
                     acc += jr * P[r, c] * jc
             S[i, j] = acc + (sigma2 if i == j else 0.0)
-    sd_length = math.sqrt(max(along_variance(P, u), 1e-18))
-    shorter = 0.5 * math.erfc((length - natural_length) / (sd_length * math.sqrt(2.0)))
-    return force, shorter
+    return force, below_chance(length - natural_length, math.sqrt(along_variance(P, u)))
 
 
 class WireKalmanFilter:
