@@ -235,6 +235,14 @@ class Frozen:
             self._cache = (fname, decode(self.files[fname]))
         return self._cache[1]
 
+    def unchanged(self, fname: str, cases: dict):
+        """``(entry, bytes)`` of the frozen file ``fname`` when it holds exactly ``cases`` (the
+        keys as kept), so that a group none of whose cases changed is left byte for byte."""
+        if fname not in self.files:
+            return None
+        entry = json.loads(str(decode(self.files[fname])["__index__"]))
+        return (entry, self.files[fname]) if entry["cases"] == cases else None
+
     def holds(self, key: dict, name: str, new: dict[str, np.ndarray], new_key: dict):
         """``(arrays, key, source)`` of the frozen case when ``new`` (its arrays, as
         :func:`episode_arrays` gives them, named ``name``) reproduces it as the test requires
@@ -329,11 +337,18 @@ def make(out: Path, only: list[str] | None = None, keep: bool = False) -> int:
         entry = {"format": FORMAT, "group": group, "source": source, "cases": cases}
         if kept:
             entry["kept"] = sorted(kept.values(), key=lambda k: json.dumps(k, sort_keys=True))
+        path = out / f"{group}{SUFFIX}"
+        same = frozen.unchanged(path.name, cases) if frozen else None
+        if same is not None:                 # every case kept from this very file: it stays as it is
+            entry, data = same
+            _write_bytes(path, data)
+            index["files"][path.name] = entry
+            print(f"{path.name:31s} {len(cases):3d} cases {steps:7d} steps  unchanged", flush=True)
+            continue
         arrays = {"__index__": np.asarray(json.dumps(entry, sort_keys=True)), **arrays}
         data = encode(arrays)
         if decode(data).keys() != arrays.keys():                       # pragma: no cover
             raise RuntimeError(f"{group}: the encoded file does not read back")
-        path = out / f"{group}{SUFFIX}"
         _write_bytes(path, data)
         index["files"][path.name] = entry
         zbuf = io.BytesIO()
