@@ -237,7 +237,8 @@ class Frozen:
 
     def unchanged(self, fname: str, cases: dict):
         """``(entry, bytes)`` of the frozen file ``fname`` when it holds exactly ``cases`` (the
-        keys as kept), so that a group none of whose cases changed is left byte for byte."""
+        keys as kept; call it only when every case of the group was kept, :meth:`holds`), so
+        that a group none of whose cases changed is left byte for byte."""
         if fname not in self.files:
             return None
         entry = json.loads(str(decode(self.files[fname])["__index__"]))
@@ -309,6 +310,7 @@ def make(out: Path, only: list[str] | None = None, keep: bool = False) -> int:
             continue
         arrays, cases, steps, errors = {}, {}, 0, 0
         kept: dict[str, dict] = {}                 # the source's JSON -> {"source", "cases"}
+        held_all = frozen is not None
         t = time.time()
         for key in keys:
             run = run_case(key)
@@ -327,6 +329,7 @@ def make(out: Path, only: list[str] | None = None, keep: bool = False) -> int:
                 errors += 1
             new = episode_arrays(name, run)
             held = frozen.holds(plain, name, new, key) if frozen else None
+            held_all = held_all and held is not None
             if held is not None and held[2] != source:       # the frozen case still holds: keep it
                 new, key, old_source = held
                 slot = kept.setdefault(json.dumps(old_source, sort_keys=True), {"source": old_source, "cases": []})
@@ -338,7 +341,7 @@ def make(out: Path, only: list[str] | None = None, keep: bool = False) -> int:
         if kept:
             entry["kept"] = sorted(kept.values(), key=lambda k: json.dumps(k, sort_keys=True))
         path = out / f"{group}{SUFFIX}"
-        same = frozen.unchanged(path.name, cases) if frozen else None
+        same = frozen.unchanged(path.name, cases) if held_all else None
         if same is not None:                 # every case kept from this very file: it stays as it is
             entry, data = same
             _write_bytes(path, data)
