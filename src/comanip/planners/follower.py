@@ -560,10 +560,10 @@ def follower_step(model, state, history, errors, force, position):
     vec3.store(s.position_prev, position)
     s.has_position_prev = True
     slack_level = m.slack_force
-    taut = fn > slack_level
-    if m.robust:                           # a noise-aware slack test, and the filtered force
+    if m.robust:                           # a noise-aware slack test
         slack_level = max(slack_level, m.slack_sigmas * math.sqrt(3.0) * m.force_noise)
-        taut = fn > slack_level
+    taut = fn > slack_level
+    if m.robust:                           # a low reading weighed, and the filtered force
         if s.filter_initialised:
             kalman_predict(s.filter_x, s.filter_P, executed, m.leader_accel, m.leader_accel_along,
                            m.stage_noise)
@@ -622,7 +622,8 @@ def follower_model(desired_force_mN, stiffness: float, natural_length: float, ma
                  "leader_still", "slack_force", "slack_repeat_step", "slack_min_away", "slack_confidence",
                  "force_noise", "leader_accel", "leader_accel_along", "stage_noise", "initial_velocity",
                  "slack_sigmas", "stage_resolution", "settle_readings", "settle_error", "direction_share",
-                 "direction_sigmas", "stiffness_learning", "stiffness_prior", "leader_trend", "slack_prior", "settle_rise"):
+                 "direction_sigmas", "stiffness_learning", "stiffness_prior", "leader_trend", "slack_prior",
+                 "settle_rise"):
         r[name] = getattr(params, name)
     r["expected_force"] = EXPECTED_FORCE_MODELS.index(params.expected_force)
     r["filter_force_noise"] = max(float(params.force_noise), 1e-3)

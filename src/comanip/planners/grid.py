@@ -41,9 +41,7 @@ def grid_move(step_um, direction, resolution_um, max_step_um):
         return step_um
     q = resolution_um
     c0, c1, c2 = round(step_um[0] / q), round(step_um[1] / q), round(step_um[2] / q)
-    best = (c0 * q, c1 * q, c2 * q)
-    if vec3.norm(best) > max_step_um:
-        best = (0.0, 0.0, 0.0)
+    best = (0.0, 0.0, 0.0)          # kept only when no move near the rounding is within max_step
     best_cost = math.inf
     for i in range(-1, 2):
         for j in range(-1, 2):

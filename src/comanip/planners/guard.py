@@ -85,7 +85,7 @@ from comanip.planners._inputs import PlannerInputError, positive
 from comanip.wire import tension3, wire_vector3
 
 __all__ = ["SafetyGuard", "FAULT_REASONS", "GUARD_MODEL", "GUARD_STATE", "guard_filter", "reading_fault",
-           "predicted_force_norm", "predicted_force_norm_along", "track_direction", "averaged_direction",
+           "predicted_force_norm", "predicted_force_norm_along", "track_direction", "averaged_direction", "far_bound",
            "guard_model", "reason_text"]
 
 #: Every reason the guard can give for holding or stopping an arm.
@@ -287,6 +287,13 @@ def _gain(lag, systematic, random2, reading_systematic, reading_random):
 
 
 @kernel
+def far_bound(state):
+    """The averaged other end's error bound across the wire (um): the other arm's moves since,
+    the systematic reading error, and the random one (their squares' root)."""
+    return state.far_lag + state.far_systematic + math.sqrt(state.far_random2)
+
+
+@kernel
 def track_direction(model, state, reading, has_position, position):
     """Update the averaged position of the other end of the wire (um, this arm's frame) from a
     good ``reading`` (mN) taken at this arm's read-back ``position`` (um); the bound of its
@@ -331,7 +338,7 @@ def track_direction(model, state, reading, has_position, position):
     g = 1.0
     if s.far_readings > 0:
         mean = vec3.load(s.far_end)
-        bound = s.far_lag + s.far_systematic + math.sqrt(s.far_random2) + s.far_along
+        bound = far_bound(s) + s.far_along
         if vec3.norm(vec3.sub(p, mean)) <= bound + b_r + b_s + along:    # it fits: averaged in
             if m.direction_weight > 0:
                 g = m.direction_weight
@@ -369,7 +376,7 @@ def averaged_direction(model, state, force, has_position, position):
         return zero, -1.0
     a = vec3.sub(vec3.load(s.far_end), position)
     na = vec3.norm(a)
-    r = s.far_lag + s.far_systematic + math.sqrt(s.far_random2)
+    r = far_bound(s)
     if not na > 2.0 * r:
         return zero, -1.0
     x = r / na
@@ -711,7 +718,7 @@ class SafetyGuard:
         s = self.state[0]
         if not s["far_readings"]:
             return math.inf
-        return float(s["far_lag"] + s["far_systematic"] + math.sqrt(s["far_random2"]))
+        return float(far_bound(s))
 
     @property
     def stopped(self) -> bool:

@@ -155,7 +155,10 @@ def leader_step(model, state, force, position):
     The robust method aims at the nearest point its stage can reach (:func:`reachable_goal`) and
     is done there, takes no planned step shorter than one stage step, moves onto that point at
     once when it is within one stage step on each axis, and reads the change of the force
-    through :func:`force_change`."""
+    through :func:`force_change`. Its step grows by at most ``step_growth`` a step, brakes along
+    ``sqrt(2 brake r)`` near the goal, grows back gently after a cut (:func:`grow_back`), and in
+    transport is placed on the stage's grid by its length along the wire
+    (:func:`~comanip.planners.grid.grid_move`)."""
     m, s = model, state
     fn = vec3.norm(force)
     goal = vec3.load(m.goal)

@@ -31,10 +31,11 @@ _DEFAULTS = _defaults()
 WINDOW_MAX = 1_000
 DONE_WINDOW_MAX = 10_000
 RAMP_STEPS_MAX = 200_000
-#: The largest standard deviation (um) the robust filter's noises and prior may be told: a
-#: leader whose step changes by a centimetre a step is no precision bench, and beyond it the
-#: filter's covariance (its square, against a length measured to 1e-3 um) outruns a float's digits.
-FILTER_NOISE_MAX_UM = 1e4
+#: The largest change of the leader's step (um a step) the robust planners may be told of: the
+#: follower's filter noises and prior, the leader's growth and braking. A leader whose step
+#: changes by a centimetre a step is no precision bench, and beyond it the filter's covariance
+#: (its square, against a length measured to 1e-3 um) outruns a float's digits.
+ROBUST_STEP_MAX_UM = 1e4
 #: The largest argument of an exponential the parameters may make (exp(709) is the largest float).
 EXP_ARGUMENT_MAX = 700.0
 
@@ -71,10 +72,10 @@ class LeaderParams:
                             doc="robust method: steps over which the first step ramps up; at most 200,000 "
                                 "(the longest episode)")
     step_growth: float = field(_d("leader", "step_growth"), check="positive", unit="um",
-                               high=FILTER_NOISE_MAX_UM,
+                               high=ROBUST_STEP_MAX_UM,
                                doc="robust: the step grows by at most this a step (and a cut step grows back "
                                    "by at most this or one stage step)")
-    brake: float = field(_d("leader", "brake"), check="positive", unit="um", high=FILTER_NOISE_MAX_UM,
+    brake: float = field(_d("leader", "brake"), check="positive", unit="um", high=ROBUST_STEP_MAX_UM,
                          doc="robust: near the goal a step is at most sqrt(2 brake r), r the distance left")
     stage_resolution: float = field(_d("leader", "stage_resolution"), check="nonneg", unit="um",
                                     doc="the leader's stage's resolution (0: continuous); robust: the goal is "
@@ -164,15 +165,17 @@ class FollowerParams:
                                      doc="robust: learn the wire's stiffness from the end game's own moves")
     stiffness_prior: float = field(_d("follower", "stiffness_prior"), check="positive",
                                    doc="robust: relative standard deviation of the stiffness told")
-    leader_accel: float = field(_d("follower", "leader_accel"), check="positive", unit="um", high=FILTER_NOISE_MAX_UM,
+    leader_accel: float = field(_d("follower", "leader_accel"), check="positive", unit="um",
+                                high=ROBUST_STEP_MAX_UM,
                                 doc="robust: q_across, change of the leader's step per step across the wire")
     leader_accel_along: float = field(_d("follower", "leader_accel_along"), check="positive", unit="um",
-                                      high=FILTER_NOISE_MAX_UM,
+                                      high=ROBUST_STEP_MAX_UM,
                                       doc="robust: q_along, the same along the wire")
-    stage_noise: float = field(_d("follower", "stage_noise"), check="positive", unit="um", high=FILTER_NOISE_MAX_UM,
+    stage_noise: float = field(_d("follower", "stage_noise"), check="positive", unit="um",
+                               high=ROBUST_STEP_MAX_UM,
                                doc="robust: process noise of the wire vector per step")
     initial_velocity: float = field(_d("follower", "initial_velocity"), check="positive", unit="um",
-                                    high=FILTER_NOISE_MAX_UM,
+                                    high=ROBUST_STEP_MAX_UM,
                                     doc="robust: prior std of the leader's step")
     robust_confidence: str = field(_d("follower", "robust_confidence"), check="choice:filter|one",
                                    doc="robust: C from the filter's covariance, or C = 1")
