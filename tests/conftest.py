@@ -3,10 +3,17 @@
 A fresh checkout has no cache: the first use of the kernels compiles them, which takes tens
 of seconds. Done here, up front, so that no test's own timing (an agent's first cycle, a
 timeout) includes it; what the tests measure is then the code, not the compiler.
+
+Hypothesis runs without its per-example deadline: a deadline is a wall-clock time, and on a
+loaded two-core machine a first example that compiles or waits for the CPU exceeds it.
 """
 
 import numpy as np
 import pytest
+from hypothesis import settings
+
+settings.register_profile("comanip", deadline=None)
+settings.load_profile("comanip")
 
 
 @pytest.fixture(scope="session", autouse=True)
