@@ -236,7 +236,7 @@ def make_guard(role: str, scenario: Scenario, guard: bool | dict = True,
     kw = dict(noise_mN=noise, reserve_mN=reserve_fraction * s.max_force_mN,
               saturation_mN=s.sensor.saturation_mN, max_held_steps=HELD_STEPS,
               partner_max_step_um=partner + np.sqrt(3.0) / 2.0 * s.stage.resolution_um if averaged else None,
-              systematic_noise_mN=systematic)
+              systematic_noise_mN=systematic, stage_resolution_um=s.stage.resolution_um)
     if isinstance(guard, dict):
         kw.update(guard)
     return SafetyGuard(s.believed_stiffness, s.believed_natural_length, s.max_force_mN, max_step_um=step, **kw)

@@ -434,3 +434,62 @@ def test_partner_steps_widen_the_bound_by_that_many_partner_steps():
     _read(late, 1, np.array([100.0, 0.0, 0.0]))
     # half the lag survives the second reading: 0.5 x 3 x (2 + 16.9854 x 2/3200) = 3.0159 um more
     assert late.direction_bound_um - on_time.direction_bound_um == pytest.approx(1.5 * 2.010616, abs=1e-5)
+
+
+def test_a_weak_reading_keeps_the_averaged_direction():
+    """16 readings of 100 mN along x, then one of 15 mN (within 2e = 20 mN: no direction of its
+    own, and not averaged in). The average still bounds the direction within the chord of
+    ``0.1/sqrt(16)`` = 0.025, so a 10 um step across the wire is predicted at
+    ``15 + 1.5 x 69.3 x 0.0156 + 10 + 103.95 x 10 x 0.025 = 52.6`` mN, within the target
+    ``25 + 0.5 (500 - 25) = 262.5`` mN: it passes whole. Without the average every step of a weak
+    reading is taken as along the wire: ``25 + 103.95 x 10 t <= 262.5`` cuts it to t = 0.2285."""
+    weak = np.array([15.0, 0.0, 0.0])
+    across = np.array([0.0, 10.0, 0.0])
+    averaging = guard(noise_mN=NOISE, partner_max_step_um=0.0)
+    _read(averaging, 16, np.array([100.0, 0.0, 0.0]))
+    assert np.array_equal(averaging.filter(across, weak, position_um=np.zeros(3)), across)
+    assert averaging.direction_tilt == pytest.approx(_chord(0.025), rel=1e-9)
+    single = guard(noise_mN=NOISE)
+    _read(single, 16, np.array([100.0, 0.0, 0.0]))
+    assert single.filter(across, weak, position_um=np.zeros(3)) == pytest.approx([0.0, 2.285, 0.0], abs=1e-3)
+    # along the wire the average helps little: 25 + 103.95 x 10 t (1 + 0.025) <= 262.5, t = 0.2229
+    away = averaging.filter(np.array([-10.0, 0.0, 0.0]), weak, position_um=np.zeros(3))
+    assert away == pytest.approx([-2.229, 0.0, 0.0], abs=1e-3)
+
+
+# -- a cut step on the stage's grid -----------------------------------------------------------
+
+def test_a_cut_step_is_a_whole_number_of_stage_steps_that_is_itself_safe():
+    """100 mN along x, no noise, the whole room this arm's: a 10 um step away from the other arm
+    is allowed ``400 / 103.95 = 3.848`` um (the stiffest wire, 1.5 K). A 0.5 um stage would
+    round that to 4.0 um (515.8 mN): the guard that knows its stage commands 3.5 um
+    (463.8 mN) instead. Near the limit, where not one stage step is safe, no move."""
+    force, away = np.array([100.0, 0.0, 0.0]), np.array([-10.0, 0.0, 0.0])
+    continuous = guard(share=1.0).filter(away, force)
+    assert continuous == pytest.approx([-400.0 / (1.5 * K), 0.0, 0.0], rel=1e-5)
+    on_grid = guard(share=1.0, stage_resolution_um=0.5).filter(away, force)
+    assert np.array_equal(on_grid, [-3.5, 0.0, 0.0])
+    near = guard(share=1.0, stage_resolution_um=0.5).filter(away, np.array([495.0, 0.0, 0.0]))
+    assert np.array_equal(near, np.zeros(3))
+
+
+def test_a_grid_cut_of_a_slanted_step_keeps_the_predicted_force_within_the_target():
+    """Random readings and steps, no noise (the reading's direction exact): every cut step is on
+    the 0.5 um grid and the force the guard predicts for it (the stiffest wire for a rise, the
+    softest for a fall) is within the target ``fn + share (limit - fn)``, share 1."""
+    rng = np.random.default_rng(11)
+    cuts = 0
+    for _ in range(300):
+        g = guard(share=1.0, stage_resolution_um=0.5)
+        force = rng.normal(0.0, 150.0, 3)
+        step = rng.normal(0.0, 6.0, 3)
+        out = g.filter(step, force)
+        if np.array_equal(out, step):
+            continue
+        cuts += 1
+        assert np.allclose(out / 0.5, np.round(out / 0.5), atol=1e-9)
+        fn = np.linalg.norm(force)
+        rise = np.linalg.norm(tension(wire_vector(force, K, L0) - out, K, L0)) - fn
+        rise *= 1.5 if rise > 0 else 0.5
+        assert fn + rise <= max(fn, g.limit_mN) + 1e-6
+    assert cuts > 50

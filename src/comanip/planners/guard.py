@@ -82,6 +82,7 @@ import numpy as np
 from comanip import vec3
 from comanip.jit import kernel, records
 from comanip.planners._inputs import PlannerInputError, positive
+from comanip.planners.grid import grid_move
 from comanip.wire import tension3, wire_vector3
 
 __all__ = ["SafetyGuard", "FAULT_REASONS", "GUARD_MODEL", "GUARD_STATE", "guard_filter", "reading_fault",
@@ -115,6 +116,7 @@ GUARD_MODEL = np.dtype([
     ("partner_step", "f8"),                              # um: the other arm's largest move a step
     ("direction_weight", "f8"),                          # the newest reading's share; 0: the tightest
     ("random_error", "f8"), ("systematic_error", "f8"),  # mN: the parts of `error` that do / do not average
+    ("stage_resolution", "f8"),                          # um: this arm's stage's grid; 0: continuous
 ])
 
 #: What the guard remembers from step to step.
@@ -227,8 +229,9 @@ def predicted_force_norm(model, force, step, offset):
 def predicted_force_norm_along(model, force, step, offset, direction, tilt):
     """:func:`predicted_force_norm` with the wire along ``direction`` (a unit 3-tuple) within a
     chord of ``tilt`` (>= 0) of the true one, in place of the reading's own direction within
-    ``min(1, 2e/|F|)``: the averaged direction of :func:`track_direction`. A ``tilt`` below 0,
-    a reading within ``e``, or a suspected offset: :func:`predicted_force_norm`'s rule.
+    ``min(1, 2e/|F|)``: the averaged direction of :func:`track_direction`. A ``tilt`` below 0
+    or a suspected offset: :func:`predicted_force_norm`'s rule (for a reading within ``2e``:
+    every step taken as along the wire).
     The force's size is still the reading's, within ``e``."""
     m = model
     fn = vec3.norm(force)
@@ -250,7 +253,7 @@ def predicted_force_norm_along(model, force, step, offset, direction, tilt):
         else:
             change = m.stiffness_low * stretch if worst >= m.limit else 0.0
         return max(worst + change, 0.0) + e + k_high * sn * min(1.0, 2.0 * e / max(worst, 1e-9))
-    if fn <= max(1.0, 2.0 * e):
+    if tilt < 0 and fn <= max(1.0, 2.0 * e):
         return fn + e + k_high * sn
     if tilt >= 0:
         d = vec3.scale(direction, fn / m.stiffness + m.natural_length)
@@ -362,7 +365,10 @@ def track_direction(model, state, reading, has_position, position):
 def averaged_direction(model, state, force, has_position, position):
     """``(direction, tilt)``: the wire's direction from the averaged other end (a unit 3-tuple)
     and the chord (>= 0) within which it holds the true one, when that is tighter than the
-    reading's own ``min(1, 2e/|F|)``; else ``tilt`` -1 (the reading's own rule).
+    reading's own ``min(1, 2e/|F|)`` (a reading within ``2e``, or 1 mN, has no direction of
+    its own: then any chord below 1 is); else ``tilt`` -1 (the reading's own rule). A weak
+    reading of a wire near slack does not tell where the other end went, but the average of
+    the strong ones before it still does, within its bound.
 
     With the other end's error across the wire at most ``r`` and the end at ``a`` from this
     arm, the sine of the angle to the true direction is at most ``r/|a|``: the chord is at most
@@ -372,8 +378,6 @@ def averaged_direction(model, state, force, has_position, position):
     if not m.averaging or s.far_readings == 0 or not has_position:
         return zero, -1.0
     fn = vec3.norm(force)
-    if fn <= max(1.0, 2.0 * m.error):
-        return zero, -1.0
     a = vec3.sub(vec3.load(s.far_end), position)
     na = vec3.norm(a)
     r = far_bound(s)
@@ -381,7 +385,8 @@ def averaged_direction(model, state, force, has_position, position):
         return zero, -1.0
     x = r / na
     tilt = x * math.sqrt(2.0 / (1.0 + math.sqrt(1.0 - x * x)))     # sqrt(2 - 2 cos), no cancellation
-    if tilt >= min(1.0, 2.0 * m.error / fn):
+    own = 1.0 if fn <= max(1.0, 2.0 * m.error) else 2.0 * m.error / fn    # a weak reading has no direction
+    if tilt >= own:
         return zero, -1.0
     return (a[0] / na, a[1] / na, a[2] / na), tilt
 
@@ -495,6 +500,9 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         else:
             hi = mid
     s.scaled += 1
+    cut = vec3.scale(step, lo)
+    if m.stage_resolution > 0.0 and lo > 0.0:
+        cut = _grid_cut(m, force, step, lo, offset, direction, tilt, target)
     s.last_scale = lo
     near = fn >= m.held_fraction * m.limit
     s.held_in_row = s.held_in_row + 1 if near else 0
@@ -502,7 +510,29 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         s.stopped = True
         s.reason = HELD_AT_LIMIT
         return zero
-    return vec3.scale(step, lo)
+    return cut
+
+
+@kernel
+def _grid_cut(model, force, step, scale, offset, direction, tilt, target):
+    """A cut step (``scale`` of ``step``, um) as a move of whole stage steps that is itself
+    safe: the stage would round ``scale * step`` to its grid, and on a 0.5 um stage that adds
+    up to 0.43 um (45 mN on the stiffest wire of a 69.3 mN/um belief) to a stretch the guard
+    has just bounded, and makes a step cut a little differently each time a jump of whole
+    stage steps. The move is :func:`~comanip.planners.grid.grid_move`'s nearest to the cut
+    along the wire (the averaged direction, else the reading's), shortened by one stage step
+    at a time until the predicted force is within ``target``; none: no move."""
+    m = model
+    q = m.stage_resolution
+    u = direction if tilt >= 0 else vec3.unit(force)
+    n = vec3.norm(step)
+    length = scale * n
+    while length > 0.0:
+        move = grid_move(vec3.scale(step, length / n), u, q, max(length, q))
+        if predicted_force_norm_along(m, force, move, offset, direction, tilt) <= target:
+            return move
+        length -= q
+    return (0.0, 0.0, 0.0)
 
 
 @kernel
@@ -524,7 +554,7 @@ def guard_filter(model, state, step, step_ok, force, input_fault, has_sequence, 
 def guard_model(stiffness, natural_length, max_force, reserve_mN, noise_mN, margin_sigmas, saturation_mN,
                 max_step_um, max_fault_steps, max_held_steps, held_fraction, share, stiffness_margin, tare_watch,
                 tare_fraction, partner_max_step_um=None, systematic_noise_mN=0.0,
-                direction_weight=None) -> np.ndarray:
+                direction_weight=None, stage_resolution_um=0.0) -> np.ndarray:
     """A one-element :data:`GUARD_MODEL` array (inputs already checked; ``None`` for no step
     limit, no latch, no averaged direction, or the tightest averaging weight)."""
     g = records(GUARD_MODEL)
@@ -547,6 +577,7 @@ def guard_model(stiffness, natural_length, max_force, reserve_mN, noise_mN, marg
     # than the noise a reading's own averaging leaves, and the two parts add up to at least e.
     r["systematic_error"] = margin_sigmas * math.sqrt(3) * systematic_noise_mN
     r["random_error"] = margin_sigmas * math.sqrt(3) * math.sqrt(max(noise_mN ** 2 - systematic_noise_mN ** 2, 0.0))
+    r["stage_resolution"] = stage_resolution_um
     return g
 
 
@@ -655,7 +686,8 @@ class SafetyGuard:
                  max_fault_steps: int = 5, share: float = 0.5, max_held_steps: int | None = None,
                  held_fraction: float = 0.9, stiffness_margin: float = 0.5, tare_watch: bool = False,
                  tare_fraction: float = 0.1, partner_max_step_um: float | None = None,
-                 systematic_noise_mN: float = 0.0, direction_weight: float | None = None):
+                 systematic_noise_mN: float = 0.0, direction_weight: float | None = None,
+                 stage_resolution_um: float = 0.0):
         self.stiffness = positive(stiffness, "stiffness", "mN/um")
         self.natural_length = positive(natural_length, "natural_length", "um")
         self.max_force = positive(max_force, "max_force", "mN")
@@ -677,11 +709,13 @@ class SafetyGuard:
                                     else _nonneg(partner_max_step_um, "partner_max_step_um", "um"))
         self.systematic_noise_mN = _nonneg(systematic_noise_mN, "systematic_noise_mN", "mN")
         self.direction_weight = None if direction_weight is None else _fraction(direction_weight, "direction_weight")
+        self.stage_resolution_um = _nonneg(stage_resolution_um, "stage_resolution_um", "um")
         self.model = guard_model(self.stiffness, self.natural_length, self.max_force, self.reserve_mN,
                                  self.noise_mN, self.margin_sigmas, self.saturation_mN, self.max_step_um,
                                  self.max_fault_steps, self.max_held_steps, self.held_fraction, self.share,
                                  self.stiffness_margin, self.tare_watch, self.tare_fraction,
-                                 self.partner_max_step_um, self.systematic_noise_mN, self.direction_weight)
+                                 self.partner_max_step_um, self.systematic_noise_mN, self.direction_weight,
+                                 self.stage_resolution_um)
         m = self.model[0]
         self.stiffness_high = float(m["stiffness_high"])     # mN/um, the stiffest wire
         self.stiffness_low = float(m["stiffness_low"])       # mN/um, the softest
