@@ -131,20 +131,19 @@ def force_change(force_norm, force_norm_prev, force_noise):
 
 
 @kernel
-def grow_back(step_um, made_um, commanded_um, stage_resolution_um, growth_um):
+def grow_back(step_um, made_um, commanded_um, stage_resolution_um):
     """The robust leader's step (um; eqs. 2 and 4 planned it) after its last one was cut short:
-    at most the step its stage made (``made_um``, from the read-back) plus ``max(growth_um, one
-    stage step)``, so that a step its guard cut grows back gently rather than jumping to the
-    planned one (each such jump is a rise of the force its partner meets unannounced). A step
-    made in full (within the stage's rounding) or not at all (a stage that did not move says
-    nothing of a cut) leaves ``step_um`` as planned."""
+    at most the step its stage made (``made_um``, from the read-back), so that a step its guard
+    cut is held for a step rather than jumping back to the planned one (each such jump is a rise
+    of the force its partner meets unannounced); the step after one made in full grows as eq. 3
+    and ``step_growth`` allow. A step made in full (within the stage's rounding) or not at all (a
+    stage that did not move says nothing of a cut) leaves ``step_um`` as planned."""
     made = vec3.norm(made_um)
     rounding = math.sqrt(3.0) * 0.5 * stage_resolution_um + 1e-9
     if made <= 0.0 or made >= vec3.norm(commanded_um) - rounding:
         return step_um
-    allowed = made + max(growth_um, stage_resolution_um)
     n = vec3.norm(step_um)
-    return vec3.scale(step_um, allowed / n) if n > allowed else step_um
+    return vec3.scale(step_um, made / n) if n > made else step_um
 
 
 @kernel
@@ -228,7 +227,7 @@ def leader_step(model, state, force, position):
     planned = step
     if m.robust and s.has_position_prev and (mode == TRANSPORT or mode == APPROACH):
         step = grow_back(step, vec3.sub(position, vec3.load(s.position_prev)), vec3.load(s.step),
-                         m.stage_resolution, m.step_growth)
+                         m.stage_resolution)
         if vec3.norm(step) < vec3.norm(planned):
             planned = step        # eq. 2 goes on from the step grown back, not from the plan
     if m.robust and mode == TRANSPORT and math.sqrt(2.0) * m.force_noise <= GRID_DIRECTION_RAD * fn:
