@@ -99,8 +99,8 @@ def test_a_low_reading_of_a_tracked_taut_wire_is_not_slack():
 
 def test_on_a_slack_wire_the_robust_follower_goes_on_with_the_leader_then_backs_away_doubling():
     """The first slack step is the last following motion plus eq. 30's correction (the leader is
-    taken to go on at its step less the shortfall), and the filter keeps the leader's step through
-    that reading (widened by leader_accel_along²); a wire still slack at the next reading says the
+    taken to go on at its step less the shortfall), and the filter keeps its state through that
+    reading (a reading missed: only predicted); a wire still slack at the next reading says the
     leader did not go on: its step is forgotten, and the repeats back away, each twice the last,
     up to slack_repeat_step."""
     f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=0.05, slack_repeat_step=8.0)
@@ -120,9 +120,9 @@ def test_on_a_slack_wire_the_robust_follower_goes_on_with_the_leader_then_backs_
     np.testing.assert_allclose(first, np.add(following, correction), atol=1e-12)
     s = f.state[0]
     np.testing.assert_allclose(s["filter_x"][3:], velocity, atol=1e-12)          # the leader's step kept
-    # widened by the prediction before the slack reading (Q_v = 0.2² I: equal process noise
-    # across and along) and by the reset
-    np.testing.assert_allclose(np.diag(s["filter_P"])[3:], pv + 2 * 0.2 ** 2, rtol=1e-9)
+    # widened by the prediction before the slack reading alone (Q_v = 0.2² I: equal process
+    # noise across and along)
+    np.testing.assert_allclose(np.diag(s["filter_P"])[3:], pv + 0.2 ** 2, rtol=1e-9)
     assert f.diagnostics.slack_rule == SLACK_RULES[rule]
     length = f.state[0]["slack_length"]
     for _ in range(5):
@@ -158,22 +158,24 @@ def test_the_leader_is_still_only_once_its_along_step_is_known():
 
 # ------------------------------------------------------------ the leader's grow-back
 
-def test_a_cut_step_grows_back_from_the_step_the_stage_made():
-    g = LeaderParams().step_growth                  # 0.2 um
-    # cut to 1 um: the next step is at most 1 + 0.2 um on a fine stage, 1 + 0.5 um on a coarse one
-    assert grow_back((5.0, 0.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.05, g) == pytest.approx((1.0 + g, 0, 0))
-    assert grow_back((3.0, 4.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5, g) == pytest.approx((0.9, 1.2, 0.0))
-    # a step made in full, within the stage's rounding, is no cut; nor is a stage that did not move
-    assert grow_back((5.0, 0.0, 0.0), (4.6, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5, g) == (5.0, 0.0, 0.0)
-    assert grow_back((5.0, 0.0, 0.0), (0.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5, g) == (5.0, 0.0, 0.0)
+def test_a_cut_step_is_held_at_the_step_the_stage_made():
+    # cut to 1 um: the next step is at most 1 um, on a fine stage and on a coarse one
+    assert grow_back((5.0, 0.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.05) == pytest.approx((1.0, 0, 0))
+    assert grow_back((3.0, 4.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5) == pytest.approx((0.6, 0.8, 0.0))
+    # a step made in full, within the stage's rounding (sqrt(3)/2 * 0.5 um = 0.43 um), is no cut;
+    # nor is a stage that did not move
+    assert grow_back((5.0, 0.0, 0.0), (4.6, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5) == (5.0, 0.0, 0.0)
+    assert grow_back((5.0, 0.0, 0.0), (4.5, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5) == pytest.approx((4.5, 0, 0))
+    assert grow_back((5.0, 0.0, 0.0), (0.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.5) == (5.0, 0.0, 0.0)
     # a planned step already short enough stays
-    assert grow_back((1.1, 0.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.05, g) == (1.1, 0.0, 0.0)
+    assert grow_back((0.9, 0.0, 0.0), (1.0, 0.0, 0.0), (5.0, 0.0, 0.0), 0.05) == (0.9, 0.0, 0.0)
 
 
 def test_the_robust_leader_grows_a_cut_step_back_gently_over_several_steps():
-    """A stage that made 1 um of a 5 um step (its guard cut it): the next step is 1.2 um, and the
-    ones after it grow by eq. 3's factor, at most step_growth a step, not back to 5 um once one
-    of them is made in full."""
+    """A stage that made 1 um of a 5 um step (its guard cut it): the next step is held at 1 um,
+    and the ones after it grow by eq. 3's factor, at most step_growth a step, not back to 5 um
+    once one of them is made in full."""
+    g = LeaderParams().step_growth                  # 0.2 um
     leader = LeaderPlanner([4000.0, 0.0, 0.0], K, 500, 5, method="robust", stage_resolution=0.0)
     force = np.array([-90.0, 0.0, 0.0])
     x = np.zeros(3)
@@ -186,9 +188,9 @@ def test_the_robust_leader_grows_a_cut_step_back_gently_over_several_steps():
         step = leader.step(force, x)
         lengths.append(float(np.linalg.norm(step)))
         x = x + step                                 # made in full from now on
-    assert lengths[0] == pytest.approx(1.2)
-    assert np.all(np.diff(lengths) > 0) and np.all(np.diff(lengths) <= 0.2 + 1e-9)
-    assert lengths[-1] < 1.2 + 5 * 0.2 + 1e-9
+    assert lengths[0] == pytest.approx(1.0)
+    assert np.all(np.diff(lengths) > 0) and np.all(np.diff(lengths) <= g + 1e-9)
+    assert lengths[-1] < 1.0 + 5 * g + 1e-9
 
 
 def test_the_robust_leader_places_its_transport_step_on_the_grid_along_its_reading():
@@ -295,20 +297,59 @@ def test_the_cholesky_pivots_hold_where_rounding_would_take_them_below_zero():
     assert np.all(np.isfinite(x))
 
 
-def test_the_first_taut_step_after_one_slack_reading_follows_the_kept_step():
-    f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=0.05)
+def _tracking_a_moving_leader(f, lead, steps=30):
+    """Feed the follower ``f`` a leader stepping ``lead`` (um) from 90 % of the desired force;
+    returns its position, the wire vector and its last step (um)."""
     d = np.array(wire_vector3(tuple(np.array(FD) * 0.9), K, L0))
     x = np.zeros(3)
-    lead = np.array([1.0, 0.5, 0.2])
-    for _ in range(30):
+    for _ in range(steps):
         step = f.step(tension3(tuple(d), K, L0), x)
         x, d = x + step, d + lead - step
-    f.step([0.0, 0.0, 0.0], x)                       # one slack reading: the step is kept
-    kept = f.state[0]["filter_x"][3:].copy()
-    assert np.linalg.norm(kept) > 0.5
+    return x, d, step
+
+
+def test_one_slack_reading_is_a_missed_reading_for_the_filter():
+    f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=0.05)
+    lead = np.array([1.0, 0.5, 0.2])
+    x, d, executed = _tracking_a_moving_leader(f, lead)
+    before = f.state[0]["filter_x"].copy()
+    slack_step = f.step([0.0, 0.0, 0.0], x)          # one slack reading: the filter only predicts
+    assert f.diagnostics.mode == "slack"
+    s = f.state[0]
+    assert s["filter_initialised"]
+    np.testing.assert_array_equal(s["filter_x"][3:], before[3:])                 # the leader's step
+    np.testing.assert_allclose(s["filter_x"][:3], before[:3] + before[3:] - executed, atol=1e-9)
+    assert np.linalg.norm(before[3:]) > 0.5
+    # the leader went on: the first taut reading after it updates the filter from its
+    # prediction, and is followed by the filter's leader step at once (eq. 12 with C = 1)
+    x, d = x + slack_step, d + lead - slack_step
     f.step(tension3(tuple(d), K, L0), x)
     assert f.diagnostics.mode == "resume"
-    np.testing.assert_allclose(f.diagnostics.following, kept, atol=1e-12)
+    after = f.state[0]["filter_x"][3:]
+    np.testing.assert_allclose(f.diagnostics.following, after, atol=1e-12)
+    np.testing.assert_allclose(after, lead, atol=0.05)
+    # two slack readings in a row: the filter forgets the wire and the leader's step
+    g = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=0.05)
+    x, d, _ = _tracking_a_moving_leader(g, lead)
+    g.step([0.0, 0.0, 0.0], x)
+    g.step([0.0, 0.0, 0.0], x)
+    s = g.state[0]
+    assert not s["filter_initialised"]
+    np.testing.assert_array_equal(s["filter_x"], np.zeros(6))
+
+
+def test_a_low_reading_after_one_slack_reading_is_weighed_against_the_prediction():
+    """A raw sensor's taut 90 mN wire read once below slack_force, then at 35 mN (below the
+    noise-aware slack level, 41.6 mN at 8 mN): the filter predicts a taut wire through the
+    missed reading, so the 35 mN is taut; with nothing predicted it would be slack, and the
+    follower would back away from a leader still moving away."""
+    f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=8.0)
+    fd = np.array(FD)
+    _tracked(f, fd)
+    f.step([0.5, 0.0, 0.0], [0.0, 0.0, 0.0])         # one slack reading
+    assert f.diagnostics.mode == "slack"
+    f.step(fd * 35.0 / np.linalg.norm(fd), [0.0, 0.0, 0.0])
+    assert f.diagnostics.mode != "slack"
 
 
 def test_the_end_games_mean_starts_from_the_filters_force_not_the_reading():

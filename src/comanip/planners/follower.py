@@ -584,13 +584,15 @@ def follower_step(model, state, history, errors, force, position):
         else:
             if s.still:
                 _leave_still(m, s)
-            # The first slack reading keeps the leader's step, widened (the first slack step takes
-            # the leader to go on at it, less the shortfall of eqs. 29-31); a wire still slack at
-            # the next reading says the leader did not go on: its step is forgotten.
+            # The first slack reading is a reading missed, for the filter: it keeps its state and
+            # predicts through the follower's slack step (the leader taken to go on at its step,
+            # less the shortfall of eqs. 29-31), so that a low next reading is weighed against
+            # that prediction rather than taken for slack unheard. A wire still slack at the next
+            # reading says the leader did not go on: the filter forgets the wire and the step.
             s.slack_count += 1
-            kalman_reset(s.filter_x, s.filter_P, m.initial_velocity, m.leader_accel_along,
-                         s.k > 0 and s.slack_count == 1)
-            s.filter_initialised = False
+            if not (s.k > 0 and s.slack_count == 1 and s.filter_initialised):
+                kalman_reset(s.filter_x, s.filter_P, m.initial_velocity, m.leader_accel_along, False)
+                s.filter_initialised = False
     window = errors.shape[0]
     errors[s.errors_head] = vec3.norm(vec3.sub(f, vec3.load(m.desired_force)))
     s.errors_head = (s.errors_head + 1) % window
