@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from comanip import FollowerPlanner, LeaderPlanner
+from comanip.planners.endgame import average_in, carry_covariance
 from comanip.planners.follower import _leader_seems_still
 from comanip.planners.leader import GRID_DIRECTION_RAD, grow_back
 from comanip.planners.params import LeaderParams
@@ -239,24 +240,83 @@ def test_an_end_game_turn_risks_at_most_settle_rise_of_the_desired_force():
     """In the still phase with a mean of 5 readings, a turn of t um across the wire changes its
     length by t sqrt(var)/|F| at one standard deviation; the turn is at most what makes that
     settle_rise |F_d| at two."""
+    step, bound = _a_turn_on_a_mean(np.linalg.norm(FD))
+    assert 0.5 * bound < np.linalg.norm(step) <= bound + 1e-9    # the bound is what limits it
+    assert bound < 10.0                                           # below max_step
+
+
+def test_an_end_game_turn_on_a_mean_above_the_desired_force_has_only_the_room_left():
+    """A mean 20 mN above the desired force leaves 0.5 |F_d| - 20 mN of the turn's room."""
+    excess = 20.0
+    step, bound = _a_turn_on_a_mean(np.linalg.norm(FD) + excess, room=0.5 * np.linalg.norm(FD) - excess)
+    full = bound * (0.5 * np.linalg.norm(FD)) / (0.5 * np.linalg.norm(FD) - excess)
+    # the turn is bounded by the room left; its part across the wire is the turn (the stretch,
+    # which brings the force down, runs along it)
+    u = np.array(wire_vector3(tuple(_turned_mean(np.linalg.norm(FD) + excess)), K, L0))
+    u /= np.linalg.norm(u)
+    across = step - (step @ u) * u
+    assert 0.5 * bound < np.linalg.norm(across) <= bound + 1e-6
+    assert bound < 0.6 * full
+
+
+def _turned_mean(size_mN):
+    fd = np.array(FD)
+    turned = np.array([fd[0], fd[1] + 25.0, fd[2] - 20.0])     # far off the desired direction
+    return turned * size_mN / np.linalg.norm(turned)
+
+
+def _a_turn_on_a_mean(size_mN, room=None):
+    """The first end-game step of a follower whose mean of 5 readings at 8 mN is ``size_mN``
+    long and far off the desired direction, fed a reading on the mean; returns the step and
+    the turn's bound (um) for ``room`` (mN; default 0.5 |F_d|)."""
     sigma = 8.0
     f = FollowerPlanner(FD, K, L0, 500, 10, method="robust", force_noise=sigma, settle_rise=0.5,
                        stage_resolution=0.0)   # a continuous stage: no grid rounding to allow for
     fd = np.array(FD)
-    turned = np.array([fd[0], fd[1] + 25.0, fd[2] - 20.0])     # far off the desired direction
-    mean = turned * np.linalg.norm(fd) / np.linalg.norm(turned)  # the desired magnitude
+    mean = _turned_mean(size_mN)
     s = f.state[0]
     s["k"] = 100
     s["has_force_prev"], s["has_position_prev"] = True, True
     s["filter_initialised"] = True
     s["filter_x"][:3] = wire_vector3(tuple(mean), K, L0)
     s["filter_P"] = np.eye(6) * 1e-4
-    s["still"], s["still_count"], s["still_mean"], s["still_var"] = True, 5, mean, sigma ** 2 / 5
+    s["still"], s["still_count"], s["still_mean"] = True, 5, mean
+    s["still_P"] = np.eye(3) * sigma ** 2 / 5                   # five readings' mean
     step = f.step(mean, [0.0, 0.0, 0.0])      # a reading on the mean: the mean stays, its var falls
     var = (sigma ** 2 / 5) * sigma ** 2 / (sigma ** 2 / 5 + sigma ** 2)
-    bound = 0.5 * np.linalg.norm(fd) * np.linalg.norm(mean) / (2 * K * math.sqrt(var))
-    assert 0.5 * bound < np.linalg.norm(step) <= bound + 1e-9    # the bound is what limits it
-    assert bound < 10.0                                           # below max_step
+    room = 0.5 * np.linalg.norm(fd) if room is None else room
+    return step, room * np.linalg.norm(mean) / (2 * K * math.sqrt(var))
+
+
+# ------------------------------------------------------------ the end game's mean
+
+def test_average_in_is_the_linear_update_of_a_constant_by_hand():
+    P = np.diag([4.0, 9.0, 1.0])
+    sigma2 = 2.0
+    mean, reading = (10.0, 20.0, 30.0), (13.0, 14.0, 31.0)
+    got = average_in(mean, P, reading, sigma2, np.zeros((6, 6)))
+    gains = np.array([4.0, 9.0, 1.0]) / (np.array([4.0, 9.0, 1.0]) + sigma2)
+    np.testing.assert_allclose(got, np.array(mean) + gains * (np.array(reading) - np.array(mean)), atol=1e-12)
+    np.testing.assert_allclose(P, np.diag(np.array([4.0, 9.0, 1.0]) * sigma2 / (np.array([4.0, 9.0, 1.0]) + sigma2)),
+                               atol=1e-12)
+
+
+def test_carry_covariance_turns_the_directions_error_into_the_lengths_by_hand():
+    force = np.array([91.0, 0.0, 0.0])                 # a wire along x
+    d = np.array(wire_vector3(tuple(force), K, L0))
+    P = np.diag([0.0, 4.0, 4.0])                       # the direction uncertain, the size exact (mN²)
+    Q = P.copy()
+    carry_covariance(Q, tuple(force), tuple(force), K, L0, np.zeros((6, 6)))   # no move: unchanged
+    np.testing.assert_allclose(Q, P, atol=1e-12)
+    t = 10.0                                           # a move across the wire (y), um
+    after = np.array(tension3(tuple(d - np.array([0.0, t, 0.0])), K, L0))
+    carry_covariance(P, tuple(force), tuple(after), K, L0, np.zeros((6, 6)))
+    v = after / np.linalg.norm(after)
+    # first order: a direction error of sqrt(4)/91 rad lengthens the wire by t times it
+    np.testing.assert_allclose(v @ P @ v, (K * t * 2.0 / 91.0) ** 2, rtol=0.02)
+    # and the direction stays as uncertain as it was (the error of the wire vector is unchanged)
+    np.testing.assert_allclose(P[2, 2], 4.0 * (np.linalg.norm(after) / 91.0) ** 2
+                               * (np.linalg.norm(d) / np.linalg.norm(d - [0, t, 0])) ** 2, rtol=1e-6)
 
 
 def test_the_robust_leader_speeds_up_and_brakes_by_at_most_a_fixed_change_a_step():

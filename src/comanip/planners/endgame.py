@@ -24,10 +24,13 @@ Units: um, mN, mN/um.
 
 from __future__ import annotations
 
+import math
+
 from comanip import vec3
 from comanip.jit import kernel
+from comanip.planners.robust import _solve3
 
-__all__ = ["still_residual", "learn_stiffness", "rescale_wire"]
+__all__ = ["still_residual", "learn_stiffness", "rescale_wire", "carry_covariance", "average_in"]
 
 
 @kernel
@@ -68,3 +71,63 @@ def rescale_wire(x, stiffness_old, stiffness_new, natural_length):
     length = natural_length + (n - natural_length) * stiffness_old / stiffness_new
     for i in range(3):
         x[i] = d[i] * length / n
+
+
+@kernel
+def carry_covariance(P, before_mN, after_mN, stiffness, natural_length, work):
+    """Carry the mean force's covariance ``P`` (3x3, mN², in place) through a move of the
+    follower's own that took the wire law's force from ``before_mN`` to ``after_mN``:
+    ``P = J P J^T`` with ``J = dF'/dF`` the Jacobian of ``F -> tension(wire(F) - move)``,
+    ``J = (K v v^T + |F'|/|d'| (I - v v^T)) (u u^T / K + |d|/|F| (I - u u^T))`` (``u``, ``v``:
+    the wire's direction before and after, ``d``, ``d'``: the wire vectors). A move across the
+    wire makes part of the error of the direction an error of the length, with its sign: two
+    turns the same way add their errors. ``work``: a 3x3 scratch."""
+    u = vec3.unit(before_mN)
+    v = vec3.unit(after_mN)
+    fb, fa = vec3.norm(before_mN), vec3.norm(after_mN)
+    b = (fb / stiffness + natural_length) / max(fb, 1e-12)       # |d|/|F| before
+    a = fa / (fa / stiffness + natural_length)                     # |F'|/|d'| after
+    for i in range(3):
+        for j in range(3):
+            acc = 0.0
+            for r in range(3):
+                A = stiffness * v[i] * v[r] + a * ((1.0 if i == r else 0.0) - v[i] * v[r])
+                B = u[r] * u[j] / stiffness + b * ((1.0 if r == j else 0.0) - u[r] * u[j])
+                acc += A * B
+            work[i, j] = acc                                        # J
+    for i in range(3):                                              # P = J P J^T, by rows of J P
+        jp0 = work[i, 0] * P[0, 0] + work[i, 1] * P[1, 0] + work[i, 2] * P[2, 0]
+        jp1 = work[i, 0] * P[0, 1] + work[i, 1] * P[1, 1] + work[i, 2] * P[2, 1]
+        jp2 = work[i, 0] * P[0, 2] + work[i, 1] * P[1, 2] + work[i, 2] * P[2, 2]
+        row = (jp0, jp1, jp2)
+        for j in range(3):
+            work[3 + i, j] = row[0] * work[j, 0] + row[1] * work[j, 1] + row[2] * work[j, 2]
+    for i in range(3):
+        for j in range(3):
+            P[i, j] = 0.5 * (work[3 + i, j] + work[3 + j, i])
+
+
+@kernel
+def average_in(mean_mN, P, reading_mN, sigma2, work):
+    """Average a reading (mN, noise ``sigma2`` mN² per axis) into the mean force: the linear
+    Kalman update of a constant, ``G = P (P + sigma² I)^-1``, ``mean += G (reading - mean)``,
+    ``P = (I - G) P`` (symmetrised). Returns the new mean; ``P`` in place; ``work``: a scratch
+    of at least 6x3. A reading is linear in the force, so the mean's direction averages as its
+    length does."""
+    for i in range(3):
+        for j in range(3):
+            work[i, j] = P[i, j] + (sigma2 if i == j else 0.0)       # S
+    r = vec3.sub(reading_mN, mean_mN)
+    for i in range(3):                                               # rows of G: (S^-1 P_i)^T
+        g = _solve3(work, (P[i, 0], P[i, 1], P[i, 2]), sigma2)
+        work[3 + i, 0], work[3 + i, 1], work[3 + i, 2] = g[0], g[1], g[2]
+    mean = (mean_mN[0] + work[3, 0] * r[0] + work[3, 1] * r[1] + work[3, 2] * r[2],
+            mean_mN[1] + work[4, 0] * r[0] + work[4, 1] * r[1] + work[4, 2] * r[2],
+            mean_mN[2] + work[5, 0] * r[0] + work[5, 1] * r[1] + work[5, 2] * r[2])
+    for i in range(3):                                               # (I - G) P into S's slot
+        for j in range(3):
+            work[i, j] = P[i, j] - (work[3 + i, 0] * P[0, j] + work[3 + i, 1] * P[1, j] + work[3 + i, 2] * P[2, j])
+    for i in range(3):
+        for j in range(3):
+            P[i, j] = 0.5 * (work[i, j] + work[j, i])
+    return mean

@@ -40,7 +40,7 @@ from comanip.config import build, record_to_dict
 from comanip.jit import kernel, records
 from comanip.planners._inputs import FORCE_LIMIT_MN, POSITION_LIMIT_UM, PlannerInputError, positive, vector3, vector3_tuple
 from comanip.planners.compensation import angle_to_desired, compensate, direction_compensation, rodrigues, rotate
-from comanip.planners.endgame import learn_stiffness, rescale_wire, still_residual
+from comanip.planners.endgame import average_in, carry_covariance, learn_stiffness, rescale_wire, still_residual
 from comanip.planners.confidence import (EXPECTED_FORCE_MODELS, confidence_factor, expected_force, force_offset,
                                          update_confidence)
 from comanip.planners.grid import grid_move, grid_step
@@ -100,11 +100,11 @@ FOLLOWER_STATE = np.dtype([
     ("done", "?"),
     ("filter_x", "f8", 6), ("filter_P", "f8", (6, 6)), ("filter_work", "f8", (4, 6, 6)), ("filter_initialised", "?"), ("innovation", "f8", 3),
     # the robust end game: the leader believed still, the readings in the mean, the still test's
-    # weighted mean, the mean force (mN) and its variance per axis (mN²), and the wire planned
-    # with (stiffness mN/um as learned and its variance, natural length um as told)
+    # weighted mean, the mean force (mN) and its covariance (mN²), and the wire planned with
+    # (stiffness mN/um as learned and its variance, natural length um as told)
     ("along_prev", "f8"), ("has_along_prev", "?"),   # the leader's step along the wire, last step (robust)
     ("slack_count", "i8"),                           # slack readings in a row (robust)
-    ("still", "?"), ("still_count", "i8"), ("still_ewma", "f8"), ("still_mean", "f8", 3), ("still_var", "f8"),
+    ("still", "?"), ("still_count", "i8"), ("still_ewma", "f8"), ("still_mean", "f8", 3), ("still_P", "f8", (3, 3)),
     ("stiffness_est", "f8"), ("stiffness_var", "f8"), ("natural_length_est", "f8"),
     # the last decision (FollowerDiagnostics)
     ("mode", "i8"), ("compensation", "f8", 3), ("direction_compensation", "f8", 3),
@@ -340,10 +340,13 @@ def _settle_step(m, s, f):
     u = vec3.unit(d)
     length = vec3.norm(d)
     fn = vec3.norm(f)
-    # the mean's variance per axis (mN²) as the wire's length (um²) and across it (um²)
-    var_along = s.still_var / (K * K)
-    var_across = s.still_var * (length / fn) ** 2
-    sd_force = math.sqrt(3.0 * s.still_var)
+    # the mean's variance as the wire's length (um²) and across it (per axis, um²), and the
+    # standard deviation of the mean force's error (mN)
+    force_along = along_variance(s.still_P, u)
+    total = s.still_P[0, 0] + s.still_P[1, 1] + s.still_P[2, 2]
+    var_along = force_along / (K * K)
+    var_across = max(0.5 * (total - force_along), 1e-12) * (length / fn) ** 2
+    sd_force = math.sqrt(max(total, 0.0))
     # The correction: a turn towards the desired direction (eqs. 8-9: an arc, the length kept),
     # of the angle error less what the mean's spread explains and at most max_step long, then
     # the length's error less the same along the turned wire.
@@ -353,7 +356,10 @@ def _settle_step(m, s, f):
     # sqrt(var_across)/length: each turn is at most what keeps that rise of the force within
     # settle_rise of the desired force at two standard deviations (a turn planned on a mean of a
     # few raw readings would otherwise stretch the wire by tens of mN a move).
-    across_limit = m.settle_rise * m.desired_norm * length / (2.0 * K * math.sqrt(var_across))
+    # The room for that rise is what the mean's excess over the desired force leaves of it: a
+    # turn planned on a mean already above the desired force may add only the rest.
+    room = max(m.settle_rise * m.desired_norm - max(fn - m.desired_norm, 0.0), 0.0)
+    across_limit = room * length / (2.0 * K * math.sqrt(var_across))
     turn_angle = min(max(theta - sigmas * math.sqrt(var_across) / length, 0.0), m.max_step / length,
                      across_limit / length)
     rot = rodrigues(f, fd, turn_angle)
@@ -402,20 +408,24 @@ def _still_check(m, s, reading, executed):
         # updated with this reading), not from the reading, which may be a low one that only
         # the filter calls taut.
         vec3.store(s.still_mean, tension3((s.filter_x[0], s.filter_x[1], s.filter_x[2]), K, l0))
-        s.still_var, s.still_count = sigma2, 1
+        for i in range(3):
+            for j in range(3):
+                s.still_P[i, j] = sigma2 if i == j else 0.0      # known as well as one reading
+        s.still_count = 1
         return
-    mean = vec3.load(s.still_mean)
-    d = wire_vector3(mean, K, l0)
+    mean_before = vec3.load(s.still_mean)
+    d = wire_vector3(mean_before, K, l0)
     u = vec3.unit(d)
     own = -vec3.dot(executed, u)                 # how much the follower's move lengthened the wire (um)
+    mean = mean_before
     if vec3.norm(executed) > 0.0:
-        # The move, by the wire law; across the wire the mean's direction is uncertain by
-        # sqrt(var)/|F| (rad), so a move of s across changes the length by an uncertain s theta.
-        across = vec3.norm(vec3.axpy(own, u, executed))
-        s.still_var += (K * across) ** 2 * s.still_var / max(vec3.dot(mean, mean), 1e-12)
+        # The move, by the wire law, and the mean's covariance through its Jacobian: a move
+        # across the wire turns part of the direction's error into an error of the length.
         mean = tension3(vec3.sub(d, executed), K, l0)
+        carry_covariance(s.still_P, mean_before, mean, K, l0, s.filter_work[3])
     residual = vec3.norm(reading) - vec3.norm(mean)
-    var = sigma2 + s.still_var
+    v = vec3.unit(mean)
+    var = sigma2 + along_variance(s.still_P, v)   # the residual's (mN²)
     # Only a move that changes the force by several of the residual's standard deviations
     # teaches anything (a stage step's rounding across the wire does not), and only a residual
     # that a stiffness error of the size still believed possible could make.
@@ -444,10 +454,9 @@ def _still_check(m, s, reading, executed):
     if abs(residual) > STILL_CLIP * sd:
         vec3.store(s.still_mean, mean)           # carried through the move, without this reading
         return
-    # average the reading in: weights by variance (the mean's per axis, a reading's sigma^2)
-    w = s.still_var / (s.still_var + sigma2)
-    vec3.store(s.still_mean, vec3.axpy(w, vec3.sub(reading, mean), mean))
-    s.still_var = s.still_var * sigma2 / (s.still_var + sigma2)
+    # average the reading in (the linear update of a constant force: a reading is the force plus
+    # noise, so the direction averages as the length does)
+    vec3.store(s.still_mean, average_in(mean, s.still_P, reading, sigma2, s.filter_work[3]))
     s.still_count += 1
 
 
@@ -466,11 +475,16 @@ def _taut_more_likely(m, s, reading, executed):
     sigma2 = m.filter_force_noise ** 2
     if s.still and s.still_count > 0:         # the mean, carried through the last move
         K, l0 = s.stiffness_est, s.natural_length_est
-        predicted = tension3(vec3.sub(wire_vector3(vec3.load(s.still_mean), K, l0), executed), K, l0)
+        mean = vec3.load(s.still_mean)
+        predicted = tension3(vec3.sub(wire_vector3(mean, K, l0), executed), K, l0)
         for i in range(3):
             for j in range(3):
-                S[i, j] = (s.still_var + sigma2) if i == j else 0.0
-        shorter = below_chance(vec3.norm(predicted), math.sqrt(s.still_var))
+                S[i, j] = s.still_P[i, j]
+        if vec3.norm(executed) > 0.0:
+            carry_covariance(S, mean, predicted, K, l0, s.filter_work[3])
+        shorter = below_chance(vec3.norm(predicted), math.sqrt(max(along_variance(S, vec3.unit(predicted)), 0.0)))
+        for i in range(3):
+            S[i, i] += sigma2
     else:
         predicted, shorter = predicted_force(s.filter_x, s.filter_P, S, m.filter_force_noise, s.stiffness_est,
                                              s.natural_length_est)
