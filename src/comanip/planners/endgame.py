@@ -4,11 +4,12 @@ While the leader moves, the robust follower tracks it (eqs. 5-12 on the filtered
 :mod:`comanip.planners.robust`). Once the filter believes the leader still, three things change
 (``docs/robust.md``, "The end game"):
 
-1. **The wire is still, so the follower averages.** Its force is the variance-weighted mean of
-   its raw readings, carried through its own moves by the wire law (the follower's
-   ``_still_check``); its standard error falls as ``sigma_F / sqrt(n)``. A reading that does not
-   fit that mean (:func:`still_residual`, an exponentially weighted test of the normalised
-   residual) ends the still phase: the leader moved after all.
+1. **The wire is still, so the follower averages.** Its force is the mean of its raw
+   readings with a 3 x 3 covariance (:func:`average_in`, the linear update of a constant),
+   carried through its own moves by the wire law and its Jacobian (:func:`carry_covariance`);
+   its standard error falls as ``sigma_F / sqrt(n)``. A reading that does not fit that mean
+   (:func:`still_residual`, an exponentially weighted test of the normalised residual) ends the
+   still phase: the leader moved after all.
 2. **Moves by the wire law, onto the stage's grid.** The follower's step is the correction of
    the part of the error its uncertainty cannot explain (a turn by eqs. 8-9, then the length),
    placed on a point the stage can reach whose wire gives the desired force best
