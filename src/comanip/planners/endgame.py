@@ -29,7 +29,7 @@ import math
 
 from comanip import vec3
 from comanip.jit import kernel
-from comanip.planners.robust import _solve3
+from comanip.planners.robust import _solve3, along_across
 
 __all__ = ["still_residual", "learn_stiffness", "rescale_wire", "carry_covariance", "average_in"]
 
@@ -92,9 +92,7 @@ def carry_covariance(P, before_mN, after_mN, stiffness, natural_length, work):
         for j in range(3):
             acc = 0.0
             for r in range(3):
-                A = stiffness * v[i] * v[r] + a * ((1.0 if i == r else 0.0) - v[i] * v[r])
-                B = u[r] * u[j] / stiffness + b * ((1.0 if r == j else 0.0) - u[r] * u[j])
-                acc += A * B
+                acc += along_across(stiffness, a, v, i, r) * along_across(1.0 / stiffness, b, u, r, j)
             work[i, j] = acc                                        # J
     for i in range(3):                                              # P = J P J^T, by rows of J P
         jp0 = work[i, 0] * P[0, 0] + work[i, 1] * P[1, 0] + work[i, 2] * P[2, 0]

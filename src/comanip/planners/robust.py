@@ -44,7 +44,7 @@ from comanip.wire import tension3, wire_vector3
 
 __all__ = ["WireKalmanFilter", "measurement_covariance", "kalman_reset", "kalman_predict", "kalman_update",
            "kalman_confidence", "kalman_done_tolerances", "kalman_velocity_variance", "along_variance",
-           "taut_log_odds", "predicted_force", "below_chance"]
+           "taut_log_odds", "predicted_force", "below_chance", "along_across"]
 
 
 @kernel
@@ -299,6 +299,14 @@ def taut_log_odds(predicted_mN, S, reading_mN, force_noise_mN, shorter_chance, s
 
 
 @kernel
+def along_across(along, across, u, i, j):
+    """Entry ``(i, j)`` of ``along u u^T + across (I - u u^T)``: a map that scales what lies
+    along the unit vector ``u`` by ``along`` and what lies across it by ``across`` (the wire
+    law's Jacobians have this form)."""
+    return along * u[i] * u[j] + across * ((1.0 if i == j else 0.0) - u[i] * u[j])
+
+
+@kernel
 def predicted_force(x, P, S, force_noise_mN, stiffness, natural_length):
     """The filter's predicted force (mN) and its chance that the wire is no longer than
     ``natural_length``; fills ``S`` (3x3, mN²) with the covariance a reading then has:
@@ -314,9 +322,9 @@ def predicted_force(x, P, S, force_noise_mN, stiffness, natural_length):
         for j in range(3):
             acc = 0.0
             for r in range(3):
-                jr = a * u[i] * u[r] + b * ((1.0 if i == r else 0.0) - u[i] * u[r])
+                jr = along_across(a, b, u, i, r)
                 for c in range(3):
-                    jc = a * u[j] * u[c] + b * ((1.0 if j == c else 0.0) - u[j] * u[c])
+                    jc = along_across(a, b, u, j, c)
                     acc += jr * P[r, c] * jc
             S[i, j] = acc + (sigma2 if i == j else 0.0)
     return force, below_chance(length - natural_length, math.sqrt(along_variance(P, u)))
