@@ -259,13 +259,25 @@ def test_an_end_game_turn_on_a_mean_above_the_desired_force_has_only_the_room_le
     assert bound < 0.6 * full
 
 
+def test_an_end_game_turn_is_bounded_by_the_means_error_across_the_wire_alone():
+    """A mean known to 40 mN² along its wire and 4 mN² across it (per axis): after a reading on
+    it, the across variance is 4 sigma² / (4 + sigma²), and the turn's bound is set by that alone
+    (the length's uncertainty does not widen or narrow a turn)."""
+    sigma = 8.0
+    for along, across in ((40.0, 4.0), (4.0, 40.0)):
+        step, _ = _a_turn_on_a_mean(np.linalg.norm(FD), along_var=along, across_var=across)
+        after = across * sigma ** 2 / (across + sigma ** 2)
+        bound = 0.5 * np.linalg.norm(FD) * np.linalg.norm(FD) / (2 * K * math.sqrt(after))
+        assert min(bound, 10.0) == pytest.approx(np.linalg.norm(step), rel=1e-5)
+
+
 def _turned_mean(size_mN):
     fd = np.array(FD)
     turned = np.array([fd[0], fd[1] + 25.0, fd[2] - 20.0])     # far off the desired direction
     return turned * size_mN / np.linalg.norm(turned)
 
 
-def _a_turn_on_a_mean(size_mN, room=None):
+def _a_turn_on_a_mean(size_mN, room=None, along_var=None, across_var=None):
     """The first end-game step of a follower whose mean of 5 readings at 8 mN is ``size_mN``
     long and far off the desired direction, fed a reading on the mean; returns the step and
     the turn's bound (um) for ``room`` (mN; default 0.5 |F_d|)."""
@@ -282,6 +294,9 @@ def _a_turn_on_a_mean(size_mN, room=None):
     s["filter_P"] = np.eye(6) * 1e-4
     s["still"], s["still_count"], s["still_mean"] = True, 5, mean
     s["still_P"] = np.eye(3) * sigma ** 2 / 5                   # five readings' mean
+    if along_var is not None:                                   # or as told, along and across the wire
+        u = mean / np.linalg.norm(mean)
+        s["still_P"] = along_var * np.outer(u, u) + across_var * (np.eye(3) - np.outer(u, u))
     step = f.step(mean, [0.0, 0.0, 0.0])      # a reading on the mean: the mean stays, its var falls
     var = (sigma ** 2 / 5) * sigma ** 2 / (sigma ** 2 / 5 + sigma ** 2)
     room = 0.5 * np.linalg.norm(fd) if room is None else room
@@ -289,6 +304,17 @@ def _a_turn_on_a_mean(size_mN, room=None):
 
 
 # ------------------------------------------------------------ the end game's mean
+
+def test_average_in_with_a_full_covariance_is_the_kalman_update():
+    A = np.array([[4.0, 1.0, -0.5], [1.0, 9.0, 2.0], [-0.5, 2.0, 3.0]])
+    P = A.copy()
+    sigma2 = 2.0
+    mean, reading = np.array([10.0, 20.0, 30.0]), np.array([13.0, 14.0, 31.0])
+    got = average_in(tuple(mean), P, tuple(reading), sigma2, np.zeros((6, 6)))
+    G = A @ np.linalg.inv(A + sigma2 * np.eye(3))
+    np.testing.assert_allclose(got, mean + G @ (reading - mean), atol=1e-12)
+    np.testing.assert_allclose(P, (np.eye(3) - G) @ A, atol=1e-12)
+
 
 def test_average_in_is_the_linear_update_of_a_constant_by_hand():
     P = np.diag([4.0, 9.0, 1.0])

@@ -82,7 +82,8 @@ def carry_covariance(P, before_mN, after_mN, stiffness, natural_length, work):
     ``J = (K v v^T + |F'|/|d'| (I - v v^T)) (u u^T / K + |d|/|F| (I - u u^T))`` (``u``, ``v``:
     the wire's direction before and after, ``d``, ``d'``: the wire vectors). A move across the
     wire makes part of the error of the direction an error of the length, with its sign: two
-    turns the same way add their errors. ``work``: a 3x3 scratch."""
+    turns the same way add their errors. ``after_mN`` must be a taut wire's (a slack one has a
+    zero Jacobian). ``work``: a scratch of at least 6x3."""
     u = vec3.unit(before_mN)
     v = vec3.unit(after_mN)
     fb, fa = vec3.norm(before_mN), vec3.norm(after_mN)

@@ -422,6 +422,11 @@ def _still_check(m, s, reading, executed):
         # The move, by the wire law, and the mean's covariance through its Jacobian: a move
         # across the wire turns part of the direction's error into an error of the length.
         mean = tension3(vec3.sub(d, executed), K, l0)
+        if vec3.norm(mean) == 0.0:
+            # The move slackened the mean's wire, yet the reading is taut: the mean says nothing
+            # of it any more (its Jacobian is zero there); the filter, run all along, takes over.
+            _leave_still(m, s)
+            return
         carry_covariance(s.still_P, mean_before, mean, K, l0, s.filter_work[3])
     residual = vec3.norm(reading) - vec3.norm(mean)
     v = vec3.unit(mean)

@@ -70,8 +70,9 @@ def measurement_covariance(force_mN, force_noise_mN, stiffness, natural_length):
 def kalman_reset(x, P, initial_velocity_um, accel_along_um, keep_velocity):
     """Forget the wire vector (the next :func:`kalman_update` takes it from its reading).
 
-    With ``keep_velocity`` the leader's step and its uncertainty are kept (a slack wire says
-    nothing new about the leader's motion), only widened by ``accel_along_um²``.
+    With ``keep_velocity`` the leader's step and its uncertainty are kept, only widened by
+    ``accel_along_um²`` (:meth:`WireKalmanFilter.reset`; the robust follower instead keeps the
+    whole state through one slack reading and forgets all of it at the second).
     """
     for i in range(6):
         for j in range(6):
