@@ -473,6 +473,18 @@ def test_a_cut_step_is_a_whole_number_of_stage_steps_that_is_itself_safe():
     assert np.array_equal(near, np.zeros(3))
 
 
+def test_an_uncut_step_is_judged_as_the_stage_will_make_it():
+    """100 mN along x as above: a 3.8 um step is within the 3.848 um allowed, but a 0.5 um stage
+    makes 4.0 um of it (515.8 mN with the stiffest wire): the guard that knows its stage cuts it
+    to 3.5 um. On a continuous stage it passes as it is."""
+    force, away = np.array([100.0, 0.0, 0.0]), np.array([-3.8, 0.0, 0.0])
+    assert np.array_equal(guard(share=1.0).filter(away, force), away)
+    assert np.array_equal(guard(share=1.0, stage_resolution_um=0.5).filter(away, force), [-3.5, 0.0, 0.0])
+    # a step the stage rounds down passes as commanded (the stage makes 3.5 um of 3.7)
+    ok = np.array([-3.7, 0.0, 0.0])
+    assert np.array_equal(guard(share=1.0, stage_resolution_um=0.5).filter(ok, force), ok)
+
+
 def test_a_grid_cut_of_a_slanted_step_keeps_the_predicted_force_within_the_target():
     """Random readings and steps, no noise (the reading's direction exact): every cut step is on
     the 0.5 um grid and the force the guard predicts for it (the stiffest wire for a rise, the

@@ -484,9 +484,9 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         step = vec3.scale(step, m.max_step / n) if math.isfinite(n) else zero
     fn = vec3.norm(force) + lost + m.error               # the worst true force now
     target = fn + m.share * (m.limit - fn) if fn < m.limit else fn   # above: no rise
-    if predicted_force_norm_along(m, force, step, offset, direction, tilt) <= target:
+    if predicted_force_norm_along(m, force, _as_made(step, m.stage_resolution), offset, direction, tilt) <= target:
         s.held_in_row = 0
-        return step
+        return step                                       # judged as the stage will make it
     # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
     lo, hi = 0.0, 1.0
     if predicted_force_norm_along(m, force, zero, offset, direction, tilt) > target:
@@ -511,6 +511,16 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         s.reason = HELD_AT_LIMIT
         return zero
     return cut
+
+
+@kernel
+def _as_made(step, resolution_um):
+    """The move a stage of ``resolution_um`` (um per axis; 0: continuous) makes of ``step``
+    (um) from a point of its grid: each axis rounded to whole stage steps."""
+    if resolution_um <= 0.0:
+        return step
+    q = resolution_um
+    return (round(step[0] / q) * q, round(step[1] / q) * q, round(step[2] / q) * q)
 
 
 @kernel
