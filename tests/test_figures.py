@@ -311,3 +311,39 @@ def test_a_result_draws_itself(tmp_path):
     fig = batch.plot(tmp_path / "batch.png")
     assert (tmp_path / "batch.png").stat().st_size > 10_000 and len(fig.axes) == 3
     assert "4 episodes" in fig._suptitle.get_text()
+
+
+def _segment_points(collection):
+    """A line collection's segments (an errorbar's whiskers) as points 200 to a segment, in
+    display coordinates."""
+    out = [np.empty((0, 2))]
+    for seg in collection.get_segments():
+        seg = np.asarray(seg, float)
+        if len(seg) >= 2:
+            d = collection.get_transform().transform(seg)
+            for p, q in zip(d[:-1], d[1:]):
+                out.append(p + np.linspace(0, 1, 200)[:, None] * (q - p))
+    xy = np.concatenate(out)
+    return xy[np.all(np.isfinite(xy), axis=1)]
+
+
+def test_the_evaluation_legend_hides_no_whisker():
+    """One method at four noise levels, the limit at 500 mN, as `comanip evaluate` draws the
+    bench's rows: the legend of (b) covers neither a dot nor a whisker (p50 to p95)."""
+    rows = [{"method": "robust", "noise_mN": n, "success_rate": r, "peak_p50_mN": p50, "peak_p95_mN": p95,
+             "peak_max_mN": pmax, "episodes": 500}
+            for n, r, p50, p95, pmax in ((0.05, 0.994, 138, 261, 334), (2, 0.998, 138, 249, 331),
+                                         (5, 0.986, 145, 281, 363), (8, 0.976, 156, 324, 362))]
+    fig = figures.evaluation_figure(rows, max_force_mN=500.0)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    b = fig.axes[1]
+    box = b.get_legend().get_window_extent(renderer)
+    frame = b.get_window_extent(renderer)
+    for c in b.collections:
+        xy = _segment_points(c)
+        xy = xy[_within(xy, frame)]
+        if len(xy):
+            hidden = float(np.mean(_within(xy, box)))
+            assert hidden <= MAX_HIDDEN, f"the legend of (b) hides {hidden:.0%} of the whiskers"
+    plt.close(fig)

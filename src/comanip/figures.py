@@ -24,6 +24,7 @@ matplotlib.use("Agg")  # figures are files; no screen is needed
 
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.collections import LineCollection  # noqa: E402
 from matplotlib.container import BarContainer  # noqa: E402
 from matplotlib.lines import Line2D  # noqa: E402
 from matplotlib.patches import Patch  # noqa: E402
@@ -99,6 +100,23 @@ def _display_points(line, step_px=2.0):
     return d, np.column_stack([np.interp(u, s, d[:, 0]), np.interp(u, s, d[:, 1])])
 
 
+def _segment_points(collection, step_px=2.0):
+    """:func:`_display_points` for a line collection (an errorbar's whiskers): the segments'
+    end points, and points every ``step_px`` pixels along each."""
+    ends, path = [np.empty((0, 2))], [np.empty((0, 2))]
+    for seg in collection.get_segments():
+        seg = np.asarray(seg, float)
+        if len(seg) < 2:
+            continue
+        d = collection.get_transform().transform(seg)
+        d = d[np.all(np.isfinite(d), axis=1)]
+        ends.append(d)
+        for p, q in zip(d[:-1], d[1:]):
+            n = max(int(np.hypot(*(q - p)) / step_px), 1)
+            path.append(p + np.linspace(0.0, 1.0, n + 1)[:, None] * (q - p))
+    return np.concatenate(ends), np.concatenate(path)
+
+
 def _inside(points, bbox):
     return ((points[:, 0] >= bbox.x0) & (points[:, 0] <= bbox.x1)
             & (points[:, 1] >= bbox.y0) & (points[:, 1] <= bbox.y1))
@@ -143,6 +161,8 @@ def _place_legends(fig, tol=0.002, worst=0.03):
             near = [o for o in every if o.get_visible() and frame.overlaps(o.get_window_extent(renderer))]
             lines = [(_display_points(ln), o.get_window_extent(renderer))
                      for o in near for ln in o.get_lines() if ln.get_visible()]
+            lines += [(_segment_points(c), o.get_window_extent(renderer))
+                      for o in near for c in o.collections if isinstance(c, LineCollection) and c.get_visible()]
             obs = [(o.get_tightbbox(renderer), 1.0) for o in near if o not in group and o.axison]
             obs += [(p.get_window_extent(renderer), 0.5) for o in group for bars in o.containers
                     if isinstance(bars, BarContainer) for p in bars.patches if p.get_height() != 0]
