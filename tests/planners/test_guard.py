@@ -473,6 +473,19 @@ def test_a_cut_step_is_a_whole_number_of_stage_steps_that_is_itself_safe():
     assert np.array_equal(near, np.zeros(3))
 
 
+def test_a_grid_cut_never_exceeds_max_step_and_no_move_reports_a_zero_scale():
+    """A stage step (0.5 um) longer than the guard's max_step (0.3 um): a cut step has no safe
+    whole-step move within max_step, so it is no move, and the guard says it scaled by 0."""
+    g = guard(share=1.0, stage_resolution_um=0.5, max_step_um=0.3)
+    out = g.filter(np.array([-0.3, 0.0, 0.0]), np.array([480.0, 0.0, 0.0]))
+    assert np.linalg.norm(out) <= 0.3
+    assert np.array_equal(out, np.zeros(3)) and g.last_scale == 0.0
+    # near the limit on a 0.5 um stage within max_step: no stage step is safe, scale 0
+    h = guard(share=1.0, stage_resolution_um=0.5)
+    assert np.array_equal(h.filter(np.array([-10.0, 0.0, 0.0]), np.array([495.0, 0.0, 0.0])), np.zeros(3))
+    assert h.last_scale == 0.0
+
+
 def test_an_uncut_step_is_judged_as_the_stage_will_make_it():
     """100 mN along x as above: a 3.8 um step is within the 3.848 um allowed, but a 0.5 um stage
     makes 4.0 um of it (515.8 mN with the stiffest wire): the guard that knows its stage cuts it

@@ -503,6 +503,8 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     cut = vec3.scale(step, lo)
     if m.stage_resolution > 0.0 and lo > 0.0:
         cut = _grid_cut(m, force, step, lo, offset, direction, tilt, target)
+        if vec3.norm(cut) == 0.0:
+            lo = 0.0                                      # not one stage step is safe: no move
     s.last_scale = lo
     near = fn >= m.held_fraction * m.limit
     s.held_in_row = s.held_in_row + 1 if near else 0
@@ -538,7 +540,8 @@ def _grid_cut(model, force, step, scale, offset, direction, tilt, target):
     n = vec3.norm(step)
     length = scale * n
     while length > 0.0:
-        move = grid_move(vec3.scale(step, length / n), u, q, max(length, q))
+        reach = max(length, q) if m.max_step <= 0.0 else min(max(length, q), m.max_step)   # never beyond max_step
+        move = grid_move(vec3.scale(step, length / n), u, q, reach)
         if predicted_force_norm_along(m, force, move, offset, direction, tilt) <= target:
             return move
         length -= q
