@@ -95,25 +95,26 @@ def _display_points(line, step_px=2.0):
     d = d[np.all(np.isfinite(d), axis=1)]
     if len(d) < 2 or line.get_linestyle() in ("None", "none", " ", ""):
         return d, d
+    return d, _along(d, step_px)
+
+
+def _along(d, step_px):
+    """Points every ``step_px`` pixels along the polyline ``d`` (display coordinates, n x 2)."""
     s = np.concatenate([[0.0], np.cumsum(np.hypot(*np.diff(d, axis=0).T))])
     u = np.arange(0.0, s[-1] + step_px, step_px)
-    return d, np.column_stack([np.interp(u, s, d[:, 0]), np.interp(u, s, d[:, 1])])
+    return np.column_stack([np.interp(u, s, d[:, 0]), np.interp(u, s, d[:, 1])])
 
 
 def _segment_points(collection, step_px=2.0):
     """:func:`_display_points` for a line collection (an errorbar's whiskers): the segments'
-    end points, and points every ``step_px`` pixels along each."""
+    points, and points every ``step_px`` pixels along each."""
     ends, path = [np.empty((0, 2))], [np.empty((0, 2))]
     for seg in collection.get_segments():
-        seg = np.asarray(seg, float)
-        if len(seg) < 2:
-            continue
-        d = collection.get_transform().transform(seg)
+        d = collection.get_transform().transform(np.asarray(seg, float))
         d = d[np.all(np.isfinite(d), axis=1)]
-        ends.append(d)
-        for p, q in zip(d[:-1], d[1:]):
-            n = max(int(np.hypot(*(q - p)) / step_px), 1)
-            path.append(p + np.linspace(0.0, 1.0, n + 1)[:, None] * (q - p))
+        if len(d) >= 2:
+            ends.append(d)
+            path.append(_along(d, step_px))
     return np.concatenate(ends), np.concatenate(path)
 
 

@@ -396,6 +396,18 @@ def _settle_step(m, s, f):
 
 
 @kernel
+def _carried_mean(s, mean_mN, executed_um, K, l0, P):
+    """The end game's mean force (mN) carried through the follower's own move by the wire law,
+    and its covariance ``P`` (mN², in place) through the law's Jacobian: a move across the wire
+    turns part of the direction's error into an error of the length. No move: the mean as it is."""
+    if vec3.norm(executed_um) == 0.0:
+        return mean_mN
+    after = tension3(vec3.sub(wire_vector3(mean_mN, K, l0), executed_um), K, l0)
+    carry_covariance(P, mean_mN, after, K, l0, s.filter_work[3])
+    return after
+
+
+@kernel
 def _still_check(m, s, reading, executed):
     """While the leader is still: carry the mean force through the follower's own last move,
     learn the stiffness from that move (once the still phase has held for ``settle_readings``),
@@ -417,17 +429,12 @@ def _still_check(m, s, reading, executed):
     d = wire_vector3(mean_before, K, l0)
     u = vec3.unit(d)
     own = -vec3.dot(executed, u)                 # how much the follower's move lengthened the wire (um)
-    mean = mean_before
-    if vec3.norm(executed) > 0.0:
-        # The move, by the wire law, and the mean's covariance through its Jacobian: a move
-        # across the wire turns part of the direction's error into an error of the length.
-        mean = tension3(vec3.sub(d, executed), K, l0)
-        if vec3.norm(mean) == 0.0:
-            # The move slackened the mean's wire, yet the reading is taut: the mean says nothing
-            # of it any more (its Jacobian is zero there); the filter, run all along, takes over.
-            _leave_still(m, s)
-            return
-        carry_covariance(s.still_P, mean_before, mean, K, l0, s.filter_work[3])
+    mean = _carried_mean(s, mean_before, executed, K, l0, s.still_P)
+    if vec3.norm(mean) == 0.0:
+        # The move slackened the mean's wire, yet the reading is taut: the mean says nothing of
+        # it any more (its Jacobian is zero there); the filter, run all along, takes over.
+        _leave_still(m, s)
+        return
     residual = vec3.norm(reading) - vec3.norm(mean)
     v = vec3.unit(mean)
     var = sigma2 + along_variance(s.still_P, v)   # the residual's (mN²)
@@ -480,13 +487,10 @@ def _taut_more_likely(m, s, reading, executed):
     sigma2 = m.filter_force_noise ** 2
     if s.still and s.still_count > 0:         # the mean, carried through the last move
         K, l0 = s.stiffness_est, s.natural_length_est
-        mean = vec3.load(s.still_mean)
-        predicted = tension3(vec3.sub(wire_vector3(mean, K, l0), executed), K, l0)
         for i in range(3):
             for j in range(3):
                 S[i, j] = s.still_P[i, j]
-        if vec3.norm(executed) > 0.0:
-            carry_covariance(S, mean, predicted, K, l0, s.filter_work[3])
+        predicted = _carried_mean(s, vec3.load(s.still_mean), executed, K, l0, S)
         shorter = below_chance(vec3.norm(predicted), math.sqrt(max(along_variance(S, vec3.unit(predicted)), 0.0)))
         for i in range(3):
             S[i, i] += sigma2
@@ -609,7 +613,7 @@ def follower_step(model, state, history, errors, force, position):
             # that prediction rather than taken for slack unheard. A wire still slack at the next
             # reading says the leader did not go on: the filter forgets the wire and the step.
             s.slack_count += 1
-            if not (s.k > 0 and s.slack_count == 1 and s.filter_initialised):
+            if s.slack_count > 1 or not s.filter_initialised:
                 kalman_reset(s.filter_x, s.filter_P, m.initial_velocity, m.leader_accel_along, False)
                 s.filter_initialised = False
     window = errors.shape[0]

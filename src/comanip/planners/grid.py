@@ -19,7 +19,7 @@ from comanip import vec3
 from comanip.jit import kernel
 from comanip.wire import tension3
 
-__all__ = ["grid_move", "grid_step", "ACROSS_WEIGHT", "GRID_REACH"]
+__all__ = ["as_made", "grid_move", "grid_step", "ACROSS_WEIGHT", "GRID_REACH"]
 
 #: The grid points :func:`grid_step` tries around a correction: offsets of -GRID_REACH..GRID_REACH
 #: stage steps per axis.
@@ -28,6 +28,17 @@ GRID_REACH = 2
 #: How much an error across the wire (um) counts against one along it in :func:`grid_move`:
 #: a 1 um sideways error weighs as 0.05 um along the wire (3.5 mN on a 69.3 mN/um wire).
 ACROSS_WEIGHT = 0.05
+
+
+@kernel
+def as_made(step_um, resolution_um):
+    """The move a stage of ``resolution_um`` (um per axis; 0: continuous) makes of ``step_um``
+    (um) from a point of its grid: each axis rounded to whole stage steps, ties to even (the
+    bench's stage, :func:`comanip.bench.stage.round_to_resolution`, rounds so)."""
+    if resolution_um <= 0.0:
+        return step_um
+    q = resolution_um
+    return (round(step_um[0] / q) * q, round(step_um[1] / q) * q, round(step_um[2] / q) * q)
 
 
 @kernel

@@ -82,7 +82,7 @@ import numpy as np
 from comanip import vec3
 from comanip.jit import kernel, records
 from comanip.planners._inputs import PlannerInputError, positive
-from comanip.planners.grid import grid_move
+from comanip.planners.grid import as_made, grid_move
 from comanip.wire import tension3, wire_vector3
 
 __all__ = ["SafetyGuard", "FAULT_REASONS", "GUARD_MODEL", "GUARD_STATE", "guard_filter", "reading_fault",
@@ -226,6 +226,13 @@ def predicted_force_norm(model, force, step, offset):
 
 
 @kernel
+def _weak(force_norm_mN, error_mN):
+    """Whether a reading of ``force_norm_mN`` is within ``2e`` (``error_mN``) of zero, or 1 mN:
+    it then has no direction of its own."""
+    return force_norm_mN <= max(1.0, 2.0 * error_mN)
+
+
+@kernel
 def predicted_force_norm_along(model, force, step, offset, direction, tilt):
     """:func:`predicted_force_norm` with the wire along ``direction`` (a unit 3-tuple) within a
     chord of ``tilt`` (>= 0) of the true one, in place of the reading's own direction within
@@ -242,7 +249,7 @@ def predicted_force_norm_along(model, force, step, offset, direction, tilt):
         worst = max(fn, vec3.norm(vec3.add(force, offset)))
         no = vec3.norm(offset)
         a = (offset[0] / no, offset[1] / no, offset[2] / no)
-        two = fn > max(1.0, 2.0 * e)
+        two = not _weak(fn, e)
         b = (force[0] / fn, force[1] / fn, force[2] / fn) if two else a
         stretch = largest_component(vec3.neg(step), a, b, two)
         # Above the limit, a step that shortens the wire for every direction of the cone (the only
@@ -253,7 +260,7 @@ def predicted_force_norm_along(model, force, step, offset, direction, tilt):
         else:
             change = m.stiffness_low * stretch if worst >= m.limit else 0.0
         return max(worst + change, 0.0) + e + k_high * sn * min(1.0, 2.0 * e / max(worst, 1e-9))
-    if tilt < 0 and fn <= max(1.0, 2.0 * e):
+    if tilt < 0 and _weak(fn, e):
         return fn + e + k_high * sn
     if tilt >= 0:
         d = vec3.scale(direction, fn / m.stiffness + m.natural_length)
@@ -329,7 +336,7 @@ def track_direction(model, state, reading, has_position, position):
     vec3.store(s.far_position, position)
     fn = vec3.norm(reading)
     e = m.error
-    if fn <= max(1.0, 2.0 * e):
+    if _weak(fn, e):
         return
     length = m.natural_length + fn / m.stiffness          # um, |d| of this reading
     p = vec3.add(position, wire_vector3(reading, m.stiffness, m.natural_length))
@@ -385,7 +392,7 @@ def averaged_direction(model, state, force, has_position, position):
         return zero, -1.0
     x = r / na
     tilt = x * math.sqrt(2.0 / (1.0 + math.sqrt(1.0 - x * x)))     # sqrt(2 - 2 cos), no cancellation
-    own = 1.0 if fn <= max(1.0, 2.0 * m.error) else 2.0 * m.error / fn    # a weak reading has no direction
+    own = 1.0 if _weak(fn, m.error) else 2.0 * m.error / fn    # a weak reading has no direction
     if tilt >= own:
         return zero, -1.0
     return (a[0] / na, a[1] / na, a[2] / na), tilt
@@ -484,7 +491,7 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         step = vec3.scale(step, m.max_step / n) if math.isfinite(n) else zero
     fn = vec3.norm(force) + lost + m.error               # the worst true force now
     target = fn + m.share * (m.limit - fn) if fn < m.limit else fn   # above: no rise
-    if predicted_force_norm_along(m, force, _as_made(step, m.stage_resolution), offset, direction, tilt) <= target:
+    if predicted_force_norm_along(m, force, as_made(step, m.stage_resolution), offset, direction, tilt) <= target:
         s.held_in_row = 0
         return step                                       # judged as the stage will make it
     # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
@@ -513,16 +520,6 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         s.reason = HELD_AT_LIMIT
         return zero
     return cut
-
-
-@kernel
-def _as_made(step, resolution_um):
-    """The move a stage of ``resolution_um`` (um per axis; 0: continuous) makes of ``step``
-    (um) from a point of its grid: each axis rounded to whole stage steps."""
-    if resolution_um <= 0.0:
-        return step
-    q = resolution_um
-    return (round(step[0] / q) * q, round(step[1] / q) * q, round(step[2] / q) * q)
 
 
 @kernel
