@@ -64,6 +64,7 @@ IDLE, INITIAL, TRACK, SLACK, RESUME, DONE, SETTLE = range(7)
 STILL_WEIGHT = 0.2
 STILL_LIMIT = 2.5
 STILL_CLIP = 4.0
+STILL_CONFIRM = 2
 STIFFNESS_RANGE = (0.5, 2.0)
 
 #: What the follower knows and is tuned by: constant over an episode (mN, um, mN/um, rad).
@@ -82,7 +83,7 @@ FOLLOWER_MODEL = np.dtype([
     ("stage_noise", "f8"), ("initial_velocity", "f8"), ("filter_confidence", "?"), ("slack_sigmas", "f8"),
     ("stage_resolution", "f8"), ("settle_readings", "i8"), ("settle_error", "f8"), ("direction_share", "f8"),
     ("direction_sigmas", "f8"), ("stiffness_learning", "?"), ("stiffness_prior", "f8"), ("leader_trend", "f8"),
-    ("slack_prior", "f8"), ("settle_rise", "f8"),
+    ("slack_prior", "f8"), ("settle_rise", "f8"), ("length_gain", "f8"),
 ])
 
 #: What changes each step, and the last decision. The eq. 14 error history (n1 x 3) and the
@@ -104,6 +105,8 @@ FOLLOWER_STATE = np.dtype([
     # (stiffness mN/um as learned and its variance, natural length um as told)
     ("along_prev", "f8"), ("has_along_prev", "?"),   # the leader's step along the wire, last step (robust)
     ("slack_count", "i8"),                           # slack readings in a row (robust)
+    ("still_votes", "i8"),                           # tracking readings in a row that found the leader still
+    ("still_run", "i8"),                             # the end game's readings in a row beyond STILL_CLIP (+/-: side)
     ("still", "?"), ("still_count", "i8"), ("still_ewma", "f8"), ("still_mean", "f8", 3), ("still_P", "f8", (3, 3)),
     ("stiffness_est", "f8"), ("stiffness_var", "f8"), ("natural_length_est", "f8"),
     # the last decision (FollowerDiagnostics)
@@ -226,8 +229,14 @@ def _taut_step(m, s, history, errors, f, executed):
     max_angle = m.max_angle_step
     if m.robust and m.following:
         max_angle = _robust_angle_limit(m, s, f, fd)
+    k_p2, k_i2 = m.k_p2, m.k_i2
+    if m.robust and m.following and mode == TRACK:
+        # Eq. 10 on the filter's force: its length error, a share length_gain of it corrected in
+        # this step, and no proportional term (the filter's leader step already answers the
+        # reading's innovation; eq. 10's P term answered it a second time).
+        k_p2, k_i2 = 0.0, m.length_gain
     direction, magnitude, theta, dtheta = compensate(f, f_prev, theta_prev, fd, K, l0, m.k_p1, m.k_i1,
-                                                     max_angle, m.k_p2, m.k_i2)                # eqs. 6-11
+                                                     max_angle, k_p2, k_i2)                    # eqs. 6-11
 
     # eq. 25, with the trap guarded: the follower must also believe the leader stopped.
     done_tol, still_tol = m.done_tolerance, m.leader_still
@@ -246,8 +255,14 @@ def _taut_step(m, s, history, errors, f, executed):
         # The robust follower ends only through the end game: once the leader seems still (and
         # the filter has run long enough to say so), the force is the mean of the readings and
         # the step is the wire law's (_settle_step).
+        # Two readings in a row: a leader that moves on shows within a reading, and one reading's
+        # noise that took its step for zero does not last.
         if mode == TRACK and s.k >= 2 * window and _leader_seems_still(m, s):
-            _enter_still(m, s)
+            s.still_votes += 1
+            if s.still_votes >= STILL_CONFIRM:
+                _enter_still(m, s)
+        else:
+            s.still_votes = 0
     elif s.done and newest > 2 * done_tol:
         s.done = False                               # the force left: resume
     elif force_held and leader_still and mode == TRACK:
@@ -319,7 +334,7 @@ def _leader_seems_still(m, s):
 def _enter_still(m, s):
     """The leader seems still: from the next reading on, the force is the mean of the readings
     (planners/endgame.py), carried through the follower's own moves by the wire law."""
-    s.still, s.still_count, s.still_ewma = True, 0, 0.0
+    s.still, s.still_count, s.still_ewma, s.still_votes, s.still_run = True, 0, 0.0, 0, 0
 
 
 @kernel
@@ -460,7 +475,12 @@ def _still_check(m, s, reading, executed):
     sd = math.sqrt(var)
     clipped = min(max(residual, -STILL_CLIP * sd), STILL_CLIP * sd)
     s.still_ewma = still_residual(s.still_ewma, clipped, sd, STILL_WEIGHT)
-    if abs(s.still_ewma) > STILL_LIMIT:
+    # A spike is one reading; two beyond STILL_CLIP on the same side are a leader that moves.
+    side = 1 if residual > STILL_CLIP * sd else (-1 if residual < -STILL_CLIP * sd else 0)
+    if vec3.norm(executed) > 0.0:
+        side = 0
+    s.still_run = s.still_run + side if side != 0 and s.still_run * side >= 0 else side
+    if abs(s.still_ewma) > STILL_LIMIT or abs(s.still_run) >= 2:
         _leave_still(m, s)
         return
     if abs(residual) > STILL_CLIP * sd:
@@ -648,7 +668,7 @@ def follower_model(desired_force_mN, stiffness: float, natural_length: float, ma
                  "force_noise", "leader_accel", "leader_accel_along", "stage_noise", "initial_velocity",
                  "slack_sigmas", "stage_resolution", "settle_readings", "settle_error", "direction_share",
                  "direction_sigmas", "stiffness_learning", "stiffness_prior", "leader_trend", "slack_prior",
-                 "settle_rise"):
+                 "settle_rise", "length_gain"):
         r[name] = getattr(params, name)
     r["expected_force"] = EXPECTED_FORCE_MODELS.index(params.expected_force)
     r["filter_force_noise"] = max(float(params.force_noise), 1e-3)

@@ -161,6 +161,9 @@ class FollowerParams:
     leader_trend: float = field(_d("follower", "leader_trend"), check="nonneg",
                                 doc="robust: share of the last change of the leader's step along the wire "
                                     "added to the following motion")
+    length_gain: float = field(_d("follower", "length_gain"), check="positive", high=1.0,
+                               doc="robust: share of the filter's wire-length error corrected in one "
+                                   "tracking step (eq. 10 without its P term)")
     stiffness_learning: bool = field(_d("follower", "stiffness_learning"), check="bool",
                                      doc="robust: learn the wire's stiffness from the end game's own moves")
     stiffness_prior: float = field(_d("follower", "stiffness_prior"), check="positive",
