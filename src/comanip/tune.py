@@ -97,6 +97,8 @@ ROBUST_SPACE: dict[str, tuple[float, float, bool, bool]] = {
     "follower.stage_noise": (0.01, 0.5, True, False),      # um
     "follower.initial_velocity": (0.5, 10.0, True, False),  # um
     "follower.slack_sigmas": (1.0, 6.0, False, False),
+    "follower.length_gain": (0.2, 1.0, False, False),
+    "follower.leader_trend": (0.0, 1.0, False, False),
 }
 
 
