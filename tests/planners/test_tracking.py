@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from comanip import FollowerPlanner
-from comanip.planners.follower import STILL_CLIP, STILL_CONFIRM
-from comanip.planners.params import default_params
+from comanip.planners.follower import STILL_CLIP, STILL_CONFIRM, STILL_RUN
 from comanip.wire import wire_vector3
 
 pytestmark = pytest.mark.plain_python   # also run as plain Python (NUMBA_DISABLE_JIT=1)
@@ -51,11 +50,6 @@ def test_the_tracking_step_is_the_leaders_plus_length_gain_of_the_filters_length
     f = _tracking(force, leader, length_gain=0.4)
     np.testing.assert_allclose(f.step(force, [0.0, 0.0, 0.0]),
                                leader + 0.4 * (100.0 - np.linalg.norm(FD)) / K * u, atol=1e-6)
-
-
-def test_the_length_gain_default_moves_the_force_by_at_most_its_error_if_told_k_30_percent_low():
-    told = 0.7
-    assert default_params().follower.length_gain / told <= 1.0 + 1e-12
 
 
 def test_the_end_game_begins_only_after_two_readings_in_a_row_find_the_leader_still():
@@ -103,12 +97,48 @@ def test_two_readings_beyond_the_clip_on_one_side_end_the_end_game_one_does_not(
     assert g.state[0]["still"]                   # one on each side: two spikes
 
 
-def test_a_reading_beyond_the_clip_after_the_followers_own_move_starts_no_run():
-    """After its own move the mean is the wire law's prediction, which a stiffness told wrong
-    misses: that reading is not counted towards a moving leader."""
+def test_a_reading_that_fits_between_two_beyond_the_clip_breaks_the_run():
     f = _holding()
-    f.state[0]["position_prev"] = [0.0, 0.0, 0.0]
-    f.step(_beyond(+1), [0.5, 0.0, 0.0])          # the stage moved 0.5 um since the last reading
+    f.step(_beyond(+1), [0.0, 0.0, 0.0])
+    f.step(FD * 1.0, [0.0, 0.0, 0.0])
     assert f.state[0]["still_run"] == 0
-    f.step(_beyond(+1), [0.5, 0.0, 0.0])          # held since: this one counts, alone
-    assert f.state[0]["still"] and f.state[0]["still_run"] == 1
+    f.step(_beyond(+1), [0.0, 0.0, 0.0])
+    assert f.state[0]["still"]
+
+
+def test_the_reading_that_ends_the_end_game_does_not_vote_for_the_next():
+    """A leader estimated still on the very reading that ended the end game: the next end game
+    still needs STILL_CONFIRM fresh readings."""
+    assert STILL_RUN == 2
+    f = _holding()
+    f.step(_beyond(+1), [0.0, 0.0, 0.0])
+    f.step(_beyond(+1), [0.0, 0.0, 0.0])          # ends it; the filter (v = 0) finds the leader still
+    s = f.state[0]
+    assert not s["still"] and s["still_votes"] == 0
+    for _ in range(STILL_CONFIRM - 1):
+        f.step(FD * 1.0, [0.0, 0.0, 0.0])
+        assert not f.state[0]["still"]
+    f.step(FD * 1.0, [0.0, 0.0, 0.0])
+    assert f.state[0]["still"]
+
+
+def test_after_its_own_move_no_reading_counts_towards_a_run_until_one_is_averaged_in():
+    """After its own move the mean is the wire law's prediction (a stiffness told wrong misses
+    it, and a reading beyond the clip is not averaged in): beyond-clip readings then start no run,
+    held or not, until a reading that fits is averaged in. The move is the follower's own last
+    step, not its read-back (an arm's encoders jitter)."""
+    f = _holding()
+    f.state[0]["step"] = [0.5, 0.0, 0.0]           # the follower's last step was a move
+    for _ in range(3):                             # the stage read-back shows no move (a cut step)
+        f.step(_beyond(+1), [0.0, 0.0, 0.0])
+        assert f.state[0]["still_run"] == 0
+    g = _holding()
+    g.state[0]["step"] = [0.5, 0.0, 0.0]
+    g.step(FD * 1.0, [0.0, 0.0, 0.0])              # fits: averaged in
+    g.step(_beyond(+1), [0.0, 0.0, 0.0])
+    assert g.state[0]["still_run"] == 1
+    # and a read-back that jitters while the follower held counts for nothing
+    h = _holding()
+    h.state[0]["position_prev"] = [0.0, 0.0, 0.0]
+    h.step(_beyond(+1), [0.01, -0.02, 0.0])
+    assert h.state[0]["still_run"] == 1

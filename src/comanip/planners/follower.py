@@ -19,9 +19,10 @@ The robust method (``method="robust"``, docs/robust.md) replaces eqs. 13-14 by a
 filter on the wire model (:mod:`comanip.planners.robust`), weighs a low reading against
 the filter's prediction before it calls the wire slack, takes the leader to go on at its
 step less eq. 29's shortfall on the first slack step (its repeats back away, doubling),
-places its tracking moves on its stage's grid (:mod:`comanip.planners.grid`), and ends
-through an end game on the mean of its readings once the leader seems still
-(:mod:`comanip.planners.endgame`).
+places its tracking moves on its stage's grid (:mod:`comanip.planners.grid`), tracks with
+eq. 10 on the filter's force (``length_gain`` of its wire-length error a step, no P term), and
+ends through an end game on the mean of its readings once two readings in a row find the
+leader still (:mod:`comanip.planners.endgame`).
 
 Timeline: at step k the planner reads ``F_b(k)`` and ``x_b(k)`` and returns
 ``Δx_b(k)``. The move it executed, ``Δx_b(k-1)`` of eq. 13, is taken from its own
@@ -60,11 +61,14 @@ FOLLOWER_MODES = ("idle", "initial", "track", "slack", "resume", "done", "settle
 IDLE, INITIAL, TRACK, SLACK, RESUME, DONE, SETTLE = range(7)
 #: The robust end game (planners/endgame.py): the weight of the still test's newest residual, the
 #: test's limit, the clip of a residual (in its standard deviations; a reading beyond it is not
-#: averaged), and the stiffness estimate's bounds (shares of the stiffness told).
+#: averaged), the tracking readings in a row that must find the leader still before it begins,
+#: the readings in a row beyond the clip on one side that end it (a spike is one), and the
+#: stiffness estimate's bounds (shares of the stiffness told).
 STILL_WEIGHT = 0.2
 STILL_LIMIT = 2.5
 STILL_CLIP = 4.0
 STILL_CONFIRM = 2
+STILL_RUN = 2
 STIFFNESS_RANGE = (0.5, 2.0)
 
 #: What the follower knows and is tuned by: constant over an episode (mN, um, mN/um, rad).
@@ -107,6 +111,7 @@ FOLLOWER_STATE = np.dtype([
     ("slack_count", "i8"),                           # slack readings in a row (robust)
     ("still_votes", "i8"),                           # tracking readings in a row that found the leader still
     ("still_run", "i8"),                             # the end game's readings in a row beyond STILL_CLIP (+/-: side)
+    ("still_moved", "?"),                            # a move of its own since the mean last took a reading
     ("still", "?"), ("still_count", "i8"), ("still_ewma", "f8"), ("still_mean", "f8", 3), ("still_P", "f8", (3, 3)),
     ("stiffness_est", "f8"), ("stiffness_var", "f8"), ("natural_length_est", "f8"),
     # the last decision (FollowerDiagnostics)
@@ -335,12 +340,15 @@ def _enter_still(m, s):
     """The leader seems still: from the next reading on, the force is the mean of the readings
     (planners/endgame.py), carried through the follower's own moves by the wire law."""
     s.still, s.still_count, s.still_ewma, s.still_votes, s.still_run = True, 0, 0.0, 0, 0
+    s.still_moved = False
 
 
 @kernel
 def _leave_still(m, s):
-    """The leader moved after all: back to tracking (the filter has run all along)."""
-    s.still, s.done = False, False
+    """The leader moved after all: back to tracking (the filter has run all along). The reading
+    that ended the end game does not count towards the next one (``still_votes`` -1: the
+    tracking step on the same reading brings it to 0)."""
+    s.still, s.done, s.still_votes = False, False, -1
 
 
 @kernel
@@ -426,8 +434,9 @@ def _carried_mean(s, mean_mN, executed_um, K, l0, P):
 def _still_check(m, s, reading, executed):
     """While the leader is still: carry the mean force through the follower's own last move,
     learn the stiffness from that move (once the still phase has held for ``settle_readings``),
-    test the reading against the mean (a reading that does not fit ends the still phase), and
-    average it in. ``reading``: the raw force (mN); ``executed``: the last move (um)."""
+    test the reading against the mean (the still phase ends when the exponential mean of the
+    clipped residuals passes STILL_LIMIT, or at STILL_RUN readings in a row beyond the clip on one
+    side with the follower held), and average it in (a reading beyond the clip is left out). ``reading``: the raw force (mN); ``executed``: the last move (um)."""
     K, l0 = s.stiffness_est, s.natural_length_est
     sigma2 = m.filter_force_noise ** 2
     if s.still_count == 0:
@@ -475,17 +484,22 @@ def _still_check(m, s, reading, executed):
     sd = math.sqrt(var)
     clipped = min(max(residual, -STILL_CLIP * sd), STILL_CLIP * sd)
     s.still_ewma = still_residual(s.still_ewma, clipped, sd, STILL_WEIGHT)
-    # A spike is one reading; two beyond STILL_CLIP on the same side are a leader that moves.
-    side = 1 if residual > STILL_CLIP * sd else (-1 if residual < -STILL_CLIP * sd else 0)
-    if vec3.norm(executed) > 0.0:
-        side = 0
+    # A spike is one reading; STILL_RUN beyond the clip on the same side, with the follower held
+    # since the mean last took a reading, are a leader that moves. After a move of its own the
+    # mean is the wire law's prediction, which a stiffness told wrong misses, and a reading
+    # beyond the clip is not averaged in: until one is, the exponential mean alone judges.
+    if vec3.norm(vec3.load(s.step)) > 0.0:       # the follower's own last step (not its read-back:
+        s.still_moved = True                     # an arm's encoders jitter)
+    beyond = abs(residual) > STILL_CLIP * sd
+    side = 0 if s.still_moved or not beyond else (1 if residual > 0.0 else -1)
     s.still_run = s.still_run + side if side != 0 and s.still_run * side >= 0 else side
-    if abs(s.still_ewma) > STILL_LIMIT or abs(s.still_run) >= 2:
+    if abs(s.still_ewma) > STILL_LIMIT or abs(s.still_run) >= STILL_RUN:
         _leave_still(m, s)
         return
-    if abs(residual) > STILL_CLIP * sd:
+    if beyond:
         vec3.store(s.still_mean, mean)           # carried through the move, without this reading
         return
+    s.still_moved = False
     # average the reading in (the linear update of a constant force: a reading is the force plus
     # noise, so the direction averages as the length does)
     vec3.store(s.still_mean, average_in(mean, s.still_P, reading, sigma2, s.filter_work[3]))

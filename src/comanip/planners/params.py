@@ -104,8 +104,10 @@ class FollowerParams:
     k_i1: float = field(_d("follower", "k_i1"), check="nonneg", doc="eq. 7")
     max_angle_step: float = field(_d("follower", "max_angle_step"), check="positive", unit="rad",
                                   doc="Δθ_m of eq. 7")
-    k_p2: float = field(_d("follower", "k_p2"), check="nonneg", doc="eq. 10")
-    k_i2: float = field(_d("follower", "k_i2"), check="nonneg", doc="eq. 10")
+    k_p2: float = field(_d("follower", "k_p2"), check="nonneg",
+                        doc="eq. 10 (robust: only at the start and after a slack wire; see length_gain)")
+    k_i2: float = field(_d("follower", "k_i2"), check="nonneg",
+                        doc="eq. 10 (robust: only at the start and after a slack wire; see length_gain)")
     window: int = field(_d("follower", "window"), check="int_positive", high=WINDOW_MAX,
                         doc="n1 of eq. 14; at most 1,000 (the estimator keeps n1 (n1 + 1) / 2 weights: 4 MB)")
     gamma1: float = field(_d("follower", "gamma1"), check="positive", doc="γ1 of eq. 14")
