@@ -436,7 +436,8 @@ def _still_check(m, s, reading, executed):
     learn the stiffness from that move (once the still phase has held for ``settle_readings``),
     test the reading against the mean (the still phase ends when the exponential mean of the
     clipped residuals passes STILL_LIMIT, or at STILL_RUN readings in a row beyond the clip on one
-    side with the follower held), and average it in (a reading beyond the clip is left out). ``reading``: the raw force (mN); ``executed``: the last move (um)."""
+    side with the follower held), and average it in (a reading beyond the clip is left out).
+    ``reading``: the raw force (mN); ``executed``: the last move (um)."""
     K, l0 = s.stiffness_est, s.natural_length_est
     sigma2 = m.filter_force_noise ** 2
     if s.still_count == 0:

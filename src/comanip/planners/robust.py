@@ -61,8 +61,7 @@ def measurement_covariance(force_mN, force_noise_mN, stiffness, natural_length):
     R = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
-            uu = u[i] * u[j]
-            R[i, j] = along * uu + across * ((1.0 if i == j else 0.0) - uu)
+            R[i, j] = along_across(along, across, u, i, j)
     return R
 
 
