@@ -107,7 +107,8 @@ def main(argv=None) -> int:
                    help="seconds after the leader's first cycle to send it in (default: 0.2 2.5)")
     p.add_argument("--scenario", default="paper")
     p.add_argument("--out", default=None, help="folder for the runs and results.json (default: a new temporary one)")
-    p.add_argument("--tare-watch", action="store_true", help="the agents' guards with their tare rule (demo --tare-watch)")
+    p.add_argument("--tare-watch", action=argparse.BooleanOptionalAction, default=True,
+                   help="the agents' guards with their tare rule and slack probe (demo --tare-watch; default: on)")
     p.add_argument("--json", action="store_true", help="print the results as one JSON line")
     args = p.parse_args(argv)
     if args.runs < 1 or not (0 <= args.window[0] <= args.window[1]):
@@ -122,7 +123,7 @@ def main(argv=None) -> int:
         command = str(rng.choice(args.commands))
         arm = str(rng.choice(ARMS))
         delay = float(rng.uniform(*args.window))
-        demo_args = ["--scenario", args.scenario, *(["--tare-watch"] if args.tare_watch else [])]
+        demo_args = ["--scenario", args.scenario, "--tare-watch" if args.tare_watch else "--no-tare-watch"]
         row = one_run(out / f"run{i:02d}", command, arm, delay, demo_args)
         row["run"] = i
         rows.append(row)

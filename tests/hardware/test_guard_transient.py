@@ -5,7 +5,8 @@ Numbers from a failed ``comanip demo --processes`` run (follower.jsonl): at k=13
 late, read after the leader's move (148.7 mN, the bench's truth then), stepped towards the
 leader, and at k=138 read its own move before the leader's next one: a truly slack wire
 (0 mN). The guard took the fall for a possible tare and kept a suspected offset of ~194 mN;
-in transport the wire never shows itself slack again, so the offset stays. At k=265 the
+in transport the wire never showed itself slack again, so the offset stayed (the slack probe,
+since, settles it within a few cycles; these tests replay the log as it was). At k=265 the
 reading was 259 mN, the worst force (reading + offset) above the limit, and the guard held
 every step, even the follower's step towards the leader: the follower froze, the leader crept
 up to the limit and both agents latched ``held_at_limit`` (exit 4).
@@ -48,11 +49,15 @@ def test_a_suspected_offset_does_not_freeze_an_arm_above_the_limit():
     assert g.predicted_force_norm(f, out, g.offset_mN) <= worst + g.error_mN + 1e-9
 
 
-def test_above_the_limit_a_step_that_lengthens_the_wire_is_still_held():
+def test_above_the_limit_a_step_that_lengthens_the_wire_is_never_let_through():
+    """Held, or replaced by the slack probe's move towards the leader: never away from it."""
     g = _guard_at_265()
     force, seq, pos, planned = K265
-    out = g.filter(-np.array(planned), np.array(force), seq, np.array(pos))
-    assert np.allclose(out, 0.0)
+    f = np.array(force)
+    worst = float(np.linalg.norm(f + g.offset_mN))
+    out = g.filter(-np.array(planned), f, seq, np.array(pos))
+    assert float(np.dot(out, f)) >= 0.0, out            # never away from the leader
+    assert g.predicted_force_norm(f, out, g.offset_mN) <= worst + g.error_mN + 1e-9
 
 
 def test_the_arm_does_not_latch_held_at_limit_while_it_can_back_off():

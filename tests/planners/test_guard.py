@@ -151,7 +151,7 @@ def test_held_count_restarts_when_a_step_passes():
 # -- a sensor tared under load, a stiffness known only roughly ------------------------------------
 
 def watching(**kw):
-    """A guard with its tare rule on (``tare_watch``)."""
+    """A guard with its tare rule on (``tare_watch``, the default), said outright."""
     return guard(tare_watch=True, **kw)
 
 
@@ -292,7 +292,7 @@ def test_a_reversed_reading_of_the_same_size_is_an_offset():
 
 
 def test_without_tare_watch_a_fall_to_zero_is_taken_as_it_reads():
-    g = guard()
+    g = guard(tare_watch=False)
     g.filter(np.zeros(3), 300.0 * F / np.linalg.norm(F), position_um=np.zeros(3))
     g.filter(np.zeros(3), np.zeros(3), position_um=np.zeros(3))
     assert not np.any(g.offset_mN) and g.tare_watch is False
@@ -518,3 +518,123 @@ def test_a_grid_cut_of_a_slanted_step_keeps_the_predicted_force_within_the_targe
         rise *= 1.5 if rise > 0 else 0.5
         assert fn + rise <= max(fn, g.limit_mN) + 1e-6
     assert cuts > 50
+
+
+# -- the slack probe: a suspected tare settled by moving towards the other arm ------------------
+
+class _Bench:
+    """This arm on a wire of ``stiffness`` to a far end at ``far`` (um); its sensor reads the
+    wire's pull (mN) less a ``bias`` (a tare). ``move`` executes a step (a ``blocked`` stage
+    does not, a ``reversed`` one the other way)."""
+
+    def __init__(self, force_mN, stiffness=K, blocked=False, reversed_=False):
+        self.k = stiffness
+        self.x = np.zeros(3)
+        self.far = wire_vector(np.asarray(force_mN, float), stiffness, L0)
+        self.bias = np.zeros(3)
+        self.blocked, self.reversed = blocked, reversed_
+
+    def force(self):
+        return tension(self.far - self.x, self.k, L0)
+
+    def reading(self):
+        return self.force() - self.bias
+
+    def tare(self):
+        self.bias = self.force()
+
+    def move(self, step):
+        if not self.blocked:
+            self.x = self.x + (-1.0 if self.reversed else 1.0) * np.asarray(step)
+
+    def run(self, g, planned, steps, far_step=np.zeros(3)):
+        """``steps`` cycles of read -> guard -> move with the planner commanding ``planned``;
+        the far end moves by ``far_step`` a cycle. The true forces (mN) after each move, until
+        the guard latches."""
+        peaks = []
+        for _ in range(steps):
+            if g.stopped:
+                break
+            self.move(g.filter(planned, self.reading(), position_um=self.x.copy()))
+            self.far = self.far + far_step
+            peaks.append(float(np.linalg.norm(self.force())))
+        return peaks
+
+
+def test_a_tared_taut_wire_turns_the_probe_against_the_pull_and_the_guard_latches():
+    """Tared under 300 mN while the planner asks to lengthen the wire (a slack wire's
+    re-tension): the probe moves towards the other arm instead, the reading pushes, and the
+    guard latches; the true force only ever falls."""
+    u = F / np.linalg.norm(F)
+    b = _Bench(300.0 * u)
+    g = guard(noise_mN=0.5)
+    b.run(g, np.zeros(3), 3)
+    b.tare()
+    forces = b.run(g, -2.0 * u, 12)
+    assert g.stopped and g.reason == "tared"
+    assert max(forces) <= 300.0 + 1e-6
+    assert float(np.dot(b.x, u)) >= 0.0                    # never away from the other arm
+
+
+def test_a_slack_wire_drops_the_suspicion_and_the_arm_comes_back():
+    """The other arm jumps 10 um closer (a real slack wire, read as zero): the guard suspects a
+    tare, probes, finds the wire slack, drops the offset and brings the arm back to where it was
+    (a planner that holds its arm still, as a done one does)."""
+    u = F / np.linalg.norm(F)
+    b = _Bench(300.0 * u)
+    g = guard(noise_mN=0.5, stage_resolution_um=0.05)
+    b.run(g, np.zeros(3), 3)
+    b.far = b.far - 10.0 * u
+    b.run(g, np.zeros(3), 1)
+    assert np.linalg.norm(g.offset_mN) > 250.0 and g.probing
+    b.run(g, np.zeros(3), 12)
+    assert not np.any(g.offset_mN) and not g.probing and not g.stopped
+    assert np.linalg.norm(b.x) <= 0.05 + 1e-9               # home, to a stage step
+
+
+def test_a_tare_while_the_other_arm_pulls_away_is_found_before_the_limit():
+    """Tared under 236 mN on a wire 1.4 times as stiff as told while the other arm backs away
+    1.8 um a cycle and this arm's planner asks for 10 um steps away (the case that reached
+    1,280 mN when a taut round was sized by the reading alone): each round is long enough to
+    slacken the worst force, the tare is found and the force stays below the limit."""
+    u = F / np.linalg.norm(F)
+    b = _Bench(236.0 * u, stiffness=1.4 * K)
+    g = guard(noise_mN=2.0, max_step_um=10.0)
+    b.run(g, np.zeros(3), 3)
+    b.tare()
+    forces = b.run(g, -10.0 * u, 20, far_step=1.8 * u)
+    assert g.stopped and g.reason == "tared"
+    assert max(forces) < FM
+
+
+def test_a_fall_two_readings_errors_can_make_is_no_suspicion():
+    g = guard(noise_mN=2.0)
+    e = g.error_mN
+    u = F / np.linalg.norm(F)
+    g.filter(np.zeros(3), 2.5 * e * u, position_um=np.zeros(3))
+    g.filter(np.zeros(3), 0.6 * e * u, position_um=np.zeros(3))    # fell 1.9 e: within 2 e
+    assert not np.any(g.offset_mN) and not g.probing
+    g.filter(np.zeros(3), 3.5 * e * u, position_um=np.zeros(3))
+    g.filter(np.zeros(3), 0.4 * e * u, position_um=np.zeros(3))    # fell 3.1 e, to within e
+    assert np.any(g.offset_mN) and g.probing
+
+
+@pytest.mark.parametrize("stage", ["blocked", "reversed"])
+def test_a_stage_that_does_not_make_the_probe_is_not_chased(stage):
+    """A blocked stage never arrives: after its spare moves the round ends with the offset kept.
+    A reversed one moves away: the probe never commands more than its round's length."""
+    u = F / np.linalg.norm(F)
+    b = _Bench(300.0 * u, blocked=stage == "blocked", reversed_=stage == "reversed")
+    g = guard(noise_mN=0.5, max_step_um=5.0)
+    b.run(g, np.zeros(3), 3)
+    b.tare()
+    sent = 0.0
+    for _ in range(4):
+        out = g.filter(np.zeros(3), b.reading(), position_um=b.x.copy())
+        sent += float(np.dot(out, u))
+        b.move(out)
+    length = float(g.state[0]["probe_length"])
+    assert 0.0 < sent <= length + 1e-9
+    if stage == "blocked":
+        b.run(g, np.zeros(3), 10)
+        assert not g.probing and np.linalg.norm(g.offset_mN) > 250.0 and not g.stopped

@@ -56,6 +56,7 @@ Any exit but 0 also prints its reason as one line on stderr.
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import json
 import math
@@ -124,7 +125,7 @@ def make_guard(role: str, scenario: Scenario, held_cycles: int | None = HELD_CYC
     ``held_cycles``: the guard latches (``held_at_limit``) once it has had to cut this many
     steps in a row with the force within 10 % of its limit: the arm is pressing the wire
     against the limit and the other end does not yield (its program died, or an obstacle).
-    ``None`` never latches on it. ``options``: more SafetyGuard keywords (``tare_watch=True``)."""
+    ``None`` never latches on it. ``options``: more SafetyGuard keywords (``tare_watch=False``)."""
     from comanip.episode import make_guard as episode_guard
     return episode_guard(role, scenario, {**guard_options(scenario, held_cycles), **options})
 
@@ -206,7 +207,7 @@ class Agent:
         if not (math.isfinite(self.max_jump_um) and self.max_jump_um > 0):
             raise ValueError(f"max_jump_um: expected a positive number of um, got {max_jump_um!r}")
         self.planner = make_planner(role, scenario, method, params)
-        # guard: True, False, or a dict of more SafetyGuard keywords (``{"tare_watch": True}``)
+        # guard: True, False, or a dict of more SafetyGuard keywords (``{"tare_watch": False}``)
         self.guard = make_guard(role, scenario, held_cycles, **(guard if isinstance(guard, dict) else {})) \
             if guard else None
         self.max_force = float(scenario.max_force_mN)
@@ -603,9 +604,10 @@ def add_arguments(p) -> None:
     p.add_argument("--realtime", action="store_true",
                    help="ask for SCHED_FIFO scheduling (best effort; needs the privilege)")
     p.add_argument("--no-guard", action="store_true", help="run without the safety guard (own checks only)")
-    p.add_argument("--tare-watch", action="store_true",
+    p.add_argument("--tare-watch", action=argparse.BooleanOptionalAction, default=True,
                    help="the guard suspects a tare when the reading falls to near zero (a stray BIAS to the "
-                        "Net F/T box); safer against one, slower on a wire that really goes slack (docs/robust.md)")
+                        "Net F/T box) and probes for a slack wire before it trusts the reading (docs/robust.md; "
+                        "default: on)")
     p.add_argument("--held-cycles", type=int, default=HELD_CYCLES,
                    help="stop once the guard has held the arm at the force limit this many cycles in a row: "
                         "the other end of the wire is not yielding (0: never; default: %(default)s)")
@@ -789,7 +791,7 @@ def run(args) -> int:
         agent = Agent(args.role, scenario, sensor, stage, rate_hz=args.rate, max_steps=args.max_steps,
                       done_cycles=args.done_cycles, sensor_timeout_s=args.sensor_timeout, log_path=args.log,
                       method=args.method, params=args.params,
-                      guard=(not args.no_guard) and ({"tare_watch": True} if args.tare_watch else True),
+                      guard=(not args.no_guard) and {"tare_watch": args.tare_watch},
                       move_phase=args.move_phase, held_cycles=args.held_cycles or None,
                       catch_up=args.catch_up, sensor_to_stage=sensor_to_stage(args), average=args.average,
                       move_timeout_s=args.move_timeout, mcap_path=args.mcap)

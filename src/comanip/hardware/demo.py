@@ -14,6 +14,7 @@ killed (:mod:`comanip.lifeline`).
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
 import subprocess
@@ -54,8 +55,9 @@ def add_arguments(p) -> None:
     p.add_argument("--ds102-sequential", action="store_true",
                    help="with --stage ds102: the agents ask one query at a time (the driver's default), "
                         "not pipelined")
-    p.add_argument("--tare-watch", action="store_true",
-                   help="the agents' guards suspect a tare when a reading falls to near zero (agent --tare-watch)")
+    p.add_argument("--tare-watch", action=argparse.BooleanOptionalAction, default=True,
+                   help="the agents' guards suspect a tare when a reading falls to near zero (agent --tare-watch; "
+                        "default: on)")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the agents (default: %(default)s)")
     p.add_argument("--out", default=None, help="directory for the ports file and the logs (default: a temporary one)")
     p.add_argument("--realtime", action="store_true",
@@ -353,7 +355,7 @@ def run(args) -> int:
                 _cmd("agent", role, *common, "--ports-file", str(ports_file), "--rate", str(args.rate),
                      "--max-steps", str(max_steps), "--done-cycles", str(args.done_cycles), "--wait-start", *rt,
                      "--move-phase", str(args.move_phase), "--catch-up", str(args.catch_up),
-                     "--method", args.method, *(["--tare-watch"] if args.tare_watch else []),
+                     "--method", args.method, "--tare-watch" if args.tare_watch else "--no-tare-watch",
                      "--stage-protocol", args.stage,
                      *(["--ds102-pipeline"] if args.stage == "ds102" and not args.ds102_sequential else []),
                      "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json"),

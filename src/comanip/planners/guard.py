@@ -42,22 +42,34 @@ the planner commands (um), and returns the increment that is safe to execute:
 * a stiffness known only roughly: the true stiffness may be up to ``1 + stiffness_margin``
   times the one the guard is told, or that much less (0.5: 0.67-1.5x), and every predicted
   rise of the force is made for the stiffest wire of that range.
-* with ``tare_watch`` (off by default: docs/robust.md says what it costs), a reading that
-  falls to near zero (within its noise, or to ``tare_fraction`` of what it
-  was), or turns against the last pull (a wire never pushes), is not taken for a slack wire
-  on its word: a sensor tared under load (a stray ``BIAS`` command to a Net F/T box, which
-  accepts it from any host) reads the same. The guard keeps the force it read before (with
-  an offset already suspected: their sum, so that a second tare adds to the first), plus
-  what this arm's own move may have added on the stiffest wire, plus what the other arm's
-  guard may have let its move add (``share`` of the room left below ``L``), as a *suspected offset*
-  (:attr:`SafetyGuard.offset_mN`): the force is then ``|reading + offset|``, never less than
-  the reading, and a step's stretch is taken for the worst direction between the reading
-  and the offset (their sum lies in the cone they span). The offset shrinks as the wire
-  shows itself slack: this arm's stage lengthens the wire along the last pull (judged by
-  its read-back, ``position_um``) by enough to raise a taut wire's force well above the
-  noise, and the reading stays at zero; a slack wire ignores such a move, a tared taut one
-  does not. (A partner that moves towards this arm exactly as this arm moves away would
-  fool the test; its own guard and planner then keep the force from rising.)
+* a stray tare (``tare_watch``, on by default): a reading that falls by more than two
+  readings' errors can explain (``2e``) to near zero (within ``e``, or to ``tare_fraction``
+  of what it was), or turns against the last pull (a wire never pushes), is not taken for a
+  slack wire on its word: a sensor tared under load (a stray ``BIAS`` command to a Net F/T
+  box, which accepts it from any host) reads the same. The guard keeps the force it read
+  before (with an offset already suspected: their sum, so that a second tare adds to the
+  first), plus what this arm's own move may have added on the stiffest wire, plus what the
+  other arm's guard may have let its move add (``share`` of the room left below ``L``), as a
+  *suspected offset* (:attr:`SafetyGuard.offset_mN`): the force is then ``|reading +
+  offset|``, never less than the reading, and a step's stretch is taken for the worst
+  direction between the reading and the offset (their sum lies in the cone they span). When
+  the offset would cut the planner's step, the *slack probe* settles it first
+  (:attr:`SafetyGuard.probing`): in the planner's stead the arm moves towards the other one
+  along the worst force (reading plus offset), by ``2 d/K_low`` (``d`` =
+  :func:`change_threshold`, at least one stage step), judged by its read-back; an arm whose
+  planner holds it (done, or a step the offset leaves whole) is not moved. Shortening
+  the wire can only lower a taut wire's force, so the probe is safe whatever the truth. A
+  taut, tared wire's reading turns against the pull by ``K d`` of the move (a wire that
+  pushes: the guard latches, reason ``"tared"``); a slack wire's stays at zero (the offset
+  is dropped and the planner has the arm again). A wire the other arm pulled taut meanwhile
+  begins another round, long enough to slacken the worst force (``|F + offset|/K_low``), up to
+  :data:`PROBE_ROUNDS` (a wire still taut then is one the other arm keeps taut, by what its
+  own sensor reads: the offset is dropped); a round its stage cannot finish leaves the
+  suspicion as it stands, to be probed again at the next step it cuts. The offset also shrinks when this arm's own planner lengthens the
+  wire along the last pull by enough to raise a taut wire's force by ``2d`` and the reading
+  stays at zero. (A partner that moves away from this arm exactly as far as the probe comes
+  towards it would fool the probe; its own guard and planner then keep the force from
+  rising.)
 * an arm pressed against the limit: with ``max_held_steps`` set, the guard latches
   (reason ``"held_at_limit"``) once it has had to cut the commanded step, with the
   worst true force at or above ``held_fraction`` of ``L``, that many steps in a row. The
@@ -91,10 +103,10 @@ __all__ = ["SafetyGuard", "FAULT_REASONS", "GUARD_MODEL", "GUARD_STATE", "guard_
 
 #: Every reason the guard can give for holding or stopping an arm.
 FAULT_REASONS = ("missing_reading", "nan_reading", "inf_reading", "bad_reading", "stale_reading",
-                 "saturated", "over_limit", "bad_step", "held_at_limit")
+                 "saturated", "over_limit", "bad_step", "held_at_limit", "tared")
 #: The state's ``reason`` codes: 0 for none, else 1 + the index in FAULT_REASONS.
 (NO_FAULT, MISSING_READING, NAN_READING, INF_READING, BAD_READING, STALE_READING, SATURATED, OVER_LIMIT,
- BAD_STEP, HELD_AT_LIMIT) = range(10)
+ BAD_STEP, HELD_AT_LIMIT, TARED) = range(11)
 
 
 def reason_text(code: int) -> str:
@@ -126,6 +138,12 @@ GUARD_STATE = np.dtype([
     ("offset", "f8", 3),                                  # mN: force the sensor may have lost to a tare
     ("prev_reading", "f8", 3), ("has_prev_reading", "?"), # mN: the last good reading, as read
     ("prev_position", "f8", 3), ("has_prev_position", "?"),  # um: this arm's position then
+    # The slack probe (tare_watch): towards the other arm along `probe_dir` (a unit vector), by
+    # `probe_length` um from `probe_from` (this arm's read-back when it began), `probe_steps`
+    # moves so far, `probe_rounds` rounds begun.
+    ("probing", "?"), ("probe_dir", "f8", 3), ("probe_from", "f8", 3), ("probe_length", "f8"),
+    ("probe_steps", "i8"), ("probe_rounds", "i8"), ("probe_sent", "f8"),   # um commanded this round
+    ("returning", "?"), ("probe_home", "f8", 3),          # back to where the probe began (um)
     ("last_out", "f8", 3),                                # um: the increment let through last
     ("holds", "i8"), ("scaled", "i8"), ("last_scale", "f8"),
     # The averaged direction: the other end's position (um, this arm's frame) and the bound
@@ -223,6 +241,12 @@ def predicted_force_norm(model, force, step, offset):
     cone they span): the step's stretch is taken for the worst direction of that cone.
     """
     return predicted_force_norm_along(model, force, step, offset, (0.0, 0.0, 0.0), -1.0)
+
+
+@kernel
+def _finite(has, v):
+    """Whether ``v`` is given (``has``) and its three components are finite."""
+    return has and math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
 
 
 @kernel
@@ -325,7 +349,7 @@ def track_direction(model, state, reading, has_position, position):
     m, s = model, state
     steps = s.far_steps
     s.far_steps = 0
-    ok = has_position and math.isfinite(position[0]) and math.isfinite(position[1]) and math.isfinite(position[2])
+    ok = _finite(has_position, position)
     if not ok or _nonzero(vec3.load(s.offset)):
         s.far_readings = 0
         return
@@ -398,15 +422,145 @@ def averaged_direction(model, state, force, has_position, position):
     return (a[0] / na, a[1] / na, a[2] / na), tilt
 
 
+#: Rounds of the slack probe: a wire found taut at the end of one (the other arm pulled it taut
+#: meanwhile) begins another, long enough to slacken it, up to this many in all; then the
+#: suspicion is kept as it stands.
+PROBE_ROUNDS = 3
+#: The first round's length, in :func:`change_threshold` over the softest wire's stiffness: a
+#: taut, tared wire then turns the reading against the pull by this many thresholds at least.
+PROBE_REACH = 1.5
+#: Moves a round may take beyond the ones its length needs (a stage that misses steps, a
+#: grid that makes a shorter move); then the suspicion is kept as it stands.
+PROBE_SPARE_MOVES = 5
+
+
+@kernel
+def change_threshold(model):
+    """The least change of a reading (mN) that the errors of two readings cannot make
+    together: ``sqrt(2) e + 1``."""
+    return math.sqrt(2.0) * model.error + 1.0
+
+
+@kernel
+def _begin_probe(model, state, pull, position, length):
+    """Begin a round of the slack probe: ``length`` um towards the other arm along ``pull`` (a
+    unit vector) from this arm's read-back ``position`` (um)."""
+    s = state
+    s.probing = True
+    vec3.store(s.probe_dir, pull)
+    vec3.store(s.probe_from, position)
+    s.probe_length = max(length, model.stage_resolution)
+    s.probe_steps = 0
+    s.probe_sent = 0.0
+
+
+@kernel
+def _probe_pull(model, state, worst, position):
+    """The direction (a unit vector) the slack probe moves along: towards the averaged other end
+    of the wire (:func:`track_direction`) when there is one, as the wire was before the reading
+    fell (a tared reading's direction is not the wire's); else along ``worst`` (mN, the worst
+    force: the reading plus the offset)."""
+    s = state
+    if model.averaging and s.far_readings > 0:
+        a = vec3.sub(vec3.load(s.far_end), position)
+        na = vec3.norm(a)
+        if na > 0.0:
+            return (a[0] / na, a[1] / na, a[2] / na)
+    nw = vec3.norm(worst)
+    return (worst[0] / nw, worst[1] / nw, worst[2] / nw)
+
+
+@kernel
+def _start_probe(model, state, pull, position):
+    """Begin the slack probe's first round along ``pull`` from ``position`` (um), where it will
+    come back to once a slack wire lets it."""
+    s = state
+    s.probe_rounds = 0
+    s.returning = False
+    vec3.store(s.probe_home, position)
+    _begin_probe(model, s, pull, position, PROBE_REACH * change_threshold(model) / model.stiffness_low)
+
+
+@kernel
+def _judge_probe(model, state, reading, seen, position):
+    """The slack probe's verdict from a good ``reading`` (mN) at this arm's read-back
+    ``position`` (um; ``seen`` false: none). A reading against the probe's pull by more than
+    :func:`change_threshold` is a wire that pushes: the sensor has lost force to a tare, and the
+    guard latches (``tared``). Once the read-back has come the round's length towards the other
+    arm, a reading within ``e`` (or 1 mN) of zero is a slack wire (a taut one would now push):
+    the offset is dropped; a taut reading (the other arm pulled the wire taut meanwhile) begins
+    a round long enough to slacken the worst force (reading plus offset) on the softest wire. A wire still taut after :data:`PROBE_ROUNDS` rounds is one
+    the other arm keeps taut, by the force its own sensor reads: the offset is dropped. A round
+    the stage does not finish within its moves leaves the suspicion as it stands."""
+    m, s = model, state
+    u = vec3.load(s.probe_dir)
+    if vec3.dot(reading, u) < -change_threshold(m):
+        s.probing = False
+        s.stopped = True
+        s.reason = TARED
+        return
+    moves = 1 + PROBE_SPARE_MOVES
+    if m.max_step > 0.0:
+        moves = int(math.ceil(s.probe_length / m.max_step)) + PROBE_SPARE_MOVES
+    if seen:
+        shortened = vec3.dot(vec3.sub(position, vec3.load(s.probe_from)), u)
+        tolerance = m.stage_resolution if m.stage_resolution > 0.0 else 1e-9 * s.probe_length
+        if shortened >= s.probe_length - tolerance:
+            fn = vec3.norm(reading)
+            if fn <= max(1.0, m.error):
+                vec3.store(s.offset, (0.0, 0.0, 0.0))
+                s.probing = False
+                s.returning = True                        # a slack wire: back to where it began
+            elif s.probe_rounds + 1 < PROBE_ROUNDS:
+                s.probe_rounds += 1
+                worst = vec3.norm(vec3.add(reading, vec3.load(s.offset)))
+                first = PROBE_REACH * change_threshold(m) / m.stiffness_low
+                _begin_probe(m, s, u, position, max(worst / m.stiffness_low, first))
+            else:                                         # the other arm keeps the wire taut
+                vec3.store(s.offset, (0.0, 0.0, 0.0))
+                s.probing = False
+            return
+    if s.probe_steps >= moves:
+        s.probing = False
+
+
+@kernel
+def probe_move(model, state, position):
+    """The slack probe's next move (um): the rest of the round's length towards the other arm
+    (at least one stage step, at most ``max_step``), on the stage's grid; never more in all
+    than the round's length (a stage that moves the other way, or not at all, is not chased).
+    Shortening the wire along its last pull can only lower a taut wire's force."""
+    m, s = model, state
+    u = vec3.load(s.probe_dir)
+    s.probe_steps += 1
+    rest = min(s.probe_length - vec3.dot(vec3.sub(position, vec3.load(s.probe_from)), u),
+               s.probe_length - s.probe_sent)
+    q = m.stage_resolution
+    if rest <= 1e-9 * s.probe_length:
+        return (0.0, 0.0, 0.0)
+    length = max(rest, q)
+    if m.max_step > 0.0:
+        length = min(length, m.max_step)
+    move = vec3.scale(u, length)
+    if q > 0.0:
+        move = grid_move(move, u, q, max(length, q) if m.max_step <= 0.0 else min(max(length, q), m.max_step))
+    s.probe_sent += vec3.dot(move, u)
+    return move
+
+
 @kernel
 def track_offset(model, state, reading, has_position, position):
     """Update the suspected offset from a good ``reading`` (mN); returns how much more force
-    (mN, >= 0) than the reading the wire may carry: ``|reading + offset| - |reading|``."""
+    (mN, >= 0) than the reading the wire may carry: ``|reading + offset| - |reading|``. A
+    suspicion begins the slack probe (:func:`probe_move`, judged by :func:`_judge_probe`),
+    (begun by :func:`guard_filter` when the offset would cut a step), which may latch the
+    guard (``tared``)."""
     m, s = model, state
     zero = (0.0, 0.0, 0.0)
     has_moved = False
     moved = zero                                          # um: what the stage did, if it says
-    if has_position and math.isfinite(position[0]) and math.isfinite(position[1]) and math.isfinite(position[2]):
+    seen = _finite(has_position, position)
+    if seen:
         if s.has_prev_position:
             moved = vec3.sub(position, vec3.load(s.prev_position))
             has_moved = True
@@ -414,40 +568,57 @@ def track_offset(model, state, reading, has_position, position):
         s.has_prev_position = True
     else:
         s.has_prev_position = False                       # no read-back: no move to judge by
+    probed = s.probing                                    # the last move was the probe's
     if s.has_prev_reading:
+        if probed:
+            _judge_probe(m, s, reading, seen, position)
+            if s.stopped:
+                vec3.store(s.prev_reading, reading)
+                return 0.0
         prev = vec3.load(s.prev_reading)
         before = vec3.add(prev, vec3.load(s.offset))           # the worst force at the last reading
         nb = vec3.norm(before)
         near = max(1.0, m.error)
         slack = False
+        pull = zero
+        if nb > 0.0:
+            pull = (before[0] / nb, before[1] / nb, before[2] / nb)     # towards the other arm
         if _nonzero(vec3.load(s.offset)) and nb > near and has_moved:
             # Did this arm lengthen the wire enough that a taut wire would have shown it? (Judged
             # only by the stage's read-back: a commanded move a stage did not make would look
             # like a slack wire.)
-            pull = (before[0] / nb, before[1] / nb, before[2] / nb)     # towards the other arm
             rise = m.stiffness_low * max(0.0, -vec3.dot(moved, pull))   # mN, the least a taut wire gives
-            slack = (0.5 * rise > math.sqrt(2.0) * m.error + 1.0 and vec3.norm(reading) <= near
+            slack = (0.5 * rise > change_threshold(m) and vec3.norm(reading) <= near
                      and vec3.norm(vec3.sub(reading, prev)) < 0.5 * rise)
             if slack:      # slack, and the reading says so: a taut wire would have gained `rise`
                 left = vec3.norm(vec3.load(s.offset)) - rise
                 vec3.store(s.offset, vec3.scale(vec3.load(s.offset), left / (left + rise)) if left > near else zero)
         # The reading turns against the last pull (a wire never pushes, whatever the size of the
-        # reading), or it falls to near zero and the worst force with it: not yet slack. The force
-        # is taken to be what it was (with the offset already suspected: a second tare adds to
-        # the first), plus what this arm's own move may have added on the stiffest wire, plus
-        # what the other arm's guard may have let its move add: its share of the room left
-        # below the limit above the least force the last reading allows.
+        # reading), or it falls by more than two readings' errors can explain (2e) to near zero,
+        # and the worst force with it: not yet slack. The force is taken to be what it was (with
+        # the offset already suspected: a second tare adds to the first), plus what this arm's
+        # own move may have added on the stiffest wire, plus what the other arm's guard may have
+        # let its move add: its share of the room left below the limit above the least force the
+        # last reading allows. A fall the probe's own move towards the other arm explains (on
+        # the stiffest wire) is no tare.
         pn = vec3.norm(prev)
         rn = vec3.norm(reading)
         fall = nb - vec3.norm(vec3.add(reading, vec3.load(s.offset)))
         if not slack and pn > 2.0 * near and nb > near:
-            against = vec3.dot(reading, before) / nb < -near
-            if against or (fall > near and rn <= max(near, m.tare_fraction * pn)):
+            against = vec3.dot(reading, before) / nb < -near and not probed
+            fallen = fall > 2.0 * near and rn <= max(near, m.tare_fraction * pn)
+            if fallen and probed:
+                fallen = fall > m.stiffness_high * max(0.0, vec3.dot(moved, pull)) + 2.0 * near
+            if against or fallen:
                 expected = max(nb, predicted_force_norm(m, before, moved, zero))
                 if not has_moved:                         # unknown move: the largest one let through
                     expected = max(expected, predicted_force_norm(m, before, vec3.load(s.last_out), zero))
                 expected += m.share * max(m.limit - max(pn - m.error, 0.0), 0.0)
                 vec3.store(s.offset, vec3.sub(vec3.scale(before, expected / nb), reading))
+                if not s.probing and seen:
+                    _start_probe(m, s, _probe_pull(m, s, before, position), position)
+    if not _nonzero(vec3.load(s.offset)):
+        s.probing = False                                 # nothing left to probe for
     vec3.store(s.prev_reading, reading)
     s.has_prev_reading = True
     # The offset stands for force the reading may have lost: never less than the reading says.
@@ -474,6 +645,10 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         return zero
     s.faults_in_row = 0
     lost = track_offset(m, s, force, has_position, position) if m.tare_watch else 0.0   # mN lost to a tare
+    if s.stopped:                                         # the slack probe found a tare
+        s.holds += 1
+        s.held_in_row = 0
+        return zero
     offset = vec3.load(s.offset)
     direction, tilt = zero, -1.0
     if m.averaging:
@@ -486,6 +661,16 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         s.holds += 1
         return zero
     s.reason = NO_FAULT
+    if s.probing:                                         # the slack probe moves in the planner's stead
+        s.held_in_row = 0
+        return probe_move(m, s, position) if _finite(has_position, position) else zero
+    if s.returning:                                       # back where the probe began, while it reads slack
+        home = vec3.sub(vec3.load(s.probe_home), position) if _finite(has_position, position) else zero
+        q = m.stage_resolution
+        if vec3.norm(force) > max(1.0, m.error) or vec3.norm(home) <= max(0.5 * q, 1e-9):
+            s.returning = False
+        else:
+            step = home
     n = vec3.norm(step)                                   # a huge step's norm is inf: scaled to zero
     if m.max_step > 0 and n > m.max_step:
         step = vec3.scale(step, m.max_step / n) if math.isfinite(n) else zero
@@ -494,6 +679,11 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     if predicted_force_norm_along(m, force, as_made(step, m.stage_resolution), offset, direction, tilt) <= target:
         s.held_in_row = 0
         return step                                       # judged as the stage will make it
+    if _nonzero(offset) and _finite(has_position, position):
+        # A step a suspected tare would cut: the slack probe settles the suspicion first.
+        _start_probe(m, s, _probe_pull(m, s, vec3.add(force, offset), position), position)
+        s.held_in_row = 0
+        return probe_move(m, s, position)
     # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
     lo, hi = 0.0, 1.0
     if predicted_force_norm_along(m, force, zero, offset, direction, tilt) > target:
@@ -687,14 +877,15 @@ class SafetyGuard:
     bias, an undithered sensor's rounding). ``direction_weight`` (in (0, 1]): the share of the
     average the newest reading takes; ``None``: the share that makes the bound tightest.
     It needs ``filter``'s ``position_um`` (the read-back) each step: without one the guard
-    keeps the single reading's rule.
+    keeps the single reading's rule, and a suspected tare is never probed nor cleared.
+    ``tare_watch=False`` turns the stray-tare rule and its slack probe off.
     """
 
     def __init__(self, stiffness: float, natural_length: float, max_force: float, *,
                  reserve_mN: float = 0.0, noise_mN: float = 0.0, margin_sigmas: float = 3.0,
                  saturation_mN: float = 0.0, max_step_um: float | None = None,
                  max_fault_steps: int = 5, share: float = 0.5, max_held_steps: int | None = None,
-                 held_fraction: float = 0.9, stiffness_margin: float = 0.5, tare_watch: bool = False,
+                 held_fraction: float = 0.9, stiffness_margin: float = 0.5, tare_watch: bool = True,
                  tare_fraction: float = 0.1, partner_max_step_um: float | None = None,
                  systematic_noise_mN: float = 0.0, direction_weight: float | None = None,
                  stage_resolution_um: float = 0.0):
@@ -749,6 +940,12 @@ class SafetyGuard:
         """The suspected offset (mN): force the sensor may have lost to a tare, added to each
         reading before it is judged (zero until a reading falls to near zero)."""
         return self.state[0]["offset"].copy()
+
+    @property
+    def probing(self) -> bool:
+        """Whether the slack probe has the arm: its increments move it towards the other arm
+        until the reading tells a slack wire from a tared taut one (``tare_watch``)."""
+        return bool(self.state[0]["probing"])
 
     @property
     def direction_tilt(self) -> float:
