@@ -385,7 +385,7 @@ def _circling(g, partner_step, steps=3000, noise=8.0, seed=0):
     length) while this arm, seeded noise on its readings, asks every step for 10 um across the
     direction its guard believes, on the side that lengthens the true wire: the worst step for
     a direction error. The wire is 1.5 K (the stiffest the guard allows for). Returns the
-    largest true force (mN)."""
+    largest true force (mN) until the guard latches, if it does."""
     kt = 1.5 * K
     rng = np.random.default_rng(seed)
     x = np.zeros(3)
@@ -401,7 +401,8 @@ def _circling(g, partner_step, steps=3000, noise=8.0, seed=0):
         if np.linalg.norm(across) < 1e-9:
             across = np.cross(believed, [0.0, 0.0, 1.0])
         x = x + g.filter(-10.0 * across / np.linalg.norm(across), reading, position_um=x)
-        assert not g.stopped
+        if g.stopped:
+            break
         worst = max(worst, float(np.linalg.norm(tension(partner - x, kt, L0))))
         d = partner - x                                           # the partner's chord about this arm
         phi = 2.0 * np.arcsin(partner_step / (2.0 * np.hypot(d[0], d[1])))
@@ -412,16 +413,19 @@ def _circling(g, partner_step, steps=3000, noise=8.0, seed=0):
 
 def test_a_partner_circling_at_its_step_limit_never_carries_the_force_past_the_limit():
     """3,000 steps of a partner at 20 um a step, this arm at 8 mN of noise (limit 400 mN, the
-    whole room this arm's: ``share`` 1). Truthful guards, with and without averaging, hold;
-    one told the partner moves a hundredth of that lets the force past the limit: its average
-    lags the turning wire while it believes it sharp (so this test can fail)."""
+    whole room this arm's: ``share`` 1). Truthful guards, with and without averaging, hold and
+    never latch. One told the partner moves a hundredth of that finds the other end farther
+    from its average than that allows and latches (``jumped_reading``) before the force passes
+    the limit; without that rule its average lagged the turning wire while it believed it
+    sharp, and the force passed the limit."""
     kw = dict(noise_mN=8.0, max_step_um=10.0, reserve_mN=100.0, share=1.0)
-    single = _circling(guard(**kw), 20.0)
-    truthful = _circling(guard(partner_max_step_um=20.0, **kw), 20.0)
-    lied_to = _circling(guard(partner_max_step_um=0.2, **kw), 20.0)
-    limit = guard(**kw).limit_mN
+    g_single, g_truthful, g_lied_to = guard(**kw), guard(partner_max_step_um=20.0, **kw), \
+        guard(partner_max_step_um=0.2, **kw)
+    single, truthful, lied_to = (_circling(g, 20.0) for g in (g_single, g_truthful, g_lied_to))
+    limit = g_single.limit_mN
     assert single < limit and truthful < limit, (single, truthful)
-    assert lied_to > limit, lied_to
+    assert not g_single.stopped and not g_truthful.stopped
+    assert g_lied_to.stopped and g_lied_to.reason == "jumped_reading" and lied_to < limit, lied_to
 
 
 def test_partner_steps_widen_the_bound_by_that_many_partner_steps():
@@ -638,3 +642,24 @@ def test_a_stage_that_does_not_make_the_probe_is_not_chased(stage):
     if stage == "blocked":
         b.run(g, np.zeros(3), 10)
         assert not g.probing and np.linalg.norm(g.offset_mN) > 250.0 and not g.stopped
+
+
+def test_a_reading_that_puts_the_other_end_where_it_cannot_be_is_held_and_not_averaged_in():
+    """Ten readings of 100 mN along x, the other arm moving at most 1 um a step; then one along
+    y (a sensor whose zero moved: the other end would have jumped some 4,500 um): the arm is
+    held (``jumped_reading``) and the average keeps the wire's direction, so that the next true
+    reading is judged as before. Five in a row latch, as any fault."""
+    g = guard(noise_mN=NOISE, partner_max_step_um=1.0)
+    x = np.zeros(3)
+    along, across = np.array([100.0, 0.0, 0.0]), np.array([0.0, 100.0, 0.0])
+    for _ in range(10):
+        g.filter(np.zeros(3), along, position_um=x)
+    bound = g.direction_bound_um
+    step = np.array([0.0, 0.5, 0.0])
+    assert np.array_equal(g.filter(step, across, position_um=x), np.zeros(3))
+    assert g.reason == "jumped_reading" and not g.stopped
+    assert np.array_equal(g.filter(step, along, position_um=x), step) and g.reason == ""
+    assert g.direction_bound_um < bound + 3.0                   # aged two steps, not restarted
+    for _ in range(5):
+        g.filter(step, across, position_um=x)
+    assert g.stopped and g.reason == "jumped_reading"

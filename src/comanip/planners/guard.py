@@ -32,7 +32,10 @@ the planner commands (um), and returns the increment that is safe to execute:
   arm may have moved since (``partner_max_step_um``, its stage's rounding included). Where
   that bound gives a tighter direction than the reading's own, the step's stretch is taken
   along the averaged direction within it (:func:`track_direction`,
-  :func:`averaged_direction`); a reading that does not fit the average restarts it; no
+  :func:`averaged_direction`); a strong reading that does not fit the average puts the other
+  end farther than it can have moved: the arm is held (``"jumped_reading"``, a fault like the
+  others: it latches after ``max_fault_steps`` in a row) and the reading is not averaged in
+  (a tared sensor's first readings point anywhere); no
   read-back, or a suspected offset, keeps the single reading's rule. The force's size is
   still the reading's, within ``e``. (Even one reading's bound is then the chord of the cone
   its error allows, about ``e/|F|``, half the ``2e/|F|`` of the single reading's rule, which
@@ -103,10 +106,10 @@ __all__ = ["SafetyGuard", "FAULT_REASONS", "GUARD_MODEL", "GUARD_STATE", "guard_
 
 #: Every reason the guard can give for holding or stopping an arm.
 FAULT_REASONS = ("missing_reading", "nan_reading", "inf_reading", "bad_reading", "stale_reading",
-                 "saturated", "over_limit", "bad_step", "held_at_limit", "tared")
+                 "saturated", "over_limit", "bad_step", "held_at_limit", "tared", "jumped_reading")
 #: The state's ``reason`` codes: 0 for none, else 1 + the index in FAULT_REASONS.
 (NO_FAULT, MISSING_READING, NAN_READING, INF_READING, BAD_READING, STALE_READING, SATURATED, OVER_LIMIT,
- BAD_STEP, HELD_AT_LIMIT, TARED) = range(11)
+ BAD_STEP, HELD_AT_LIMIT, TARED, JUMPED_READING) = range(12)
 
 
 def reason_text(code: int) -> str:
@@ -342,17 +345,17 @@ def track_direction(model, state, reading, has_position, position):
     ``sum g_i lag_i + sum g_i sys_i + sqrt(sum g_i^2 rand_i^2)`` (the random parts add as
     independent errors), plus the along-wire errors turned across it by the moves since (at
     most their sum over ``l0``). This arm's own moves do not enter the position of the other
-    end: it is carried by the read-back. No read-back, a suspected offset, or a reading that
-    does not fit the average (farther from it than both bounds allow) restarts it; a reading
-    within ``e`` (or 1 mN) has no direction and only ages it.
-    """
+    end: it is carried by the read-back. No read-back restarts it. A reading within ``e`` (or
+    1 mN) has no direction, and one taken while a tare is suspected no trusted one: they only
+    age it. A reading that does not fit the average (farther from it than both bounds allow) is
+    not averaged in, and the function returns True (the caller holds the arm:
+    ``jumped_reading``)."""
     m, s = model, state
     steps = s.far_steps
     s.far_steps = 0
-    ok = _finite(has_position, position)
-    if not ok or _nonzero(vec3.load(s.offset)):
+    if not _finite(has_position, position):
         s.far_readings = 0
-        return
+        return False
     if s.far_readings > 0:
         moved = vec3.norm(vec3.sub(position, vec3.load(s.far_position)))
         partner = steps * m.partner_step
@@ -360,8 +363,8 @@ def track_direction(model, state, reading, has_position, position):
     vec3.store(s.far_position, position)
     fn = vec3.norm(reading)
     e = m.error
-    if _weak(fn, e):
-        return
+    if _weak(fn, e) or _nonzero(vec3.load(s.offset)):
+        return False
     length = m.natural_length + fn / m.stiffness          # um, |d| of this reading
     p = vec3.add(position, wire_vector3(reading, m.stiffness, m.natural_length))
     b_r = length * m.random_error / fn                    # um across the wire, at this reading's force
@@ -378,11 +381,13 @@ def track_direction(model, state, reading, has_position, position):
                 g = m.direction_weight
             else:
                 g = _gain(s.far_lag, s.far_systematic, s.far_random2, b_s, b_r)
+        else:
+            return True                                   # the other end cannot have jumped there
     if g >= 1.0:
         vec3.store(s.far_end, p)
         s.far_readings = 1
         s.far_lag, s.far_systematic, s.far_random2, s.far_along = 0.0, b_s, b_r * b_r, along
-        return
+        return False
     h = 1.0 - g
     vec3.store(s.far_end, vec3.add(vec3.scale(vec3.load(s.far_end), h), vec3.scale(p, g)))
     s.far_readings += 1
@@ -390,6 +395,7 @@ def track_direction(model, state, reading, has_position, position):
     s.far_systematic = h * s.far_systematic + g * b_s
     s.far_random2 = h * h * s.far_random2 + g * g * b_r * b_r
     s.far_along = h * s.far_along + g * along
+    return False
 
 
 @kernel
@@ -643,7 +649,6 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         if fault == SATURATED or fault == OVER_LIMIT or s.faults_in_row >= m.max_fault_steps:
             s.stopped = True
         return zero
-    s.faults_in_row = 0
     lost = track_offset(m, s, force, has_position, position) if m.tare_watch else 0.0   # mN lost to a tare
     if s.stopped:                                         # the slack probe found a tare
         s.holds += 1
@@ -651,8 +656,16 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         return zero
     offset = vec3.load(s.offset)
     direction, tilt = zero, -1.0
+    if m.averaging and track_direction(m, s, force, has_position, position):
+        s.reason = JUMPED_READING                         # held as any fault: not averaged in
+        s.holds += 1
+        s.faults_in_row += 1
+        s.held_in_row = 0
+        if s.faults_in_row >= m.max_fault_steps:
+            s.stopped = True
+        return zero
+    s.faults_in_row = 0
     if m.averaging:
-        track_direction(m, s, force, has_position, position)
         direction, tilt = averaged_direction(m, s, force, has_position, position)
     s.far_tilt = tilt
     if not (step_ok and math.isfinite(step[0]) and math.isfinite(step[1]) and math.isfinite(step[2])):
