@@ -64,8 +64,10 @@ the planner commands (um), and returns the increment that is safe to execute:
   the wire can only lower a taut wire's force, so the probe is safe whatever the truth. A
   taut, tared wire's reading turns against the pull by ``K d`` of the move (a wire that
   pushes: the guard latches, reason ``"tared"``); a slack wire's stays at zero (the offset
-  is dropped and the planner has the arm again). A wire the other arm pulled taut meanwhile
-  begins another round, long enough to slacken the worst force (``|F + offset|/K_low``), up to
+  is dropped and the arm is brought back to where the probe began, each move judged as a
+  planner's step, while the wire reads slack or its planner holds it still). A wire the other arm pulled taut
+  meanwhile begins another round, long enough to slacken the reading plus the force read before the fall
+  (``(|F| + |F_before|)/K_low``), up to
   :data:`PROBE_ROUNDS` (a wire still taut then is one the other arm keeps taut, by what its
   own sensor reads: the offset is dropped); a round its stage cannot finish leaves the
   suspicion as it stands, to be probed again at the next step it cuts. The offset also shrinks when this arm's own planner lengthens the
@@ -147,6 +149,7 @@ GUARD_STATE = np.dtype([
     ("probing", "?"), ("probe_dir", "f8", 3), ("probe_from", "f8", 3), ("probe_length", "f8"),
     ("probe_steps", "i8"), ("probe_rounds", "i8"), ("probe_sent", "f8"),   # um commanded this round
     ("returning", "?"), ("probe_home", "f8", 3),          # back to where the probe began (um)
+    ("probe_lost", "f8"),                                 # mN: the force read just before the fall
     ("last_out", "f8", 3),                                # um: the increment let through last
     ("holds", "i8"), ("scaled", "i8"), ("last_scale", "f8"),
     # The averaged direction: the other end's position (um, this arm's frame) and the bound
@@ -495,7 +498,8 @@ def _judge_probe(model, state, reading, seen, position):
     guard latches (``tared``). Once the read-back has come the round's length towards the other
     arm, a reading within ``e`` (or 1 mN) of zero is a slack wire (a taut one would now push):
     the offset is dropped; a taut reading (the other arm pulled the wire taut meanwhile) begins
-    a round long enough to slacken the worst force (reading plus offset) on the softest wire. A wire still taut after :data:`PROBE_ROUNDS` rounds is one
+    a round long enough to slacken, on the softest wire, the reading plus the force read just
+    before the fall (``probe_lost``: a tared wire's force is at most about their sum). A wire still taut after :data:`PROBE_ROUNDS` rounds is one
     the other arm keeps taut, by the force its own sensor reads: the offset is dropped. A round
     the stage does not finish within its moves leaves the suspicion as it stands."""
     m, s = model, state
@@ -519,9 +523,8 @@ def _judge_probe(model, state, reading, seen, position):
                 s.returning = True                        # a slack wire: back to where it began
             elif s.probe_rounds + 1 < PROBE_ROUNDS:
                 s.probe_rounds += 1
-                worst = vec3.norm(vec3.add(reading, vec3.load(s.offset)))
                 first = PROBE_REACH * change_threshold(m) / m.stiffness_low
-                _begin_probe(m, s, u, position, max(worst / m.stiffness_low, first))
+                _begin_probe(m, s, u, position, max((fn + s.probe_lost) / m.stiffness_low, first))
             else:                                         # the other arm keeps the wire taut
                 vec3.store(s.offset, (0.0, 0.0, 0.0))
                 s.probing = False
@@ -622,6 +625,7 @@ def track_offset(model, state, reading, has_position, position):
                 expected += m.share * max(m.limit - max(pn - m.error, 0.0), 0.0)
                 vec3.store(s.offset, vec3.sub(vec3.scale(before, expected / nb), reading))
                 if not s.probing and seen:
+                    s.probe_lost = nb
                     _start_probe(m, s, _probe_pull(m, s, before, position), position)
     if not _nonzero(vec3.load(s.offset)):
         s.probing = False                                 # nothing left to probe for
@@ -677,10 +681,13 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     if s.probing:                                         # the slack probe moves in the planner's stead
         s.held_in_row = 0
         return probe_move(m, s, position) if _finite(has_position, position) else zero
-    if s.returning:                                       # back where the probe began, while it reads slack
+    if s.returning:                                       # back where the probe began, judged as any step
+        # While the wire reads slack, or as long as the planner holds its arm still (done: it
+        # takes its arm to be where it left it); a planner that moves a taut wire's arm plans
+        # from the read-back.
         home = vec3.sub(vec3.load(s.probe_home), position) if _finite(has_position, position) else zero
-        q = m.stage_resolution
-        if vec3.norm(force) > max(1.0, m.error) or vec3.norm(home) <= max(0.5 * q, 1e-9):
+        taut = vec3.norm(force) > max(1.0, m.error)
+        if vec3.norm(home) <= max(0.5 * m.stage_resolution, 1e-9) or (taut and _nonzero(step)):
             s.returning = False
         else:
             step = home
@@ -694,6 +701,7 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         return step                                       # judged as the stage will make it
     if _nonzero(offset) and _finite(has_position, position):
         # A step a suspected tare would cut: the slack probe settles the suspicion first.
+        s.probe_lost = vec3.norm(offset)
         _start_probe(m, s, _probe_pull(m, s, vec3.add(force, offset), position), position)
         s.held_in_row = 0
         return probe_move(m, s, position)
