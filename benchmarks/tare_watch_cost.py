@@ -61,9 +61,10 @@ def main(argv=None) -> int:
                 return f"{np.median(d):.0f}" if d else "-"
 
             changed = sum(a[3] != b[3] for a, b in zip(off, on))
-            print(f"{method:12s} {noise:6g} {100 * np.mean([r[3] for r in off]):6.1f} / {100 * np.mean([r[3] for r in on]):5.1f}"
-                  f" {p50(off):>5s} / {p50(on):>4s} {max(r[5] for r in off):7.1f} / {max(r[5] for r in on):6.1f}"
-                  f" {changed:8d}")
+            success = [100 * np.mean([r[3] for r in rs]) for rs in (off, on)]
+            peak = [max(r[5] for r in rs) for rs in (off, on)]
+            print(f"{method:12s} {noise:6g} {success[0]:6.1f} / {success[1]:5.1f}"
+                  f" {p50(off):>5s} / {p50(on):>4s} {peak[0]:7.1f} / {peak[1]:6.1f} {changed:8d}")
     return 0
 
 

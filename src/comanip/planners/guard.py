@@ -70,9 +70,9 @@ the planner commands (um), and returns the increment that is safe to execute:
   (``(|F| + |F_before|)/K_low``), up to
   :data:`PROBE_ROUNDS` (a wire still taut then is one the other arm keeps taut, by what its
   own sensor reads: the offset is dropped); a round its stage cannot finish leaves the
-  suspicion as it stands, to be probed again at the next step it cuts. The offset also shrinks when this arm's own planner lengthens the
-  wire along the last pull by enough to raise a taut wire's force by ``2d`` and the reading
-  stays at zero. (A partner that moves away from this arm exactly as far as the probe comes
+  suspicion as it stands, to be probed again at the next step it cuts. The offset also
+  shrinks when this arm's own planner lengthens the wire along the last pull by enough to
+  raise a taut wire's force by ``2d`` and the reading stays at zero. (A partner that moves away from this arm exactly as far as the probe comes
   towards it would fool the probe; its own guard and planner then keep the force from
   rising.)
 * an arm pressed against the limit: with ``max_held_steps`` set, the guard latches
@@ -497,11 +497,12 @@ def _judge_probe(model, state, reading, seen, position):
     :func:`change_threshold` is a wire that pushes: the sensor has lost force to a tare, and the
     guard latches (``tared``). Once the read-back has come the round's length towards the other
     arm, a reading within ``e`` (or 1 mN) of zero is a slack wire (a taut one would now push):
-    the offset is dropped; a taut reading (the other arm pulled the wire taut meanwhile) begins
-    a round long enough to slacken, on the softest wire, the reading plus the force read just
-    before the fall (``probe_lost``: a tared wire's force is at most about their sum). A wire still taut after :data:`PROBE_ROUNDS` rounds is one
-    the other arm keeps taut, by the force its own sensor reads: the offset is dropped. A round
-    the stage does not finish within its moves leaves the suspicion as it stands."""
+    the offset is dropped and the arm goes back (``returning``); a taut reading (the other arm
+    pulled the wire taut meanwhile) begins a round long enough to slacken, on the softest wire,
+    the reading plus the force read just before the fall (``probe_lost``: a tared wire's force
+    is at most about their sum). A wire still taut after :data:`PROBE_ROUNDS` rounds is one the
+    other arm keeps taut, by the force its own sensor reads: the offset is dropped. A round the
+    stage does not finish within its moves leaves the suspicion as it stands."""
     m, s = model, state
     u = vec3.load(s.probe_dir)
     if vec3.dot(reading, u) < -change_threshold(m):
@@ -561,9 +562,9 @@ def probe_move(model, state, position):
 def track_offset(model, state, reading, has_position, position):
     """Update the suspected offset from a good ``reading`` (mN); returns how much more force
     (mN, >= 0) than the reading the wire may carry: ``|reading + offset| - |reading|``. A
-    suspicion begins the slack probe (:func:`probe_move`, judged by :func:`_judge_probe`),
-    (begun by :func:`guard_filter` when the offset would cut a step), which may latch the
-    guard (``tared``)."""
+    suspicion begins the slack probe (:func:`probe_move`, judged by :func:`_judge_probe`);
+    :func:`guard_filter` begins it again when the offset would cut a step. Its verdict may
+    latch the guard (``tared``)."""
     m, s = model, state
     zero = (0.0, 0.0, 0.0)
     has_moved = False
