@@ -44,7 +44,8 @@ def test_a_suspected_offset_does_not_freeze_an_arm_above_the_limit():
     worst = float(np.linalg.norm(f + g.offset_mN))
     assert worst > g.limit_mN                            # the guard's worst force: above its limit
     out = g.filter(np.array(planned), f, seq, np.array(pos))
-    # the step towards the leader (it shortens the wire whichever way it points) is the way down
+    # the step towards the leader (it shortens the wire whichever way it points) is the way down:
+    # since the slack probe it is the probe's move, towards the leader too
     assert np.linalg.norm(out) > 0.5 * np.linalg.norm(planned), (out, g.reason)
     assert g.predicted_force_norm(f, out, g.offset_mN) <= worst + g.error_mN + 1e-9
 
@@ -61,6 +62,9 @@ def test_above_the_limit_a_step_that_lengthens_the_wire_is_never_let_through():
 
 
 def test_the_arm_does_not_latch_held_at_limit_while_it_can_back_off():
+    # The read-back never changes here, so since the slack probe each call is a probe round
+    # that does not arrive: a stage that cannot make the probe keeps the suspicion, unlatched
+    # (docs/robust.md, "The slack probe").
     g = _guard_at_265()
     force, seq, pos, planned = K265
     for i in range(g.max_held_steps + 5):        # the same reading again and again, as when frozen

@@ -55,14 +55,14 @@ the planner commands (um), and returns the increment that is safe to execute:
   other arm's guard may have let its move add (``share`` of the room left below ``L``), as a
   *suspected offset* (:attr:`SafetyGuard.offset_mN`): the force is then ``|reading +
   offset|``, never less than the reading, and a step's stretch is taken for the worst
-  direction between the reading and the offset (their sum lies in the cone they span). When
-  the offset would cut the planner's step, the *slack probe* settles it first
-  (:attr:`SafetyGuard.probing`): in the planner's stead the arm moves towards the other one
-  along the worst force (reading plus offset), by ``2 d/K_low`` (``d`` =
-  :func:`change_threshold`, at least one stage step), judged by its read-back; an arm whose
-  planner holds it (done, or a step the offset leaves whole) is not moved. Shortening
-  the wire can only lower a taut wire's force, so the probe is safe whatever the truth. A
-  taut, tared wire's reading turns against the pull by ``K d`` of the move (a wire that
+  direction between the reading and the offset (their sum lies in the cone they span). The
+  *slack probe* settles it (:attr:`SafetyGuard.probing`): in the planner's stead the arm
+  moves towards the other one along the averaged far end (else the worst force, reading
+  plus offset), by :data:`PROBE_REACH` ``d/K_low`` (``d`` = :func:`change_threshold`, at
+  least one stage step), judged by its read-back. It begins at the suspicion, and again
+  whenever the offset would cut the planner's step. Shortening the wire can only lower a
+  taut wire's force, so the probe is safe whatever the truth. A taut, tared wire's reading
+  turns against the pull by ``K d`` of the move (a wire that
   pushes: the guard latches, reason ``"tared"``); a slack wire's stays at zero (the offset
   is dropped and the arm is brought back to where the probe began, each move judged as a
   planner's step, while the wire reads slack or its planner holds it still). A wire the other arm pulled taut
@@ -432,8 +432,8 @@ def averaged_direction(model, state, force, has_position, position):
 
 
 #: Rounds of the slack probe: a wire found taut at the end of one (the other arm pulled it taut
-#: meanwhile) begins another, long enough to slacken it, up to this many in all; then the
-#: suspicion is kept as it stands.
+#: meanwhile) begins another, long enough to slacken it, up to this many in all; a wire still
+#: taut then is one the other arm keeps taut, and the offset is dropped.
 PROBE_ROUNDS = 3
 #: The first round's length, in :func:`change_threshold` over the softest wire's stiffness: a
 #: taut, tared wire then turns the reading against the pull by this many thresholds at least.
@@ -467,16 +467,21 @@ def _begin_probe(model, state, pull, position, length):
 def _probe_pull(model, state, worst, position):
     """The direction (a unit vector) the slack probe moves along: towards the averaged other end
     of the wire (:func:`track_direction`) when there is one, as the wire was before the reading
-    fell (a tared reading's direction is not the wire's); else along ``worst`` (mN, the worst
-    force: the reading plus the offset)."""
+    fell (a tared reading's direction is not the wire's), when its bound leaves the direction
+    within 30 degrees; else along ``worst`` (mN, the worst force: the reading plus the
+    offset), or the offset's own direction when the reading cancels it."""
     s = state
     if model.averaging and s.far_readings > 0:
         a = vec3.sub(vec3.load(s.far_end), position)
         na = vec3.norm(a)
-        if na > 0.0:
+        if na > 2.0 * far_bound(s):                       # as averaged_direction: within 30 deg
             return (a[0] / na, a[1] / na, a[2] / na)
     nw = vec3.norm(worst)
-    return (worst[0] / nw, worst[1] / nw, worst[2] / nw)
+    if nw > 1e-9:
+        return (worst[0] / nw, worst[1] / nw, worst[2] / nw)
+    o = vec3.load(s.offset)                               # a reading that cancels the offset
+    no = vec3.norm(o)
+    return (o[0] / no, o[1] / no, o[2] / no)
 
 
 @kernel
@@ -625,8 +630,8 @@ def track_offset(model, state, reading, has_position, position):
                     expected = max(expected, predicted_force_norm(m, before, vec3.load(s.last_out), zero))
                 expected += m.share * max(m.limit - max(pn - m.error, 0.0), 0.0)
                 vec3.store(s.offset, vec3.sub(vec3.scale(before, expected / nb), reading))
+                s.probe_lost = nb
                 if not s.probing and seen:
-                    s.probe_lost = nb
                     _start_probe(m, s, _probe_pull(m, s, before, position), position)
     if not _nonzero(vec3.load(s.offset)):
         s.probing = False                                 # nothing left to probe for
@@ -688,7 +693,7 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         # from the read-back.
         home = vec3.sub(vec3.load(s.probe_home), position) if _finite(has_position, position) else zero
         taut = vec3.norm(force) > max(1.0, m.error)
-        if vec3.norm(home) <= max(0.5 * m.stage_resolution, 1e-9) or (taut and _nonzero(step)):
+        if not _nonzero(as_made(home, m.stage_resolution)) or vec3.norm(home) <= 1e-9 or (taut and _nonzero(step)):
             s.returning = False
         else:
             step = home
@@ -702,7 +707,6 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         return step                                       # judged as the stage will make it
     if _nonzero(offset) and _finite(has_position, position):
         # A step a suspected tare would cut: the slack probe settles the suspicion first.
-        s.probe_lost = vec3.norm(offset)
         _start_probe(m, s, _probe_pull(m, s, vec3.add(force, offset), position), position)
         s.held_in_row = 0
         return probe_move(m, s, position)
