@@ -62,19 +62,19 @@ the planner commands (um), and returns the increment that is safe to execute:
   least one stage step), judged by its read-back. It begins at the suspicion, and again
   whenever the offset would cut the planner's step. Shortening the wire can only lower a
   taut wire's force, so the probe is safe whatever the truth. A taut, tared wire's reading
-  turns against the pull by ``K d`` of the move (a wire that
-  pushes: the guard latches, reason ``"tared"``); a slack wire's stays at zero (the offset
-  is dropped and the arm is brought back to where the probe began, each move judged as a
-  planner's step, while the wire reads slack or its planner holds it still). A wire the other arm pulled taut
-  meanwhile begins another round, long enough to slacken the reading plus the force read before the fall
-  (``(|F| + |F_before|)/K_low``), up to
-  :data:`PROBE_ROUNDS` (a wire still taut then is one the other arm keeps taut, by what its
-  own sensor reads: the offset is dropped); a round its stage cannot finish leaves the
-  suspicion as it stands, to be probed again at the next step it cuts. The offset also
-  shrinks when this arm's own planner lengthens the wire along the last pull by enough to
-  raise a taut wire's force by ``2d`` and the reading stays at zero. (A partner that moves away from this arm exactly as far as the probe comes
-  towards it would fool the probe; its own guard and planner then keep the force from
-  rising.)
+  turns against the pull by ``K d`` of the move (a wire that pushes: the guard latches,
+  reason ``"tared"``); a slack wire's stays at zero (the offset is dropped and the arm is
+  brought back to where the probe began, each move judged as a planner's step, while the
+  wire reads slack or its planner holds it still). A wire the other arm pulled taut
+  meanwhile begins another round, long enough to slacken the reading plus the force read
+  before the fall (``(|F| + |F_before|)/K_low``), up to :data:`PROBE_ROUNDS` (a wire still
+  taut then is one the other arm keeps taut, by what its own sensor reads: the offset is
+  dropped); a round its stage cannot finish leaves the suspicion as it stands, to be probed
+  again at the next step it cuts. The offset also shrinks when this arm's own planner
+  lengthens the wire along the last pull by enough to raise a taut wire's force by ``2d``
+  and the reading stays at zero. (A partner that moves away from this arm exactly as far as
+  the probe comes towards it would fool the probe; its own guard and planner then keep the
+  force from rising.)
 * an arm pressed against the limit: with ``max_held_steps`` set, the guard latches
   (reason ``"held_at_limit"``) once it has had to cut the commanded step, with the
   worst true force at or above ``held_fraction`` of ``L``, that many steps in a row. The
@@ -253,6 +253,12 @@ def predicted_force_norm(model, force, step, offset):
 def _finite(has, v):
     """Whether ``v`` is given (``has``) and its three components are finite."""
     return has and math.isfinite(v[0]) and math.isfinite(v[1]) and math.isfinite(v[2])
+
+
+@kernel
+def _near(model):
+    """The size (mN) a reading must not pass to be read as zero: ``e``, or 1 mN."""
+    return max(1.0, model.error)
 
 
 @kernel
@@ -451,6 +457,12 @@ def change_threshold(model):
 
 
 @kernel
+def _first_reach(model):
+    """The slack probe's first round (um): :data:`PROBE_REACH` thresholds on the softest wire."""
+    return PROBE_REACH * change_threshold(model) / model.stiffness_low
+
+
+@kernel
 def _begin_probe(model, state, pull, position, length):
     """Begin a round of the slack probe: ``length`` um towards the other arm along ``pull`` (a
     unit vector) from this arm's read-back ``position`` (um)."""
@@ -492,7 +504,7 @@ def _start_probe(model, state, pull, position):
     s.probe_rounds = 0
     s.returning = False
     vec3.store(s.probe_home, position)
-    _begin_probe(model, s, pull, position, PROBE_REACH * change_threshold(model) / model.stiffness_low)
+    _begin_probe(model, s, pull, position, _first_reach(model))
 
 
 @kernel
@@ -523,14 +535,13 @@ def _judge_probe(model, state, reading, seen, position):
         tolerance = m.stage_resolution if m.stage_resolution > 0.0 else 1e-9 * s.probe_length
         if shortened >= s.probe_length - tolerance:
             fn = vec3.norm(reading)
-            if fn <= max(1.0, m.error):
+            if fn <= _near(m):
                 vec3.store(s.offset, (0.0, 0.0, 0.0))
                 s.probing = False
                 s.returning = True                        # a slack wire: back to where it began
             elif s.probe_rounds + 1 < PROBE_ROUNDS:
                 s.probe_rounds += 1
-                first = PROBE_REACH * change_threshold(m) / m.stiffness_low
-                _begin_probe(m, s, u, position, max((fn + s.probe_lost) / m.stiffness_low, first))
+                _begin_probe(m, s, u, position, max((fn + s.probe_lost) / m.stiffness_low, _first_reach(m)))
             else:                                         # the other arm keeps the wire taut
                 vec3.store(s.offset, (0.0, 0.0, 0.0))
                 s.probing = False
@@ -593,7 +604,7 @@ def track_offset(model, state, reading, has_position, position):
         prev = vec3.load(s.prev_reading)
         before = vec3.add(prev, vec3.load(s.offset))           # the worst force at the last reading
         nb = vec3.norm(before)
-        near = max(1.0, m.error)
+        near = _near(m)
         slack = False
         pull = zero
         if nb > 0.0:
@@ -678,7 +689,7 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     if m.averaging:
         direction, tilt = averaged_direction(m, s, force, has_position, position)
     s.far_tilt = tilt
-    if not (step_ok and math.isfinite(step[0]) and math.isfinite(step[1]) and math.isfinite(step[2])):
+    if not _finite(step_ok, step):
         s.reason = BAD_STEP
         s.held_in_row = 0
         s.holds += 1
@@ -692,7 +703,7 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         # takes its arm to be where it left it); a planner that moves a taut wire's arm plans
         # from the read-back.
         home = vec3.sub(vec3.load(s.probe_home), position) if _finite(has_position, position) else zero
-        taut = vec3.norm(force) > max(1.0, m.error)
+        taut = vec3.norm(force) > _near(m)
         if not _nonzero(as_made(home, m.stage_resolution)) or vec3.norm(home) <= 1e-9 or (taut and _nonzero(step)):
             s.returning = False
         else:
