@@ -136,7 +136,7 @@ def test_without_max_held_steps_the_arm_creeps_below_the_limit_and_never_latches
 def test_held_count_restarts_when_a_step_passes():
     g = guard(max_held_steps=3, reserve_mN=100.0)
     d = wire_vector(F, K, L0)
-    near = tension(d * (1 + 380.0 / (K * np.linalg.norm(d))), K, L0)      # about 460 mN: past the 400 mN limit, under max_force
+    near = tension(d * (1 + 310.0 / (K * np.linalg.norm(d))), K, L0)      # about 390 mN: within 0.9-1 of the 400 mN limit
     away = d / np.linalg.norm(d) * -5.0
     for _ in range(2):
         g.filter(away, near)
@@ -609,6 +609,25 @@ def test_a_tare_while_the_other_arm_pulls_away_is_found_before_the_limit():
     forces = b.run(g, -10.0 * u, 20, far_step=1.8 * u)
     assert g.stopped and g.reason == "tared"
     assert max(forces) < FM
+
+
+def test_a_reading_past_the_reserve_by_more_than_its_error_latches():
+    """Two guarded arms keep the force within ``L = max_force - reserve``: a reading past ``L``
+    by more than its error means the pair's bound failed (the other arm's sensor tared, no
+    guard there), and the guard stops then rather than at ``max_force``. With no reserve the
+    line is ``max_force`` itself."""
+    u = F / np.linalg.norm(F)
+    g = guard(reserve_mN=25.0, noise_mN=0.5)
+    top = g.limit_mN + g.error_mN
+    g.filter(np.zeros(3), (top - 0.5) * u)
+    assert not g.stopped
+    g.filter(np.zeros(3), (top + 0.5) * u)
+    assert g.stopped and g.reason == "over_limit"
+    plain = guard(noise_mN=0.5)
+    plain.filter(np.zeros(3), (FM - 0.5) * u)
+    assert not plain.stopped
+    plain.filter(np.zeros(3), (FM + 0.5) * u)
+    assert plain.stopped and plain.reason == "over_limit"
 
 
 def test_a_fall_two_readings_errors_can_make_is_no_suspicion():

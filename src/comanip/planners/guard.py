@@ -184,7 +184,8 @@ def reading_fault(model, state, force, has_sequence, sequence, update):
     """The fault code of a reading (mN, a 3-tuple; NaN where missing), 0 for none.
 
     A missing, NaN or inf reading; a sequence number that did not advance (stale); a
-    saturated channel; a reading above the force limit. ``update`` records the sequence.
+    saturated channel; a reading above the force limit (:func:`over_limit_at`). ``update``
+    records the sequence.
     """
     nans = 0
     for i in range(3):
@@ -205,11 +206,24 @@ def reading_fault(model, state, force, has_sequence, sequence, update):
             state.last_sequence = sequence
     if saturated(model, force):
         return SATURATED
-    if not max(abs(force[0]), abs(force[1]), abs(force[2])) <= model.max_force:   # cheap first: no overflow
+    top = over_limit_at(model)
+    if not max(abs(force[0]), abs(force[1]), abs(force[2])) <= top:   # cheap first: no overflow
         return OVER_LIMIT
-    if vec3.norm(force) > model.max_force:
+    if vec3.norm(force) > top:
         return OVER_LIMIT
     return NO_FAULT
+
+
+@kernel
+def over_limit_at(model):
+    """The reading (mN) above which the guard latches ``over_limit``: ``max_force``, or the
+    limit ``L = max_force - reserve`` plus the reading's error (``e``, or 1 mN) when that is
+    lower. Two guarded arms keep the true force within ``L`` (each takes ``share`` of the room
+    below it), so a reading past ``L`` by more than its error means the pair's bound no longer
+    holds: the other arm's guard does not see the wire's force (a tared sensor, no guard) or
+    the wire is stiffer than the stiffness margin allows. The reserve is then what is left to
+    stop in."""
+    return min(model.max_force, model.limit + _near(model))
 
 
 @kernel
