@@ -7,7 +7,8 @@ the planner commands (um), and returns the increment that is safe to execute:
 * a sensor fault stops motion (a zero increment) and names the fault in
   :attr:`SafetyGuard.reason`: a NaN, an inf, a missing reading (``None``), a stale
   reading (a sequence number that did not advance), a saturated channel, a
-  reading above the force limit. A reading above the limit or a saturated channel
+  reading above the force limit (``max_force``, or ``L`` below plus the reading's error when
+  that is lower: :func:`over_limit_at`). A reading above the limit or a saturated channel
   latches the guard (:attr:`stopped`); other faults latch after ``max_fault_steps``
   consecutive faulty steps, and clear if a good reading comes first.
 * a step that the wire model says would carry the force past the limit is scaled
