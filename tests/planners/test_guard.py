@@ -611,6 +611,41 @@ def test_a_tare_while_the_other_arm_pulls_away_is_found_before_the_limit():
     assert max(forces) < FM
 
 
+def test_a_tare_while_the_other_arm_backs_away_as_fast_as_the_probe_is_not_taken_for_slack():
+    """Tared under 196 mN on a wire 1.42 times as stiff as told (5 mN of noise) while the other
+    arm backs away each cycle by just the probe's first reach (1.5 change thresholds on the
+    softest wire, 1.23 um): the reading would stay at zero, as a slack wire's. The round goes on
+    by what the other arm may have undone, so the tare is found; the force only falls."""
+    u = F / np.linalg.norm(F)
+    b = _Bench(196.0 * u, stiffness=1.42 * K)
+    g = guard(noise_mN=5.0, max_step_um=10.0)
+    reach = 1.5 * (np.sqrt(2.0) * g.error_mN + 1.0) / g.stiffness_low
+    b.run(g, np.zeros(3), 3)
+    b.tare()
+    forces = b.run(g, np.zeros(3), 12, far_step=reach * u)
+    assert g.stopped and g.reason == "tared"
+    assert max(forces) <= 196.0 + 1e-6
+
+
+def test_a_round_lengthened_for_the_other_arm_never_outgrows_its_moves():
+    """A stage no faster than the other arm may undo cannot finish a round: it ends after its
+    spare moves with the suspicion kept, having commanded no more than the round's length."""
+    u = F / np.linalg.norm(F)
+    b = _Bench(300.0 * u)
+    g = guard(noise_mN=0.5, max_step_um=1.0, partner_max_step_um=1.0)
+    b.run(g, np.zeros(3), 3)
+    b.tare()
+    sent = 0.0
+    for _ in range(8):                                       # the other arm backs away 1 um a cycle
+        out = g.filter(np.zeros(3), b.reading(), position_um=b.x.copy())
+        sent += float(np.dot(out, u))
+        b.move(out)
+        b.far = b.far + 1.0 * u
+    assert not g.probing and np.linalg.norm(g.offset_mN) > 250.0 and not g.stopped
+    assert 0.0 < sent <= float(g.state[0]["probe_length"]) + 1e-9
+    assert int(g.state[0]["probe_steps"]) == int(g.state[0]["probe_cap"])
+
+
 def test_a_reading_past_the_reserve_by_more_than_its_error_latches():
     """Two guarded arms keep the force within ``L = max_force - reserve``: a reading past ``L``
     by more than its error means the pair's bound failed (the other arm's sensor tared, no

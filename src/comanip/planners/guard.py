@@ -61,8 +61,11 @@ the planner commands (um), and returns the increment that is safe to execute:
   moves towards the other one along the averaged far end (else the worst force, reading
   plus offset), by :data:`PROBE_REACH` ``d/K_low`` (``d`` = :func:`change_threshold`, at
   least one stage step), judged by its read-back. It begins at the suspicion, and again
-  whenever the offset would cut the planner's step. Shortening the wire can only lower a
-  taut wire's force, so the probe is safe whatever the truth. A taut, tared wire's reading
+  whenever the offset would cut the planner's step; each round is lengthened by what the other
+  arm's moves meanwhile may undo (:func:`partner_reach`: a tared taut wire, the other arm
+  backing away as fast as the probe comes, reads zero as a slack one does), and a fall the
+  planner's own move towards the other arm explains, less that, is no suspicion. Shortening
+  the wire can only lower a taut wire's force, so the probe is safe whatever the truth. A taut, tared wire's reading
   turns against the pull by ``K d`` of the move (a wire that pushes: the guard latches,
   reason ``"tared"``); a slack wire's stays at zero (the offset is dropped and the arm is
   brought back to where the probe began, each move judged as a planner's step, while the
@@ -149,6 +152,9 @@ GUARD_STATE = np.dtype([
     # moves so far, `probe_rounds` rounds begun.
     ("probing", "?"), ("probe_dir", "f8", 3), ("probe_from", "f8", 3), ("probe_length", "f8"),
     ("probe_steps", "i8"), ("probe_rounds", "i8"), ("probe_sent", "f8"),   # um commanded this round
+    # The round must shorten the wire by `probe_need` um net of what the other arm may have
+    # lengthened it by its `probe_partner` moves since, within `probe_cap` moves.
+    ("probe_need", "f8"), ("probe_partner", "i8"), ("probe_cap", "i8"),
     ("returning", "?"), ("probe_home", "f8", 3),          # back to where the probe began (um)
     ("probe_lost", "f8"),                                 # mN: the force read just before the fall
     ("last_out", "f8", 3),                                # um: the increment let through last
@@ -478,14 +484,43 @@ def _first_reach(model):
 
 
 @kernel
+def partner_reach(model):
+    """The most (um) one move of the other arm may lengthen a wire whose force this arm's sensor
+    lost to a tare, while the reading stays at zero: the other arm's guard sees that force, ``H``,
+    and lets a move raise it by at most ``share`` of the room left, ``share (L - H)``, on the
+    stiffest wire; its stage moves at most ``partner_max_step_um`` (when known). Only forces the
+    reserve cannot take are sought: a hidden ``H`` lets this arm's guard take ``share H`` more than
+    its share, and the other arm's latches once a reading passes ``L`` by ``e``
+    (:func:`over_limit_at`), so ``H <= (reserve - e) / share`` carries the pair past no
+    ``max_force``. Hence ``share (L - H_min) / K_high`` with that ``H_min`` (none when ``e``
+    exceeds the reserve)."""
+    m = model
+    hidden = max(m.reserve - m.error, 0.0) / m.share if m.share > 0 else 0.0
+    reach = m.share * max(m.limit - hidden, 0.0) / m.stiffness_high
+    return min(reach, m.partner_step) if m.averaging else reach
+
+
+@kernel
 def _begin_probe(model, state, pull, position, length):
     """Begin a round of the slack probe: ``length`` um towards the other arm along ``pull`` (a
-    unit vector) from this arm's read-back ``position`` (um)."""
-    s = state
+    unit vector) from this arm's read-back ``position`` (um), net of what the other arm may
+    undo meanwhile (:func:`partner_reach` a move of its own): the round is lengthened by that
+    for each move it takes. A stage no faster than the other arm's reach cannot outrun it: the
+    round then takes one move more than its length needs, and its verdict waits (the suspicion
+    is kept)."""
+    m, s = model, state
+    need = max(length, m.stage_resolution)
+    reach = partner_reach(m)
+    moves = 1
+    if m.max_step > reach:
+        moves = int(math.ceil(need / (m.max_step - reach)))
     s.probing = True
     vec3.store(s.probe_dir, pull)
     vec3.store(s.probe_from, position)
-    s.probe_length = max(length, model.stage_resolution)
+    s.probe_need = need
+    s.probe_length = need + moves * reach
+    s.probe_partner = 0
+    s.probe_cap = PROBE_SPARE_MOVES + (int(math.ceil(s.probe_length / m.max_step)) if m.max_step > 0.0 else 1)
     s.probe_steps = 0
     s.probe_sent = 0.0
 
@@ -542,13 +577,14 @@ def _judge_probe(model, state, reading, seen, position):
         s.stopped = True
         s.reason = TARED
         return
-    moves = 1 + PROBE_SPARE_MOVES
-    if m.max_step > 0.0:
-        moves = int(math.ceil(s.probe_length / m.max_step)) + PROBE_SPARE_MOVES
     if seen:
         shortened = vec3.dot(vec3.sub(position, vec3.load(s.probe_from)), u)
         tolerance = m.stage_resolution if m.stage_resolution > 0.0 else 1e-9 * s.probe_length
-        if shortened >= s.probe_length - tolerance:
+        undone = s.probe_partner * partner_reach(m)       # um the other arm may have lengthened it
+        if shortened >= s.probe_length - tolerance and shortened - undone < s.probe_need - tolerance:
+            # The other arm may have undone the round: it goes on by as much (within its moves).
+            s.probe_length = max(s.probe_length, s.probe_need + undone + partner_reach(m))
+        elif shortened >= s.probe_length - tolerance:
             fn = vec3.norm(reading)
             if fn <= _near(m):
                 vec3.store(s.offset, (0.0, 0.0, 0.0))
@@ -561,7 +597,7 @@ def _judge_probe(model, state, reading, seen, position):
                 vec3.store(s.offset, (0.0, 0.0, 0.0))
                 s.probing = False
             return
-    if s.probe_steps >= moves:
+    if s.probe_steps >= s.probe_cap:
         s.probing = False
 
 
@@ -641,7 +677,7 @@ def track_offset(model, state, reading, has_position, position):
         # own move may have added on the stiffest wire, plus what the other arm's guard may have
         # let its move add: its share of the room left below the limit above the least force the
         # last reading allows. A fall the probe's own move towards the other arm explains (on
-        # the stiffest wire) is no tare.
+        # the stiffest wire) is no tare, nor one the planner's own move explains on the softest.
         pn = vec3.norm(prev)
         rn = vec3.norm(reading)
         fall = nb - vec3.norm(vec3.add(reading, vec3.load(s.offset)))
@@ -650,6 +686,11 @@ def track_offset(model, state, reading, has_position, position):
             fallen = fall > 2.0 * near and rn <= max(near, m.tare_fraction * pn)
             if fallen and probed:
                 fallen = fall > m.stiffness_high * max(0.0, vec3.dot(moved, pull)) + 2.0 * near
+            elif fallen:
+                # The planner's own move towards the other arm, less what the other arm's move may
+                # have undone, would slacken even the softest wire: a tare then would hide no more
+                # than the other arm's move of the same cycle, as on any slack wire.
+                fallen = m.stiffness_low * (vec3.dot(moved, pull) - partner_reach(m)) < nb - near
             if against or fallen:
                 expected = max(nb, predicted_force_norm(m, before, moved, zero))
                 if not has_moved:                         # unknown move: the largest one let through
@@ -676,6 +717,7 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     if s.stopped:
         return zero
     s.far_steps += 1                                      # the other arm may move once a step, held or not
+    s.probe_partner += 1
     fault = input_fault if input_fault != NO_FAULT else reading_fault(m, s, force, has_sequence, sequence, True)
     if fault != NO_FAULT:
         s.reason = fault
@@ -1067,6 +1109,7 @@ class SafetyGuard:
         once a step the averaged direction counts (a caller that skipped cycles, or reads late,
         after the other arm's move): its bound grows by that many of ``partner_max_step_um``."""
         self.state[0]["far_steps"] += max(int(steps), 0)
+        self.state[0]["probe_partner"] += max(int(steps), 0)
 
     def filter(self, step_um, force_mN, sequence: int | None = None, position_um=None) -> np.ndarray:
         """The safe increment (um, shape (3,), always finite) for a commanded ``step_um``.
