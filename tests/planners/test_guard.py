@@ -611,39 +611,48 @@ def test_a_tare_while_the_other_arm_pulls_away_is_found_before_the_limit():
     assert max(forces) < FM
 
 
-def test_a_tare_while_the_other_arm_backs_away_as_fast_as_the_probe_is_not_taken_for_slack():
+def test_a_tare_while_the_other_arm_backs_away_as_fast_as_it_may_is_not_taken_for_slack():
     """Tared under 196 mN on a wire 1.42 times as stiff as told (5 mN of noise) while the other
-    arm backs away each cycle by just the probe's first reach (1.5 change thresholds on the
-    softest wire, 1.23 um): the reading would stay at zero, as a slack wire's. The round goes on
-    by what the other arm may have undone, so the tare is found; the force only falls."""
+    arm backs away each cycle by as much as its guard would let it (``partner_reach``, 2.4 um;
+    the probe's first reach alone is 1.23 um): a round of that length alone would leave the
+    reading at zero, as a slack wire's. Lengthened by the other arm's reach, it finds the tare at
+    the first reading after its move; the arm never moves away from the other one."""
+    from comanip.planners.guard import partner_reach
     u = F / np.linalg.norm(F)
     b = _Bench(196.0 * u, stiffness=1.42 * K)
     g = guard(noise_mN=5.0, max_step_um=10.0)
-    reach = 1.5 * (np.sqrt(2.0) * g.error_mN + 1.0) / g.stiffness_low
+    reach = float(partner_reach(g.model[0]))
+    assert 2.0 < reach < 3.0
     b.run(g, np.zeros(3), 3)
     b.tare()
     forces = b.run(g, np.zeros(3), 12, far_step=reach * u)
     assert g.stopped and g.reason == "tared"
-    assert max(forces) <= 196.0 + 1e-6
+    assert len(forces) == 2 and forces[0] < 196.0            # the probe's move, then the verdict
+    assert float(np.dot(b.x, u)) >= 0.0
 
 
-def test_a_round_lengthened_for_the_other_arm_never_outgrows_its_moves():
-    """A stage no faster than the other arm may undo cannot finish a round: it ends after its
-    spare moves with the suspicion kept, having commanded no more than the round's length."""
+def test_a_stage_that_cannot_outrun_the_other_arm_keeps_the_plain_round():
+    """A stage whose step is no more than the other arm's reach ahead (here 1 um against 2.4 um)
+    cannot outrun it within three moves: its round keeps the plain length, one move, and the
+    arm does not travel on towards the other one (the allowance would have sent it 16 mm on an
+    arm of 2 mm steps against 4 mm of reach)."""
+    from comanip.planners.guard import partner_reach
     u = F / np.linalg.norm(F)
     b = _Bench(300.0 * u)
-    g = guard(noise_mN=0.5, max_step_um=1.0, partner_max_step_um=1.0)
+    g = guard(noise_mN=0.5, max_step_um=1.0)
+    assert partner_reach(g.model[0]) > 2.0
     b.run(g, np.zeros(3), 3)
-    b.tare()
+    b.far = b.far - 10.0 * u                                 # the other arm comes 10 um closer: slack
     sent = 0.0
-    for _ in range(8):                                       # the other arm backs away 1 um a cycle
+    for _ in range(6):
         out = g.filter(np.zeros(3), b.reading(), position_um=b.x.copy())
         sent += float(np.dot(out, u))
         b.move(out)
-        b.far = b.far + 1.0 * u
-    assert not g.probing and np.linalg.norm(g.offset_mN) > 250.0 and not g.stopped
-    assert 0.0 < sent <= float(g.state[0]["probe_length"]) + 1e-9
-    assert int(g.state[0]["probe_steps"]) == int(g.state[0]["probe_cap"])
+    first = 1.5 * (np.sqrt(2.0) * g.error_mN + 1.0) / g.stiffness_low
+    assert float(g.state[0]["probe_reach"]) == 0.0
+    assert float(g.state[0]["probe_length"]) == pytest.approx(first)
+    assert not np.any(g.offset_mN) and not g.stopped        # found slack, dropped
+    assert float(np.dot(b.x, u)) <= first + 1e-9            # never farther than the plain round
 
 
 def test_a_reading_past_the_reserve_by_more_than_its_error_latches():

@@ -76,9 +76,10 @@ the planner commands (um), and returns the increment that is safe to execute:
   dropped); a round its stage cannot finish leaves the suspicion as it stands, to be probed
   again at the next step it cuts. The offset also shrinks when this arm's own planner
   lengthens the wire along the last pull by enough to raise a taut wire's force by ``2d``
-  and the reading stays at zero. (A partner that moves away from this arm exactly as far as
-  the probe comes towards it would fool the probe; its own guard and planner then keep the
-  force from rising.)
+  and the reading stays at zero. (A partner faster than :func:`partner_reach` allows, or one
+  this arm's stage cannot outrun, that moves away exactly as far as the probe comes towards it
+  would fool the probe; so would a tare in the very cycle a wire within ``2e`` of zero is pulled
+  taut: to this arm that is a slack wire's re-tension.)
 * an arm pressed against the limit: with ``max_held_steps`` set, the guard latches
   (reason ``"held_at_limit"``) once it has had to cut the commanded step, with the
   worst true force at or above ``held_fraction`` of ``L``, that many steps in a row. The
@@ -155,6 +156,7 @@ GUARD_STATE = np.dtype([
     # The round must shorten the wire by `probe_need` um net of what the other arm may have
     # lengthened it by its `probe_partner` moves since, within `probe_cap` moves.
     ("probe_need", "f8"), ("probe_partner", "i8"), ("probe_cap", "i8"),
+    ("probe_reach", "f8"),                                # um: the other arm's undo a move, allowed for
     ("returning", "?"), ("probe_home", "f8", 3),          # back to where the probe began (um)
     ("probe_lost", "f8"),                                 # mN: the force read just before the fall
     ("last_out", "f8", 3),                                # um: the increment let through last
@@ -225,11 +227,13 @@ def reading_fault(model, state, force, has_sequence, sequence, update):
 def over_limit_at(model):
     """The reading (mN) above which the guard latches ``over_limit``: ``max_force``, or the
     limit ``L = max_force - reserve`` plus the reading's error (``e``, or 1 mN) when that is
-    lower. Two guarded arms keep the true force within ``L`` (each takes ``share`` of the room
-    below it), so a reading past ``L`` by more than its error means the pair's bound no longer
+    lower, with ``share`` at most 1/2. Two such guarded arms keep the true force within ``L`` (each
+    takes ``share`` of the room below it), so a reading past ``L`` by more than its error means the pair's bound no longer
     holds: the other arm's guard does not see the wire's force (a tared sensor, no guard) or
     the wire is stiffer than the stiffness margin allows. The reserve is then what is left to
     stop in."""
+    if model.share > 0.5:                                 # the pair's bound needs share <= 1/2
+        return model.max_force
     return min(model.max_force, model.limit + _near(model))
 
 
@@ -468,6 +472,9 @@ PROBE_REACH = 1.5
 #: Moves a round may take beyond the ones its length needs (a stage that misses steps, a
 #: grid that makes a shorter move); then the suspicion is kept as it stands.
 PROBE_SPARE_MOVES = 5
+#: Moves within which a round must outrun what the other arm may undo meanwhile, else it keeps
+#: its plain length (a stage no faster than the other arm's reach).
+PROBE_OUTRUN_MOVES = 3
 
 
 @kernel
@@ -489,13 +496,12 @@ def partner_reach(model):
     lost to a tare, while the reading stays at zero: the other arm's guard sees that force, ``H``,
     and lets a move raise it by at most ``share`` of the room left, ``share (L - H)``, on the
     stiffest wire; its stage moves at most ``partner_max_step_um`` (when known). Only forces the
-    reserve cannot take are sought: a hidden ``H`` lets this arm's guard take ``share H`` more than
-    its share, and the other arm's latches once a reading passes ``L`` by ``e``
-    (:func:`over_limit_at`), so ``H <= (reserve - e) / share`` carries the pair past no
-    ``max_force``. Hence ``share (L - H_min) / K_high`` with that ``H_min`` (none when ``e``
-    exceeds the reserve)."""
+    reserve cannot take are sought: with ``H`` hidden, this arm's guard lets its reading rise to
+    ``L`` at most, the true force to ``L + H``, so ``H <= reserve - e`` carries it past no
+    ``max_force`` even once the other arm has stopped. Hence ``share (L - H_min) / K_high`` with
+    ``H_min = reserve - e`` (none when ``e`` exceeds the reserve)."""
     m = model
-    hidden = max(m.reserve - m.error, 0.0) / m.share if m.share > 0 else 0.0
+    hidden = max(m.reserve - m.error, 0.0)
     reach = m.share * max(m.limit - hidden, 0.0) / m.stiffness_high
     return min(reach, m.partner_step) if m.averaging else reach
 
@@ -505,19 +511,23 @@ def _begin_probe(model, state, pull, position, length):
     """Begin a round of the slack probe: ``length`` um towards the other arm along ``pull`` (a
     unit vector) from this arm's read-back ``position`` (um), net of what the other arm may
     undo meanwhile (:func:`partner_reach` a move of its own): the round is lengthened by that
-    for each move it takes. A stage no faster than the other arm's reach cannot outrun it: the
-    round then takes one move more than its length needs, and its verdict waits (the suspicion
-    is kept)."""
+    for each move it takes. A stage that cannot outrun the other arm within
+    :data:`PROBE_OUTRUN_MOVES` moves (its step no more than the reach ahead) keeps the plain round:
+    its verdict can then be undone, as before."""
     m, s = model, state
     need = max(length, m.stage_resolution)
     reach = partner_reach(m)
     moves = 1
-    if m.max_step > reach:
-        moves = int(math.ceil(need / (m.max_step - reach)))
+    if m.max_step > 0.0:
+        if m.max_step * PROBE_OUTRUN_MOVES <= need + PROBE_OUTRUN_MOVES * reach:
+            reach = 0.0                                   # it cannot outrun the other arm
+        else:
+            moves = int(math.ceil(need / (m.max_step - reach)))
     s.probing = True
     vec3.store(s.probe_dir, pull)
     vec3.store(s.probe_from, position)
     s.probe_need = need
+    s.probe_reach = reach
     s.probe_length = need + moves * reach
     s.probe_partner = 0
     s.probe_cap = PROBE_SPARE_MOVES + (int(math.ceil(s.probe_length / m.max_step)) if m.max_step > 0.0 else 1)
@@ -563,7 +573,9 @@ def _judge_probe(model, state, reading, seen, position):
     ``position`` (um; ``seen`` false: none). A reading against the probe's pull by more than
     :func:`change_threshold` is a wire that pushes: the sensor has lost force to a tare, and the
     guard latches (``tared``). Once the read-back has come the round's length towards the other
-    arm, a reading within ``e`` (or 1 mN) of zero is a slack wire (a taut one would now push):
+    arm, and its net of what the other arm's moves since may have undone (``probe_partner``
+    moves of ``probe_reach``; short of it the round goes on, within its moves), a reading within
+    ``e`` (or 1 mN) of zero is a slack wire (a taut one would now push):
     the offset is dropped and the arm goes back (``returning``); a taut reading (the other arm
     pulled the wire taut meanwhile) begins a round long enough to slacken, on the softest wire,
     the reading plus the force read just before the fall (``probe_lost``: a tared wire's force
@@ -580,10 +592,10 @@ def _judge_probe(model, state, reading, seen, position):
     if seen:
         shortened = vec3.dot(vec3.sub(position, vec3.load(s.probe_from)), u)
         tolerance = m.stage_resolution if m.stage_resolution > 0.0 else 1e-9 * s.probe_length
-        undone = s.probe_partner * partner_reach(m)       # um the other arm may have lengthened it
+        undone = s.probe_partner * s.probe_reach          # um the other arm may have lengthened it
         if shortened >= s.probe_length - tolerance and shortened - undone < s.probe_need - tolerance:
             # The other arm may have undone the round: it goes on by as much (within its moves).
-            s.probe_length = max(s.probe_length, s.probe_need + undone + partner_reach(m))
+            s.probe_length = max(s.probe_length, s.probe_need + undone + s.probe_reach)
         elif shortened >= s.probe_length - tolerance:
             fn = vec3.norm(reading)
             if fn <= _near(m):
@@ -690,7 +702,8 @@ def track_offset(model, state, reading, has_position, position):
                 # The planner's own move towards the other arm, less what the other arm's move may
                 # have undone, would slacken even the softest wire: a tare then would hide no more
                 # than the other arm's move of the same cycle, as on any slack wire.
-                fallen = m.stiffness_low * (vec3.dot(moved, pull) - partner_reach(m)) < nb - near
+                partner = s.far_steps if m.averaging else 1      # its moves since the last reading
+                fallen = m.stiffness_low * (vec3.dot(moved, pull) - partner * partner_reach(m)) < nb - near
             if against or fallen:
                 expected = max(nb, predicted_force_norm(m, before, moved, zero))
                 if not has_moved:                         # unknown move: the largest one let through
