@@ -517,18 +517,22 @@ def _begin_probe(model, state, pull, position, length):
     m, s = model, state
     need = max(length, m.stage_resolution)
     reach = partner_reach(m)
+    # The other arm's moves a cycle: those counted since the last reading (a caller that reads
+    # after the other arm's move counts two, :meth:`SafetyGuard.partner_steps`), at least one.
+    count = s.far_steps if m.averaging and s.far_steps > 1 else 1
+    ahead = count * reach                                 # um it may undo a move of this arm's
     moves = 1
     if m.max_step > 0.0:
-        if m.max_step * PROBE_OUTRUN_MOVES <= need + PROBE_OUTRUN_MOVES * reach:
-            reach = 0.0                                   # it cannot outrun the other arm
+        if m.max_step * PROBE_OUTRUN_MOVES <= need + PROBE_OUTRUN_MOVES * ahead:
+            reach = ahead = 0.0                           # it cannot outrun the other arm
         else:
-            moves = int(math.ceil(need / (m.max_step - reach)))
+            moves = int(math.ceil(need / (m.max_step - ahead)))
     s.probing = True
     vec3.store(s.probe_dir, pull)
     vec3.store(s.probe_from, position)
     s.probe_need = need
     s.probe_reach = reach
-    s.probe_length = need + moves * reach
+    s.probe_length = need + moves * ahead
     s.probe_partner = 0
     s.probe_cap = PROBE_SPARE_MOVES + (int(math.ceil(s.probe_length / m.max_step)) if m.max_step > 0.0 else 1)
     s.probe_steps = 0
