@@ -47,39 +47,39 @@ the planner commands (um), and returns the increment that is safe to execute:
   times the one the guard is told, or that much less (0.5: 0.67-1.5x), and every predicted
   rise of the force is made for the stiffest wire of that range.
 * a stray tare (``tare_watch``, on by default): a reading that falls by more than two
-  readings' errors can explain (``2e``) to near zero (within ``e``, or to ``tare_fraction``
-  of what it was), or turns against the last pull (a wire never pushes), is not taken for a
-  slack wire on its word: a sensor tared under load (a stray ``BIAS`` command to a Net F/T
-  box, which accepts it from any host) reads the same. The guard keeps the force it read
-  before (with an offset already suspected: their sum, so that a second tare adds to the
-  first), plus what this arm's own move may have added on the stiffest wire, plus what the
-  other arm's guard may have let its move add (``share`` of the room left below ``L``), as a
-  *suspected offset* (:attr:`SafetyGuard.offset_mN`): the force is then ``|reading +
-  offset|``, never less than the reading, and a step's stretch is taken for the worst
-  direction between the reading and the offset (their sum lies in the cone they span). The
-  *slack probe* settles it (:attr:`SafetyGuard.probing`): in the planner's stead the arm
-  moves towards the other one along the averaged far end (else the worst force, reading
-  plus offset), by :data:`PROBE_REACH` ``d/K_low`` (``d`` = :func:`change_threshold`, at
-  least one stage step), judged by its read-back. It begins at the suspicion, and again
-  whenever the offset would cut the planner's step; each round is lengthened by what the other
-  arm's moves meanwhile may undo (:func:`partner_reach`: a tared taut wire, the other arm
-  backing away as fast as the probe comes, reads zero as a slack one does), and a fall the
-  planner's own move towards the other arm explains, less that, is no suspicion. Shortening
-  the wire can only lower a taut wire's force, so the probe is safe whatever the truth. A taut, tared wire's reading
-  turns against the pull by ``K d`` of the move (a wire that pushes: the guard latches,
-  reason ``"tared"``); a slack wire's stays at zero (the offset is dropped and the arm is
-  brought back to where the probe began, each move judged as a planner's step, while the
-  wire reads slack or its planner holds it still). A wire the other arm pulled taut
-  meanwhile begins another round, long enough to slacken the reading plus the force read
-  before the fall (``(|F| + |F_before|)/K_low``), up to :data:`PROBE_ROUNDS` (a wire still
-  taut then is one the other arm keeps taut, by what its own sensor reads: the offset is
-  dropped); a round its stage cannot finish leaves the suspicion as it stands, to be probed
-  again at the next step it cuts. The offset also shrinks when this arm's own planner
-  lengthens the wire along the last pull by enough to raise a taut wire's force by ``2d``
-  and the reading stays at zero. (A partner faster than :func:`partner_reach` allows, or one
-  this arm's stage cannot outrun, that moves away exactly as far as the probe comes towards it
-  would fool the probe; so would a tare in the very cycle a wire within ``2e`` of zero is pulled
-  taut: to this arm that is a slack wire's re-tension.)
+  readings' errors can explain (``2e``) to near zero (within ``e``, or to ``tare_fraction`` of
+  what it was), or turns against the last pull (a wire never pushes), is not taken for a slack
+  wire on its word: a sensor tared under load (a stray ``BIAS`` command to a Net F/T box,
+  which accepts it from any host) reads the same. The guard keeps the force it read before
+  (with an offset already suspected: their sum, so that a second tare adds to the first), plus
+  what this arm's own move may have added on the stiffest wire, plus what the other arm's
+  guard may have let its move add (``share`` of the room left below ``L``), as a *suspected
+  offset* (:attr:`SafetyGuard.offset_mN`): the force is then ``|reading + offset|``, never
+  less than the reading, and a step's stretch is taken for the worst direction between the
+  reading and the offset (their sum lies in the cone they span). The *slack probe* settles it
+  (:attr:`SafetyGuard.probing`): in the planner's stead the arm moves towards the other one
+  along the averaged far end (else the worst force, reading plus offset), by
+  :data:`PROBE_REACH` ``d/K_low`` (``d`` = :func:`change_threshold`, at least one stage step),
+  judged by its read-back. It begins at the suspicion, and again whenever the offset would cut
+  the planner's step; each round is lengthened by what the other arm's moves meanwhile may
+  undo (:func:`partner_reach`: a tared taut wire, the other arm backing away as fast as the
+  probe comes, reads zero as a slack one does), and a fall the planner's own move towards the
+  other arm explains, less that, is no suspicion. Shortening the wire can only lower a taut
+  wire's force, so the probe is safe whatever the truth. A taut, tared wire's reading turns
+  against the pull by ``K d`` of the move (a wire that pushes: the guard latches, reason
+  ``"tared"``); a slack wire's stays at zero (the offset is dropped and the arm is brought
+  back to where the probe began, each move judged as a planner's step, while the wire reads
+  slack or its planner holds it still). A wire the other arm pulled taut meanwhile begins
+  another round, long enough to slacken the reading plus the force read before the fall
+  (``(|F| + |F_before|)/K_low``), up to :data:`PROBE_ROUNDS` (a wire still taut then is one
+  the other arm keeps taut, by what its own sensor reads: the offset is dropped); a round its
+  stage cannot finish leaves the suspicion as it stands, to be probed again at the next step
+  it cuts. The offset also shrinks when this arm's own planner lengthens the wire along the
+  last pull by enough to raise a taut wire's force by ``2d`` and the reading stays at zero. (A
+  partner faster than :func:`partner_reach` allows, or one this arm's stage cannot outrun,
+  that moves away exactly as far as the probe comes towards it would fool the probe; so would
+  a tare in the very cycle a wire within ``2e`` of zero is pulled taut: to this arm that is a
+  slack wire's re-tension.)
 * an arm pressed against the limit: with ``max_held_steps`` set, the guard latches
   (reason ``"held_at_limit"``) once it has had to cut the commanded step, with the
   worst true force at or above ``held_fraction`` of ``L``, that many steps in a row. The
@@ -156,7 +156,7 @@ GUARD_STATE = np.dtype([
     # The round must shorten the wire by `probe_need` um net of what the other arm may have
     # lengthened it by its `probe_partner` moves since, within `probe_cap` moves.
     ("probe_need", "f8"), ("probe_partner", "i8"), ("probe_cap", "i8"),
-    ("probe_reach", "f8"),                                # um: the other arm's undo a move, allowed for
+    ("probe_reach", "f8"),                                # um: the other arm's undo a move
     ("returning", "?"), ("probe_home", "f8", 3),          # back to where the probe began (um)
     ("probe_lost", "f8"),                                 # mN: the force read just before the fall
     ("last_out", "f8", 3),                                # um: the increment let through last
@@ -227,11 +227,11 @@ def reading_fault(model, state, force, has_sequence, sequence, update):
 def over_limit_at(model):
     """The reading (mN) above which the guard latches ``over_limit``: ``max_force``, or the
     limit ``L = max_force - reserve`` plus the reading's error (``e``, or 1 mN) when that is
-    lower, with ``share`` at most 1/2. Two such guarded arms keep the true force within ``L`` (each
-    takes ``share`` of the room below it), so a reading past ``L`` by more than its error means the pair's bound no longer
-    holds: the other arm's guard does not see the wire's force (a tared sensor, no guard) or
-    the wire is stiffer than the stiffness margin allows. The reserve is then what is left to
-    stop in."""
+    lower, with ``share`` at most 1/2. Two such guarded arms keep the true force within ``L``
+    (each takes ``share`` of the room below it), so a reading past ``L`` by more than its error
+    means the pair's bound no longer holds: the other arm's guard does not see the wire's force
+    (a tared sensor, no guard) or the wire is stiffer than the stiffness margin allows. The
+    reserve is then what is left to stop in."""
     if model.share > 0.5:                                 # the pair's bound needs share <= 1/2
         return model.max_force
     return min(model.max_force, model.limit + _near(model))
@@ -534,7 +534,8 @@ def _begin_probe(model, state, pull, position, length):
     s.probe_reach = reach
     s.probe_length = need + moves * ahead
     s.probe_partner = 0
-    s.probe_cap = PROBE_SPARE_MOVES + (int(math.ceil(s.probe_length / m.max_step)) if m.max_step > 0.0 else 1)
+    planned = int(math.ceil(s.probe_length / m.max_step)) if m.max_step > 0.0 else 1
+    s.probe_cap = PROBE_SPARE_MOVES + planned
     s.probe_steps = 0
     s.probe_sent = 0.0
 
@@ -597,10 +598,11 @@ def _judge_probe(model, state, reading, seen, position):
         shortened = vec3.dot(vec3.sub(position, vec3.load(s.probe_from)), u)
         tolerance = m.stage_resolution if m.stage_resolution > 0.0 else 1e-9 * s.probe_length
         undone = s.probe_partner * s.probe_reach          # um the other arm may have lengthened it
-        if shortened >= s.probe_length - tolerance and shortened - undone < s.probe_need - tolerance:
+        arrived = shortened >= s.probe_length - tolerance
+        if arrived and shortened - undone < s.probe_need - tolerance:
             # The other arm may have undone the round: it goes on by as much (within its moves).
             s.probe_length = max(s.probe_length, s.probe_need + undone + s.probe_reach)
-        elif shortened >= s.probe_length - tolerance:
+        elif arrived:
             fn = vec3.norm(reading)
             if fn <= _near(m):
                 vec3.store(s.offset, (0.0, 0.0, 0.0))
@@ -707,7 +709,8 @@ def track_offset(model, state, reading, has_position, position):
                 # have undone, would slacken even the softest wire: a tare then would hide no more
                 # than the other arm's move of the same cycle, as on any slack wire.
                 partner = s.far_steps if m.averaging else 1      # its moves since the last reading
-                fallen = m.stiffness_low * (vec3.dot(moved, pull) - partner * partner_reach(m)) < nb - near
+                undone = partner * partner_reach(m)
+                fallen = m.stiffness_low * (vec3.dot(moved, pull) - undone) < nb - near
             if against or fallen:
                 expected = max(nb, predicted_force_norm(m, before, moved, zero))
                 if not has_moved:                         # unknown move: the largest one let through
