@@ -507,6 +507,14 @@ def partner_reach(model):
 
 
 @kernel
+def _partner_moves(model, state):
+    """The other arm's moves since this arm's last reading, at least one: those the averaged
+    direction counts (a caller that reads after the other arm's move counts two,
+    :meth:`SafetyGuard.partner_steps`); without it, one."""
+    return max(state.far_steps, 1) if model.averaging else 1
+
+
+@kernel
 def _begin_probe(model, state, pull, position, length):
     """Begin a round of the slack probe: ``length`` um towards the other arm along ``pull`` (a
     unit vector) from this arm's read-back ``position`` (um), net of what the other arm may
@@ -517,10 +525,7 @@ def _begin_probe(model, state, pull, position, length):
     m, s = model, state
     need = max(length, m.stage_resolution)
     reach = partner_reach(m)
-    # The other arm's moves a cycle: those counted since the last reading (a caller that reads
-    # after the other arm's move counts two, :meth:`SafetyGuard.partner_steps`), at least one.
-    count = s.far_steps if m.averaging and s.far_steps > 1 else 1
-    ahead = count * reach                                 # um it may undo a move of this arm's
+    ahead = _partner_moves(m, s) * reach                  # um it may undo a move of this arm's
     moves = 1
     if m.max_step > 0.0:
         if m.max_step * PROBE_OUTRUN_MOVES <= need + PROBE_OUTRUN_MOVES * ahead:
@@ -708,8 +713,7 @@ def track_offset(model, state, reading, has_position, position):
                 # The planner's own move towards the other arm, less what the other arm's move may
                 # have undone, would slacken even the softest wire: a tare then would hide no more
                 # than the other arm's move of the same cycle, as on any slack wire.
-                partner = s.far_steps if m.averaging else 1      # its moves since the last reading
-                undone = partner * partner_reach(m)
+                undone = _partner_moves(m, s) * partner_reach(m)
                 fallen = m.stiffness_low * (vec3.dot(moved, pull) - undone) < nb - near
             if against or fallen:
                 expected = max(nb, predicted_force_norm(m, before, moved, zero))
@@ -729,6 +733,20 @@ def track_offset(model, state, reading, has_position, position):
 
 
 @kernel
+def _hold_fault(model, state, fault, at_once):
+    """Hold the arm on a ``fault`` (a reason code): a zero increment (um); the guard latches at
+    once (``at_once``) or after ``max_fault_steps`` faults in a row."""
+    s = state
+    s.reason = fault
+    s.holds += 1
+    s.faults_in_row += 1
+    s.held_in_row = 0
+    if at_once or s.faults_in_row >= model.max_fault_steps:
+        s.stopped = True
+    return (0.0, 0.0, 0.0)
+
+
+@kernel
 def _filter(model, state, step, step_ok, force, input_fault, has_sequence, sequence, has_position, position):
     """:func:`guard_filter` before the increment it lets through is remembered (um)."""
     m, s = model, state
@@ -740,13 +758,7 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     s.probe_partner += 1
     fault = input_fault if input_fault != NO_FAULT else reading_fault(m, s, force, has_sequence, sequence, True)
     if fault != NO_FAULT:
-        s.reason = fault
-        s.holds += 1
-        s.faults_in_row += 1
-        s.held_in_row = 0
-        if fault == SATURATED or fault == OVER_LIMIT or s.faults_in_row >= m.max_fault_steps:
-            s.stopped = True
-        return zero
+        return _hold_fault(m, s, fault, fault == SATURATED or fault == OVER_LIMIT)
     lost = track_offset(m, s, force, has_position, position) if m.tare_watch else 0.0   # mN lost to a tare
     if s.stopped:                                         # the slack probe found a tare
         s.holds += 1
@@ -755,13 +767,7 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     offset = vec3.load(s.offset)
     direction, tilt = zero, -1.0
     if m.averaging and track_direction(m, s, force, has_position, position):
-        s.reason = JUMPED_READING                         # held as any fault: not averaged in
-        s.holds += 1
-        s.faults_in_row += 1
-        s.held_in_row = 0
-        if s.faults_in_row >= m.max_fault_steps:
-            s.stopped = True
-        return zero
+        return _hold_fault(m, s, JUMPED_READING, False)  # held as any fault: not averaged in
     s.faults_in_row = 0
     if m.averaging:
         direction, tilt = averaged_direction(m, s, force, has_position, position)
