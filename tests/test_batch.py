@@ -41,6 +41,26 @@ def test_threads_do_not_change_results():
         np.testing.assert_array_equal(one.metrics[name], two.metrics[name], err_msg=name)
 
 
+def test_the_default_runs_a_thread_a_core(monkeypatch):
+    import comanip.batch as batch
+    import comanip.executors as executors
+    made = []
+
+    class Pool(batch.ThreadPoolExecutor):
+        def __init__(self, workers):
+            made.append(workers)
+            super().__init__(workers)
+
+    monkeypatch.setattr(batch, "ThreadPoolExecutor", Pool)
+    monkeypatch.setattr(executors, "cores", lambda: 3)
+    default = run_batch("paper", "proposed", seeds=range(4), max_steps=20)
+    assert made == [3]
+    one = run_batch("paper", "proposed", seeds=range(4), max_steps=20, threads=1)
+    assert made == [3]                       # one thread: no pool
+    for name in one.metrics:
+        np.testing.assert_array_equal(one.metrics[name], default.metrics[name], err_msg=name)
+
+
 def test_seeds_replicate_one_scenario_and_the_log_is_optional():
     res = run_batch("paper", "proposed", seeds=[0, 1, 2])
     assert res.nbatch == 3 and res.log is None and res.episode_steps == res.n_steps.sum()

@@ -77,7 +77,7 @@ def test_seed_runs_are_each_seeds_run_episode():
                                           for x, y in zip(a.values(), b.values()))
 
     scenario = load_scenario("paper").with_overrides(max_steps=300)
-    got = seed_metrics(scenario, None, 3)
+    got = seed_metrics(scenario, None, 3, threads=1)
     for seed, (p, c) in enumerate(got):
         assert same(p, run_episode(scenario, "proposed", seed=seed).metrics)
         assert same(c, run_episode(scenario, "comparative", seed=seed).metrics)

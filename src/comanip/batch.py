@@ -133,11 +133,11 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
     ``max_steps``: for all (default: each scenario's own). ``params``: one
     :class:`PlannerParams` for the whole batch. ``guard``: as ``run_episode``'s. ``keep_log``
     keeps the per-step log (``nbatch x nstep x 3``; memory grows with both). ``threads``:
-    episodes run at once (default 1). The compiled loop releases the GIL, but an episode's
-    set-up (planners, guards, records: about half a millisecond) is Python and holds it, so a
-    second thread pays off only for long episodes; on the paper scenario two threads were
-    slower than one (0.20 against 0.43 M episode-steps/s). Processes scale: :func:`sweep`,
-    ``comanip evaluate --workers``.
+    episodes run at once (default: one a core, :func:`comanip.executors.cores`). The
+    compiled loop releases the GIL; an episode's set-up (planners, guards, records: about
+    0.6 ms) is Python and holds it, so threads scale best on long episodes: two threads on 2
+    cores ran 1,000 paper episodes 1.3-1.6 times as fast as one, the Nano-43 ones 1.7-2.3
+    times. Processes scale too: :func:`sweep`, ``comanip evaluate --workers``.
 
     An episode whose planner refuses a reading (an unguarded run through a dropout) raises
     :class:`~comanip.planners.PlannerInputError` here as ``run_episode`` does.
@@ -146,7 +146,10 @@ def run_batch(scenarios: Scenario | str | Sequence[Scenario | str] = "paper", me
     scenarios, seeds = _as_list(scenarios, seeds)
     params = load_params(params)
     n = len(scenarios)
-    threads = max(1, min(1 if threads is None else int(threads), n))
+    if threads is None:
+        from comanip.executors import cores
+        threads = cores()
+    threads = max(1, min(int(threads), n))
 
     local = threading.local()
 
@@ -226,11 +229,16 @@ def sweep(scenarios, seeds, method: str = "proposed", params: PlannerParams | No
     """Many episodes, cut into chunks of ``chunk`` run by :func:`run_batch` on ``executor``.
 
     ``executor`` is one of :func:`comanip.executors.get_executor`'s (default: this process).
+    ``threads``: each chunk's (default: one a core in this process, one on a pool's or a
+    cluster's workers, which run chunks side by side).
     Returns ``{metric: array over episodes}`` in the order of the episodes.
     """
     from comanip.config import record_to_dict
     from comanip.executors import SerialExecutor
     scenarios, seeds = _as_list(scenarios, seeds)
+    executor = executor or SerialExecutor()
+    if threads is None and type(executor) is not SerialExecutor:
+        threads = 1
     p = load_params(params)
     pdict = {"leader": record_to_dict(p.leader), "follower": record_to_dict(p.follower)}
     jobs = []
@@ -238,7 +246,6 @@ def sweep(scenarios, seeds, method: str = "proposed", params: PlannerParams | No
         jobs.append({"scenarios": [s.to_dict() for s in scenarios[lo:lo + chunk]], "seeds": seeds[lo:lo + chunk],
                      "method": method, "params": pdict, "max_steps": max_steps, "guard": bool(guard),
                      "threads": threads})
-    executor = executor or SerialExecutor()
     parts: list = [None] * len(jobs)
     for i, res in executor.map(run_chunk, jobs, desc=desc, progress=progress):
         parts[i] = res

@@ -30,7 +30,7 @@ from comanip.bench.sensor import SENSOR_STATE, sensor_model
 from comanip.bench.stage import STAGE_STATE, stage_model
 from comanip.bench.wire import Wire
 from comanip.cycle import CYCLE_OK, arm_cycle
-from comanip.jit import as_records, kernel, records
+from comanip.jit import kernel, records, stacked
 from comanip.planners.follower import FOLLOWER_MODES
 from comanip.planners.guard import GUARD_MODEL, GUARD_STATE, reason_text
 from comanip.planners.leader import LEADER_MODES
@@ -333,7 +333,7 @@ def initial_positions(scenario) -> tuple[np.ndarray, np.ndarray]:
 def bench_generators(seed: int) -> tuple:
     """The bench's five generators, children of ``SeedSequence(seed)``: the leader's and the
     follower's sensor noise, their spikes/dropouts/drift, and the faults."""
-    return tuple(np.random.default_rng(ss) for ss in np.random.SeedSequence(seed).spawn(5))
+    return tuple(np.random.Generator(np.random.PCG64(ss)) for ss in np.random.SeedSequence(seed).spawn(5))
 
 
 def sensor_records(scenario) -> tuple[np.ndarray, np.ndarray]:
@@ -411,8 +411,8 @@ class Episode:
         if guards is None:
             self.guard_models, self.guard_states = records(GUARD_MODEL, 2), records(GUARD_STATE, 2)
         else:
-            self.guard_models = as_records(np.concatenate([guards[0].model, guards[1].model]))
-            self.guard_states = as_records(np.concatenate([guards[0].state, guards[1].state]))
+            self.guard_models = stacked(guards[0].model, guards[1].model)
+            self.guard_states = stacked(guards[0].state, guards[1].state)
         self.loop = records(LOOP)
         self.loop[0]["both_done_at"] = -1
         self.step = records(STEP)

@@ -266,10 +266,6 @@ def _one_by_one(job: dict, indices: list[int]) -> list[dict]:
         return list(pool.map(run_one, singles))
 
 
-def _cpus() -> int:
-    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
-
-
 def _chunks(todo: list[dict], methods, noise, parallel: int) -> list[dict]:
     """The chunks of the episodes ``todo``: one method and noise level, up to :data:`CHUNK_MAX`
     indices each, and at least 8 chunks for each of the ``parallel`` that run at once (so that
@@ -296,10 +292,10 @@ def _executor(scheduler: str | None, workers: int | None):
     one chunk a process, single-threaded so that the cores are not oversubscribed (local
     processes, by default one a core, or a Dask cluster); with ``--workers 1`` every chunk in
     this process, on a thread a core."""
-    from comanip.executors import SerialExecutor, get_executor
+    from comanip.executors import SerialExecutor, cores, get_executor
     ex = get_executor(scheduler, workers)
     if type(ex) is SerialExecutor:
-        return ex, _cpus(), 1
+        return ex, cores(), 1
     return ex, 1, max(1, int(ex.workers))
 
 

@@ -22,7 +22,13 @@ from tqdm.auto import tqdm
 from comanip import lifeline
 from comanip.config import ConfigError
 
-__all__ = ["LocalExecutor", "DaskExecutor", "SerialExecutor", "get_executor", "progress_bar", "die_with_parent"]
+__all__ = ["LocalExecutor", "DaskExecutor", "SerialExecutor", "get_executor", "progress_bar", "die_with_parent",
+           "cores"]
+
+
+def cores() -> int:
+    """The cores this process may run on (its CPU affinity where the system says it, else all)."""
+    return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
 
 
 def progress_bar(iterable=None, *, total: int | None = None, desc: str = "", progress: bool = True,
@@ -69,7 +75,7 @@ class LocalExecutor(SerialExecutor):
     (:func:`die_with_parent`)."""
 
     def __init__(self, workers: int | None = None):
-        self.workers = workers or os.cpu_count() or 1
+        self.workers = workers or cores()
         context = multiprocessing.get_context()
         # fork and spawn: the workers' parent is this process; forkserver: the server
         owner = os.getpid() if context.get_start_method() in ("fork", "spawn") else None

@@ -23,7 +23,7 @@ import numba
 import numpy as np
 from numba.core import caching
 
-__all__ = ["kernel", "records", "as_records", "JIT_ENABLED"]
+__all__ = ["kernel", "records", "as_records", "stacked", "JIT_ENABLED"]
 
 #: False when ``NUMBA_DISABLE_JIT=1``: the kernels then run as plain Python.
 JIT_ENABLED = os.environ.get("NUMBA_DISABLE_JIT", "0") in ("", "0")
@@ -89,3 +89,13 @@ def as_records(array: np.ndarray) -> np.ndarray:
     they run as plain Python (``NUMBA_DISABLE_JIT=1``), whose elements take attribute access
     (``state.k``) as compiled records do."""
     return array if JIT_ENABLED else array.view(np.recarray)
+
+
+def stacked(*arrays: np.ndarray) -> np.ndarray:
+    """One-element record arrays of one dtype as one array of their records (a copy), in
+    order: what ``np.concatenate`` gives, at a tenth of its cost (it promotes the fields of
+    a structured dtype at every call, about 70 us for a guard's)."""
+    out = np.empty(len(arrays), arrays[0].dtype)
+    for i, a in enumerate(arrays):
+        out[i] = a[0]
+    return as_records(out)

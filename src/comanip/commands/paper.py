@@ -70,15 +70,14 @@ def _staged(out: Path):
 SEED_CHUNK = 200
 
 
-def seed_metrics(scenario, params, n: int, threads: int | None = 1) -> list[tuple[dict, dict]]:
+def seed_metrics(scenario, params, n: int, threads: int | None = None) -> list[tuple[dict, dict]]:
     """The metrics of both methods on seeds 0..n-1, ``(proposed, comparative)`` a seed: each the
     ``run_episode(scenario, method, params=params, seed=seed).metrics``, run in chunks of
     :data:`SEED_CHUNK` seeds by :func:`~comanip.batch.run_batch` on ``threads`` threads (None:
-    every core). The default is one: the paper's episodes are short (a few hundred steps), so
-    most of an episode is setting it up in Python, which holds the GIL, and a second thread only
-    contends for it (1000 seeds: 1.6 s on one thread, 2.2 s on two, on 2 cores). An episode a
-    planner refuses raises the error the episodes one by one (proposed, then comparative, seed
-    after seed) would have raised first."""
+    every core, the default: 1000 seeds took 3.6-3.7 s on one thread, 2.4-2.7 s on two, on 2
+    cores; the paper's episodes are short, and setting one up is Python, which holds the
+    GIL). An episode a planner refuses raises the error the episodes one by one (proposed,
+    then comparative, seed after seed) would have raised first."""
     from comanip.batch import run_batch
     out: list[tuple[dict, dict]] = []
     for lo in range(0, n, SEED_CHUNK):
