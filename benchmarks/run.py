@@ -31,6 +31,7 @@ import numpy as np
 
 from comanip.batch import run_batch
 from comanip.episode import METHODS, make_planners, run_episode
+from comanip.executors import cores
 from comanip.scenarios import load_scenario
 
 HERE = Path(__file__).resolve().parent
@@ -101,6 +102,40 @@ def batched(n_large: int = 10_000) -> list[tuple]:
         rows.append((what, method, guard, len(scenarios), r.episode_steps, best, r.episode_steps / best,
                      r.episode_steps / cpu))
     return rows
+
+
+def sensor_readings(n: int = 200_000) -> list[tuple[str, float]]:
+    """(sensor, ns per reading) of the engine's own :func:`~comanip.bench.sensor.sensor_read`
+    in a compiled loop: the Nano-43 model of ``comanip evaluate`` at 2 mN (50 samples of
+    14.1 mN noise rounded to 1/128 N counts), the same with the mild faults' sample spikes,
+    and one sample a reading (the paper's bench)."""
+    from comanip.bench.sensor import NANO43_QUANTUM_MN, SENSOR_STATE, sensor_model, sensor_read
+    from comanip.jit import records
+
+    @numba.njit(nogil=True)
+    def loop(models, states, rng, aux_rng, n):
+        total = 0.0
+        for _ in range(n):
+            total += sensor_read(models[0], states[0], rng, aux_rng, (100.0, 50.0, 20.0))[0]
+        return total
+
+    cases = [("Nano-43 model, 50 samples", (14.142, NANO43_QUANTUM_MN, 50)),
+             ("the same with sample spikes (rate 0.002, 300 mN)", (14.142, NANO43_QUANTUM_MN, 50, 0.0, 0.002, 300.0)),
+             ("one sample (0.05 mN, no counts)", (0.05, 0.0, 1))]
+    rows = []
+    for name, args in cases:
+        models, states = sensor_model(*args), records(SENSOR_STATE)
+        rng, aux_rng = np.random.default_rng(0), np.random.default_rng(1)
+        loop(models, states, rng, aux_rng, 10)
+        best = min(_timed(lambda: loop(models, states, rng, aux_rng, n)) for _ in range(3))
+        rows.append((name, best / n * 1e9))
+    return rows
+
+
+def _timed(fn) -> float:
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
 
 
 def compile_times() -> tuple[float, float, float]:
@@ -177,8 +212,17 @@ def main(argv=None) -> int:
     for what, method, guard, n, steps, dt, rate, crate in batched():
         lines.append(f"| {what} | {method} | {'on' if guard else 'off'} | {n} | {steps} | {dt:.2f} | {rate:,.0f} | "
                      f"{crate:,.0f} |")
-    lines += ["", "Target (issue 9): >= 3,000,000 episode-steps/s at batch 10,000, robust, Nano-43 sensor model, "
-              "mild faults, guard on.", ""]
+    lines += ["", f"Threads: one a core ({cores()}, `run_batch`'s default). Target (issue 9): >= 3,000,000 "
+              "episode-steps/s at batch 10,000, robust, Nano-43 sensor model, mild faults, guard on.", "",
+              "## One sensor reading (the engine's `sensor_read`, compiled, in a loop)", "",
+              "| sensor | ns a reading |", "|---|---:|"]
+    readings = sensor_readings()
+    for name, ns in readings:
+        lines.append(f"| {name} | {ns:,.0f} |")
+    nano = readings[0][1]
+    lines += ["", f"A step reads both sensors: {2 * nano / 1e3:.1f} us of the Nano-43 model's noise alone, so the "
+              f"sensors by themselves cap the batch at {cores() / (2 * nano * 1e-9) / 1e6:.2f} M episode-steps/s "
+              f"on {cores()} cores, before any planner or guard runs.", ""]
     cold, warm_import, warm_first = compile_times()
     lines += ["## The engine's compile and cache", "",
               f"A fresh interpreter with an empty cache (`NUMBA_CACHE_DIR` a new folder): import and the first "
