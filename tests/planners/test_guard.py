@@ -707,6 +707,30 @@ def test_a_stage_that_does_not_make_the_probe_is_not_chased(stage):
         assert not g.probing and np.linalg.norm(g.offset_mN) > 250.0 and not g.stopped
 
 
+@pytest.mark.parametrize("what", ["blocked", "no_read_back"])
+def test_a_probe_that_cannot_be_made_counts_as_held_and_latches(what):
+    """Tared under 300 mN while the planner asks to lengthen the wire, each of those steps cut
+    by the offset, on a blocked stage: its probe begins again at every cut step, or, with the
+    read-back gone once the probe began, cannot move at all (with one, the probe's first move
+    would turn the reading against the pull: ``tared``). Either way the arm is held, and the
+    held steps count: the guard latches ``held_at_limit`` after ``max_held_steps`` of them and
+    the run ends by itself. The true force never rises."""
+    u = F / np.linalg.norm(F)
+    b = _Bench(300.0 * u, blocked=True)
+    g = guard(noise_mN=0.5, max_step_um=5.0, max_held_steps=20)
+    b.run(g, np.zeros(3), 3)
+    b.tare()
+    forces, cycles = [], 0
+    while not g.stopped and cycles < 200:
+        position = None if what == "no_read_back" and cycles > 0 else b.x.copy()
+        b.move(g.filter(-2.0 * u, b.reading(), position_um=position))
+        forces.append(float(np.linalg.norm(b.force())))
+        cycles += 1
+    assert g.stopped and g.reason == "held_at_limit"
+    assert 20 <= cycles <= 40
+    assert max(forces) <= 300.0 + 1e-6
+
+
 def test_a_reading_that_puts_the_other_end_where_it_cannot_be_is_held_and_not_averaged_in():
     """Ten readings of 100 mN along x, the other arm moving at most 1 um a step; then one along
     y (a sensor whose zero moved: the other end would have jumped some 4,500 um): the arm is

@@ -85,8 +85,9 @@ the planner commands (um), and returns the increment that is safe to execute:
   worst true force at or above ``held_fraction`` of ``L``, that many steps in a row. The
   force prediction lets the force approach the limit only step by step, so an arm whose
   partner has stopped yielding (a crashed program, an obstacle) would otherwise creep
-  towards the limit for ever; its own force reading is all it needs to tell. Off by
-  default.
+  towards the limit for ever; its own force reading is all it needs to tell. The steps a
+  slack probe that cannot be made holds the arm (a blocked stage's rounds without a verdict,
+  steps without a read-back) count too. Off by default.
 
 Forces in mN, lengths in um, stiffness in mN/um. The rules are compiled kernels on a
 :data:`GUARD_MODEL` and a :data:`GUARD_STATE` record (:func:`guard_filter`,
@@ -608,6 +609,7 @@ def _judge_probe(model, state, reading, seen, position):
             # The other arm may have undone the round: it goes on by as much (within its moves).
             s.probe_length = max(s.probe_length, s.probe_need + undone + s.probe_reach)
         elif arrived:
+            s.held_in_row = 0                             # a verdict: the arm was not stuck
             fn = vec3.norm(reading)
             if fn <= _near(m):
                 vec3.store(s.offset, (0.0, 0.0, 0.0))
@@ -622,6 +624,7 @@ def _judge_probe(model, state, reading, seen, position):
             return
     if s.probe_steps >= s.probe_cap:
         s.probing = False
+        _count_held(m, s, s.probe_steps)                  # a round with no verdict held the arm
 
 
 @kernel
@@ -733,6 +736,20 @@ def track_offset(model, state, reading, has_position, position):
 
 
 @kernel
+def _count_held(model, state, steps):
+    """Count ``steps`` more steps the arm was held near the limit (a cut step, or a slack probe
+    that could not be made: a blocked stage, no read-back); after ``max_held_steps`` in a row
+    the guard latches (``held_at_limit``). Returns whether it did."""
+    s = state
+    s.held_in_row += steps
+    if model.max_held_steps > 0 and s.held_in_row >= model.max_held_steps:
+        s.stopped = True
+        s.reason = HELD_AT_LIMIT
+        return True
+    return False
+
+
+@kernel
 def _hold_fault(model, state, fault, at_once):
     """Hold the arm on a ``fault`` (a reason code): a zero increment (um); the guard latches at
     once (``at_once``) or after ``max_fault_steps`` faults in a row."""
@@ -760,7 +777,7 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     if fault != NO_FAULT:
         return _hold_fault(m, s, fault, fault == SATURATED or fault == OVER_LIMIT)
     lost = track_offset(m, s, force, has_position, position) if m.tare_watch else 0.0   # mN lost to a tare
-    if s.stopped:                                         # the slack probe found a tare
+    if s.stopped:                                         # the slack probe's verdict, or its held steps
         s.holds += 1
         s.held_in_row = 0
         return zero
@@ -779,8 +796,10 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         return zero
     s.reason = NO_FAULT
     if s.probing:                                         # the slack probe moves in the planner's stead
-        s.held_in_row = 0
-        return probe_move(m, s, position) if _finite(has_position, position) else zero
+        if _finite(has_position, position):
+            return probe_move(m, s, position)
+        _count_held(m, s, 1)                              # no read-back to judge a move by: held
+        return zero
     if s.returning:                                       # back where the probe began, judged as any step
         # While the wire reads slack, or as long as the planner holds its arm still (done: it
         # takes its arm to be where it left it); a planner that moves a taut wire's arm plans
@@ -802,7 +821,6 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     if _nonzero(offset) and _finite(has_position, position):
         # A step a suspected tare would cut: the slack probe settles the suspicion first.
         _start_probe(m, s, _probe_pull(m, s, vec3.add(force, offset), position), position)
-        s.held_in_row = 0
         return probe_move(m, s, position)
     # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
     lo, hi = 0.0, 1.0
@@ -823,11 +841,9 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         if vec3.norm(cut) == 0.0:
             lo = 0.0                                      # not one stage step is safe: no move
     s.last_scale = lo
-    near = fn >= m.held_fraction * m.limit
-    s.held_in_row = s.held_in_row + 1 if near else 0
-    if m.max_held_steps > 0 and s.held_in_row >= m.max_held_steps:
-        s.stopped = True
-        s.reason = HELD_AT_LIMIT
+    if fn < m.held_fraction * m.limit:
+        s.held_in_row = 0
+    elif _count_held(m, s, 1):
         return zero
     return cut
 
