@@ -20,7 +20,10 @@ def test_sensor_command_measures_the_reading_at_rest_and_its_noise(capsys):
     assert out["readings"] >= 30 and out["faulty_readings"] == 0
     np.testing.assert_allclose(out["mean_mN"], s.follower.initial_force_mN, atol=0.5)
     assert 0.35 < out["noise_mN"] < 0.65                    # 0.5 mN per axis, from ~60 readings
-    assert biased["biased"] and np.all(np.abs(biased["mean_mN"]) < 1.5)   # tared at a noisy record
+    # Tared at one noisy record: the mean keeps that record's noise (0.5 mN per axis). Every
+    # axis within 5 sigma (3 sigma, 1.5 mN, failed about one run in a hundred: three axes at
+    # 0.27 % each, the record taken where the wall clock falls); untared, 37-55 mN an axis.
+    assert biased["biased"] and np.all(np.abs(biased["mean_mN"]) < 5 * 0.5)
 
 
 def test_sensor_command_without_a_box_times_out_in_one_line(capsys):
