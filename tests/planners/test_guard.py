@@ -707,14 +707,16 @@ def test_a_stage_that_does_not_make_the_probe_is_not_chased(stage):
         assert not g.probing and np.linalg.norm(g.offset_mN) > 250.0 and not g.stopped
 
 
-@pytest.mark.parametrize("what", ["blocked", "no_read_back"])
-def test_a_probe_that_cannot_be_made_counts_as_held_and_latches(what):
-    """Tared under 300 mN while the planner asks to lengthen the wire, each of those steps cut
-    by the offset, on a blocked stage: its probe begins again at every cut step, or, with the
-    read-back gone once the probe began, cannot move at all (with one, the probe's first move
-    would turn the reading against the pull: ``tared``). Either way the arm is held, and the
-    held steps count: the guard latches ``held_at_limit`` after ``max_held_steps`` of them and
-    the run ends by itself. The true force never rises."""
+@pytest.mark.parametrize("read_back", ["always", "lost", "one_in_7_lost"])
+def test_a_suspicion_the_probe_cannot_settle_latches_unresolved_tare(read_back):
+    """Tared under 300 mN on a blocked stage while the planner asks to lengthen the wire, each
+    of those steps cut by the offset: the probe's rounds end at their spare moves with no
+    verdict and begin again at the next cut step; with the read-back gone (for good once the
+    probe began, or one cycle in seven) steps are cut with no read-back to probe by. The held
+    steps count with no verdict between them, and after ``max_held_steps`` the guard latches
+    ``unresolved_tare``: the run ends by itself, far below the limit (the worst force the
+    guard takes, about 404 mN, is outside ``held_at_limit``'s band). The true force never
+    rises."""
     u = F / np.linalg.norm(F)
     b = _Bench(300.0 * u, blocked=True)
     g = guard(noise_mN=0.5, max_step_um=5.0, max_held_steps=20)
@@ -722,13 +724,37 @@ def test_a_probe_that_cannot_be_made_counts_as_held_and_latches(what):
     b.tare()
     forces, cycles = [], 0
     while not g.stopped and cycles < 200:
-        position = None if what == "no_read_back" and cycles > 0 else b.x.copy()
-        b.move(g.filter(-2.0 * u, b.reading(), position_um=position))
+        lost = (read_back == "lost" and cycles > 0) or (read_back == "one_in_7_lost" and cycles % 7 == 6)
+        b.move(g.filter(-2.0 * u, b.reading(), position_um=None if lost else b.x.copy()))
         forces.append(float(np.linalg.norm(b.force())))
         cycles += 1
-    assert g.stopped and g.reason == "held_at_limit"
+    assert g.stopped and g.reason == "unresolved_tare"
     assert 20 <= cycles <= 40
     assert max(forces) <= 300.0 + 1e-6
+
+
+def test_a_stage_that_moves_again_settles_the_suspicion_and_is_not_latched():
+    """Read late each cycle, as an agent reads (``partner_steps(1)``: two moves of the other
+    arm between readings), the other arm comes 10 um closer (slack) while this arm's stage is
+    blocked for eight cycles, then moves again. The rounds that ended with no verdict count,
+    but the round that arrives judges the wire slack, the count begins again and the arm comes
+    home: no latch, and it never travels farther towards the other arm than a round (a round
+    begun again sized for one of the other arm's moves a reading never arrived: it ran on
+    1.7 mm in 400 cycles)."""
+    u = F / np.linalg.norm(F)
+    b = _Bench(300.0 * u)
+    g = guard(noise_mN=0.5, max_step_um=5.0, max_held_steps=50)
+    b.run(g, np.zeros(3), 3)
+    b.far = b.far - 10.0 * u
+    travel = 0.0
+    for cycle in range(120):
+        b.blocked = cycle < 8
+        g.partner_steps(1)
+        b.move(g.filter(-2.0 * u if cycle < 30 else np.zeros(3), b.reading(), position_um=b.x.copy()))
+        travel = max(travel, float(np.dot(b.x, u)))
+    assert not g.stopped, g.reason
+    assert not np.any(g.offset_mN) and not g.probing and int(g.state[0]["probe_held"]) == 0
+    assert travel < 20.0
 
 
 def test_a_reading_that_puts_the_other_end_where_it_cannot_be_is_held_and_not_averaged_in():

@@ -124,8 +124,9 @@ def make_guard(role: str, scenario: Scenario, held_cycles: int | None = HELD_CYC
 
     ``held_cycles``: the guard latches (``held_at_limit``) once it has had to cut this many
     steps in a row with the force within 10 % of its limit: the arm is pressing the wire
-    against the limit and the other end does not yield (its program died, or an obstacle).
-    ``None`` never latches on it. ``options``: more SafetyGuard keywords (``tare_watch=False``)."""
+    against the limit and the other end does not yield (its program died, or an obstacle);
+    and (``unresolved_tare``) once a suspected tare has held it as many steps with no verdict
+    from the slack probe (a blocked stage, no read-back). ``None`` never latches on either. ``options``: more SafetyGuard keywords (``tare_watch=False``)."""
     from comanip.episode import make_guard as episode_guard
     return episode_guard(role, scenario, {**guard_options(scenario, held_cycles), **options})
 
@@ -609,8 +610,9 @@ def add_arguments(p) -> None:
                         "Net F/T box) and probes for a slack wire before it trusts the reading (docs/robust.md; "
                         "default: on)")
     p.add_argument("--held-cycles", type=int, default=HELD_CYCLES,
-                   help="stop once the guard has held the arm at the force limit this many cycles in a row: "
-                        "the other end of the wire is not yielding (0: never; default: %(default)s)")
+                   help="stop once the guard has held the arm at the force limit this many cycles in a row "
+                        "(the other end of the wire is not yielding), or a suspected tare its slack probe cannot "
+                        "settle for as many (0: never; default: %(default)s)")
     p.add_argument("--start-at", type=float, default=None,
                    help="wall-clock time (time.time(), s) of tick 0: arms on synchronised clocks then tick together")
     p.add_argument("--wait-start", action="store_true",

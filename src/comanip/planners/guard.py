@@ -85,9 +85,11 @@ the planner commands (um), and returns the increment that is safe to execute:
   worst true force at or above ``held_fraction`` of ``L``, that many steps in a row. The
   force prediction lets the force approach the limit only step by step, so an arm whose
   partner has stopped yielding (a crashed program, an obstacle) would otherwise creep
-  towards the limit for ever; its own force reading is all it needs to tell. The steps a
-  slack probe that cannot be made holds the arm (a blocked stage's rounds without a verdict,
-  steps without a read-back) count too. Off by default.
+  towards the limit for ever; its own force reading is all it needs to tell. Off by
+  default. With it, a suspected tare that the slack probe cannot settle latches too
+  (``"unresolved_tare"``), after that many steps held with no verdict: the moves of rounds
+  that ended at their spare moves (a blocked stage, one at its travel) and the steps the
+  offset cut with no read-back to probe by.
 
 Forces in mN, lengths in um, stiffness in mN/um. The rules are compiled kernels on a
 :data:`GUARD_MODEL` and a :data:`GUARD_STATE` record (:func:`guard_filter`,
@@ -114,10 +116,11 @@ __all__ = ["SafetyGuard", "FAULT_REASONS", "GUARD_MODEL", "GUARD_STATE", "guard_
 
 #: Every reason the guard can give for holding or stopping an arm.
 FAULT_REASONS = ("missing_reading", "nan_reading", "inf_reading", "bad_reading", "stale_reading",
-                 "saturated", "over_limit", "bad_step", "held_at_limit", "tared", "jumped_reading")
+                 "saturated", "over_limit", "bad_step", "held_at_limit", "tared", "jumped_reading",
+                 "unresolved_tare")
 #: The state's ``reason`` codes: 0 for none, else 1 + the index in FAULT_REASONS.
 (NO_FAULT, MISSING_READING, NAN_READING, INF_READING, BAD_READING, STALE_READING, SATURATED, OVER_LIMIT,
- BAD_STEP, HELD_AT_LIMIT, TARED, JUMPED_READING) = range(12)
+ BAD_STEP, HELD_AT_LIMIT, TARED, JUMPED_READING, UNRESOLVED_TARE) = range(13)
 
 
 def reason_text(code: int) -> str:
@@ -160,12 +163,16 @@ GUARD_STATE = np.dtype([
     ("probe_reach", "f8"),                                # um: the other arm's undo a move
     ("returning", "?"), ("probe_home", "f8", 3),          # back to where the probe began (um)
     ("probe_lost", "f8"),                                 # mN: the force read just before the fall
+    ("probe_held", "i8"),                                 # steps held by a suspicion with no verdict
     ("last_out", "f8", 3),                                # um: the increment let through last
     ("holds", "i8"), ("scaled", "i8"), ("last_scale", "f8"),
     # The averaged direction: the other end's position (um, this arm's frame) and the bound
     # of its error across the wire, in parts (um): the other arm's moves since, the systematic
     # reading error, the random one (squared); the along-wire error (um).
     ("far_end", "f8", 3), ("far_readings", "i8"), ("far_steps", "i8"),
+    # The other arm's moves between this arm's last two readings: one a step, and those a
+    # caller adds (``partner_extra``, SafetyGuard.partner_steps, counted at the next reading).
+    ("far_moves", "i8"), ("partner_extra", "i8"),
     ("far_lag", "f8"), ("far_systematic", "f8"), ("far_random2", "f8"), ("far_along", "f8"),
     ("far_position", "f8", 3),                           # um: this arm's position at the last update
     ("far_tilt", "f8"),                                  # the direction error used last step (-1: none)
@@ -509,10 +516,11 @@ def partner_reach(model):
 
 @kernel
 def _partner_moves(model, state):
-    """The other arm's moves since this arm's last reading, at least one: those the averaged
-    direction counts (a caller that reads after the other arm's move counts two,
-    :meth:`SafetyGuard.partner_steps`); without it, one."""
-    return max(state.far_steps, 1) if model.averaging else 1
+    """The other arm's moves since this arm's last reading, at least one: one a step and those
+    a caller counts (one that reads after the other arm's move counts two,
+    :meth:`SafetyGuard.partner_steps`), over the last interval between readings; with the
+    averaged direction, those it counts since the reading it last took in, if more."""
+    return max(state.far_steps if model.averaging else 0, state.far_moves, 1)
 
 
 @kernel
@@ -609,7 +617,7 @@ def _judge_probe(model, state, reading, seen, position):
             # The other arm may have undone the round: it goes on by as much (within its moves).
             s.probe_length = max(s.probe_length, s.probe_need + undone + s.probe_reach)
         elif arrived:
-            s.held_in_row = 0                             # a verdict: the arm was not stuck
+            s.probe_held = 0                              # a verdict: the suspicion was not stuck
             fn = vec3.norm(reading)
             if fn <= _near(m):
                 vec3.store(s.offset, (0.0, 0.0, 0.0))
@@ -624,7 +632,7 @@ def _judge_probe(model, state, reading, seen, position):
             return
     if s.probe_steps >= s.probe_cap:
         s.probing = False
-        _count_held(m, s, s.probe_steps)                  # a round with no verdict held the arm
+        _count_unresolved(m, s, s.probe_steps)            # a round with no verdict held the arm
 
 
 @kernel
@@ -729,6 +737,7 @@ def track_offset(model, state, reading, has_position, position):
                     _start_probe(m, s, _probe_pull(m, s, before, position), position)
     if not _nonzero(vec3.load(s.offset)):
         s.probing = False                                 # nothing left to probe for
+        s.probe_held = 0
     vec3.store(s.prev_reading, reading)
     s.has_prev_reading = True
     # The offset stands for force the reading may have lost: never less than the reading says.
@@ -736,17 +745,17 @@ def track_offset(model, state, reading, has_position, position):
 
 
 @kernel
-def _count_held(model, state, steps):
-    """Count ``steps`` more steps the arm was held near the limit (a cut step, or a slack probe
-    that could not be made: a blocked stage, no read-back); after ``max_held_steps`` in a row
-    the guard latches (``held_at_limit``). Returns whether it did."""
+def _count_unresolved(model, state, steps):
+    """Count ``steps`` more steps a suspected tare held the arm with no verdict (a probe round
+    that ended at its spare moves: a blocked stage, one at its travel; a step the offset cuts
+    with no read-back to probe by); after ``max_held_steps`` of them with no verdict between
+    the guard latches (``unresolved_tare``)."""
     s = state
-    s.held_in_row += steps
-    if model.max_held_steps > 0 and s.held_in_row >= model.max_held_steps:
+    s.probe_held += steps
+    if model.max_held_steps > 0 and s.probe_held >= model.max_held_steps:
+        s.probing = False
         s.stopped = True
-        s.reason = HELD_AT_LIMIT
-        return True
-    return False
+        s.reason = UNRESOLVED_TARE
 
 
 @kernel
@@ -773,6 +782,8 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         return zero
     s.far_steps += 1                                      # the other arm may move once a step, held or not
     s.probe_partner += 1
+    s.far_moves = 1 + s.partner_extra
+    s.partner_extra = 0
     fault = input_fault if input_fault != NO_FAULT else reading_fault(m, s, force, has_sequence, sequence, True)
     if fault != NO_FAULT:
         return _hold_fault(m, s, fault, fault == SATURATED or fault == OVER_LIMIT)
@@ -796,9 +807,12 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         return zero
     s.reason = NO_FAULT
     if s.probing:                                         # the slack probe moves in the planner's stead
+        s.held_in_row = 0
         if _finite(has_position, position):
             return probe_move(m, s, position)
-        _count_held(m, s, 1)                              # no read-back to judge a move by: held
+        _count_unresolved(m, s, 1)                        # no read-back to judge a move by: held
+        if s.stopped:
+            s.holds += 1
         return zero
     if s.returning:                                       # back where the probe began, judged as any step
         # While the wire reads slack, or as long as the planner holds its arm still (done: it
@@ -821,7 +835,13 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     if _nonzero(offset) and _finite(has_position, position):
         # A step a suspected tare would cut: the slack probe settles the suspicion first.
         _start_probe(m, s, _probe_pull(m, s, vec3.add(force, offset), position), position)
+        s.held_in_row = 0
         return probe_move(m, s, position)
+    if _nonzero(offset):                                  # cut, and no read-back to probe by
+        _count_unresolved(m, s, 1)
+        if s.stopped:
+            s.holds += 1
+            return zero
     # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
     lo, hi = 0.0, 1.0
     if predicted_force_norm_along(m, force, zero, offset, direction, tilt) > target:
@@ -841,9 +861,11 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         if vec3.norm(cut) == 0.0:
             lo = 0.0                                      # not one stage step is safe: no move
     s.last_scale = lo
-    if fn < m.held_fraction * m.limit:
-        s.held_in_row = 0
-    elif _count_held(m, s, 1):
+    near = fn >= m.held_fraction * m.limit
+    s.held_in_row = s.held_in_row + 1 if near else 0
+    if m.max_held_steps > 0 and s.held_in_row >= m.max_held_steps:
+        s.stopped = True
+        s.reason = HELD_AT_LIMIT
         return zero
     return cut
 
@@ -1152,6 +1174,7 @@ class SafetyGuard:
         after the other arm's move): its bound grows by that many of ``partner_max_step_um``."""
         self.state[0]["far_steps"] += max(int(steps), 0)
         self.state[0]["probe_partner"] += max(int(steps), 0)
+        self.state[0]["partner_extra"] += max(int(steps), 0)
 
     def filter(self, step_um, force_mN, sequence: int | None = None, position_um=None) -> np.ndarray:
         """The safe increment (um, shape (3,), always finite) for a commanded ``step_um``.
