@@ -1,4 +1,8 @@
-"""The three-process demo, short: a near goal so that it finishes in a few seconds."""
+"""The three-process demo, short: a near goal so that it finishes in a few seconds.
+
+The agents wait 1 s for a sensor record (``--sensor-timeout 1``), not the 0.1 s default: five
+processes share the test machine's cores, and one stalled 100-200 ms now and then would end
+a run on a sensor timeout (tests/hardware/test_agent.py tests that timeout itself)."""
 
 import json
 import subprocess
@@ -8,7 +12,7 @@ import sys
 def test_demo_runs_three_processes_and_prints_the_outcome(tmp_path):
     p = subprocess.run([sys.executable, "-m", "comanip.cli", "demo", "--processes", "--json",
                         "--set", "leader.goal_um=[10.0, 12.0, 2.0]", "--max-steps", "400", "--timeout", "30",
-                        "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
+                        "--sensor-timeout", "1", "--out", str(tmp_path)], capture_output=True, text=True, timeout=60)
     assert p.returncode == 0, p.stderr
     o = json.loads(p.stdout.strip().splitlines()[-1])
     for key in ("leader_position_error_um", "final_force_error_mN", "peak_force_mN", "sim_peak_force_mN", "agents"):
@@ -31,7 +35,8 @@ def test_killing_the_follower_makes_the_leader_stop_by_itself(tmp_path):
     the leader in the top 10 % below it for 50 cycles (0.5 s at 100 Hz): the bound asserted is
     that, plus the rise, plus room for a slower machine (cycles then take longer)."""
     p = subprocess.run([sys.executable, "-m", "comanip.cli", "demo", "--processes", "--json",
-                        "--kill", "follower", "--kill-after", "0.6", "--timeout", "30", "--out", str(tmp_path)],
+                        "--kill", "follower", "--kill-after", "0.6", "--timeout", "30", "--sensor-timeout", "1",
+                        "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=90)
     assert p.returncode == 0, p.stderr
     o = json.loads(p.stdout.strip().splitlines()[-1])

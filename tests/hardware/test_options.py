@@ -43,6 +43,7 @@ BAD = [            # (argv, the flag the error names); TMP is a folder of the te
     (["demo", "--move-phase", "2"], "--move-phase"),
     (["demo", "--catch-up", "nan"], "--catch-up"),
     (["demo", "--timeout", "inf"], "--timeout"),
+    (["demo", "--sensor-timeout", "nan"], "--sensor-timeout"),
     (["demo", "--kill", "follower", "--kill-after", "nan"], "--kill-after"),
     (["sensor", "--port", "9", "--seconds", "inf"], "--seconds"),
     (["sensor", "--port", "9", "--rate", "nan"], "--rate"),

@@ -78,7 +78,8 @@ def test_an_agent_records_every_cycle_as_its_log_does(tmp_path):
 
 def _demo(tmp_path, *extra):
     p = subprocess.run([sys.executable, "-m", "comanip.cli", "demo", "--processes", "--json", "--no-figure",
-                        "--timeout", "30", "--out", str(tmp_path), "--mcap", str(tmp_path / "mcap") + "/", *extra],
+                        "--timeout", "30", "--sensor-timeout", "1", "--out", str(tmp_path),
+                        "--mcap", str(tmp_path / "mcap") + "/", *extra],
                        capture_output=True, text=True, timeout=90)
     assert p.returncode == 0, p.stderr
     return json.loads(p.stdout.strip().splitlines()[-1])

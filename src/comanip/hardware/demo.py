@@ -58,6 +58,9 @@ def add_arguments(p) -> None:
     p.add_argument("--tare-watch", action=argparse.BooleanOptionalAction, default=True,
                    help="the agents' guards suspect a tare when a reading falls to near zero (agent --tare-watch; "
                         "default: on)")
+    p.add_argument("--sensor-timeout", type=float, default=None,
+                   help="each agent stops its stage after this many seconds without a Net F/T record "
+                        "(default: the agent's, 0.1 s)")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the agents (default: %(default)s)")
     p.add_argument("--out", default=None, help="directory for the ports file and the logs (default: a temporary one)")
     p.add_argument("--realtime", action="store_true",
@@ -286,6 +289,8 @@ def check_arguments(args) -> None:
     options.number("--move-phase", args.move_phase, 0, 1, high_open=True, unit="(a fraction of the period)")
     options.number("--catch-up", args.catch_up, 0, 1, high_open=True, unit="(a fraction of the period)")
     options.number("--timeout", args.timeout, 0, 86_400, low_open=True, unit="s")
+    if args.sensor_timeout is not None:
+        options.number("--sensor-timeout", args.sensor_timeout, 0, 3600, low_open=True, unit="s")
     options.number("--kill-after", args.kill_after, 0, 3600, unit="s")
     if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
         from comanip.config import ConfigError
@@ -358,6 +363,7 @@ def run(args) -> int:
                      "--method", args.method, "--tare-watch" if args.tare_watch else "--no-tare-watch",
                      "--stage-protocol", args.stage,
                      *(["--ds102-pipeline"] if args.stage == "ds102" and not args.ds102_sequential else []),
+                     *(["--sensor-timeout", str(args.sensor_timeout)] if args.sensor_timeout is not None else []),
                      "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json"),
                      *(["--mcap", str(mcap[role])] if mcap else [])),
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=child_environment())
