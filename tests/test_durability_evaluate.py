@@ -1,8 +1,10 @@
 """`comanip evaluate` killed at any instant keeps every finished episode, and resumes to the full count.
 
-The kills are real SIGKILLs of a `comanip evaluate` process: after the log holds k lines
-(polled, with a deadline), and in the middle of the rewrite of a log with a cut last line
-(a hook in that process kills it the moment the rewrite opens its file for writing).
+The kills are real SIGKILLs of a `comanip evaluate` process, sent by a hook in that process:
+right after it has appended its k-th line to the log (not a poll from outside: the episodes
+of a chunk are written within a few milliseconds, and a late kill could let the run finish),
+and in the middle of the rewrite of a log with a cut last line (the moment the rewrite opens
+its file for writing).
 """
 
 from __future__ import annotations
@@ -13,7 +15,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import pytest
 
@@ -39,8 +40,43 @@ sys.exit(main(sys.argv[1:]))
 """
 
 
-def _cmd(out, *extra, hook=False):
-    head = [sys.executable, "-c", KILL_ON_REWRITE] if hook else [sys.executable, "-m", "comanip.cli"]
+#: Runs the CLI, but SIGKILLs itself right after the ``COMANIP_KILL_AFTER_LINES``-th line it
+#: appends to the log has reached the file.
+KILL_AFTER_LINES = r"""
+import builtins, io, os, signal, sys
+_open, _left = io.open, int(os.environ["COMANIP_KILL_AFTER_LINES"])
+class _Killing:
+    def __init__(self, fh):
+        self._fh = fh
+    def __enter__(self):
+        return self
+    def __exit__(self, *exc):
+        return self._fh.__exit__(*exc)
+    def __getattr__(self, name):
+        return getattr(self._fh, name)
+    def write(self, text):
+        global _left
+        n = self._fh.write(text)
+        _left -= text.count("\n")
+        if _left <= 0:
+            self._fh.flush()
+            os.kill(os.getpid(), signal.SIGKILL)
+        return n
+def _open_counting(file, mode="r", *args, **kwargs):
+    fh = _open(file, mode, *args, **kwargs)
+    return _Killing(fh) if "a" in mode and "episodes.jsonl" in str(file) else fh
+io.open = builtins.open = _open_counting
+from comanip.cli import main
+sys.exit(main(sys.argv[1:]))
+"""
+
+
+def _cmd(out, *extra, hook=False, kill_after=False):
+    head = [sys.executable, "-m", "comanip.cli"]
+    if hook:
+        head = [sys.executable, "-c", KILL_ON_REWRITE]
+    elif kill_after:
+        head = [sys.executable, "-c", KILL_AFTER_LINES]
     return [*head, "evaluate", "--episodes", str(EPISODES), "--noise", "0.5", "--methods", METHODS,
             "--workers", "1", "--out", str(out), *extra]
 
@@ -53,21 +89,12 @@ def _complete_lines(log) -> list[str]:
     return text.split("\n")[:-1]
 
 
-def _run_and_kill_at(cmd, log, lines: int) -> list[str]:
-    """Start ``cmd``, SIGKILL it once ``log`` has ``lines`` complete lines; return them all."""
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 60
-        while proc.poll() is None and len(_complete_lines(log)) < lines and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert proc.poll() is None, f"evaluate ended (rc {proc.returncode}) before it could be killed"
-        proc.send_signal(signal.SIGKILL)
-        proc.wait(timeout=10)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    assert proc.returncode == -signal.SIGKILL
+def _run_and_kill_after(out, log, lines: int, *extra) -> list[str]:
+    """Run ``evaluate`` until it has appended ``lines`` more lines to ``log`` and kill it there
+    (SIGKILL from within); return the log's complete lines."""
+    env = {**os.environ, "COMANIP_KILL_AFTER_LINES": str(lines)}
+    proc = subprocess.run(_cmd(out, *extra, kill_after=True), capture_output=True, timeout=120, env=env)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()[-2000:]
     return _complete_lines(log)
 
 
@@ -77,11 +104,11 @@ def _key(rec):
 
 def test_sigkilled_evaluate_keeps_every_finished_episode_and_resumes_to_the_full_count(tmp_path):
     out, log = tmp_path / "ev", tmp_path / "ev" / "episodes.jsonl"
-    first = _run_and_kill_at(_cmd(out), log, 2)
-    assert len(first) >= 2 and all(json.loads(x) for x in first)
-    second = _run_and_kill_at(_cmd(out, "--resume"), log, len(first) + 2)
+    first = _run_and_kill_after(out, log, 2)
+    assert len(first) == 2 and all(json.loads(x) for x in first)
+    second = _run_and_kill_after(out, log, 3, "--resume")
     assert second[:len(first)] == first                   # appended to, never rewritten
-    assert len(first) + 2 <= len(second) < TOTAL
+    assert len(second) == 5 < TOTAL
     # a line cut by a kill, then a resume killed while it rewrites the log without it
     with log.open("a") as fh:
         fh.write(second[-1][:25])
