@@ -18,11 +18,14 @@ from comanip.scenarios import load_scenario
 
 
 def _agent(bench, role, **kw):
-    sensor = NetFTClient(*bench.addresses[role]["sensor"], timeout_s=0.1)
+    """A sensor client, a stage driver and an agent on the bench's ``role`` arm. The agent waits
+    1 s for a record (``sensor_timeout_s``), not its 0.1 s default: the test machine's cores are
+    shared, and a stalled bench thread would otherwise end a run on a sensor timeout."""
+    sensor = NetFTClient(*bench.addresses[role]["sensor"], timeout_s=1.0)
     sensor.start()
     sensor.read(2.0)
     stage = LineStageDriver(bench.stage_url(role), timeout_s=1.0)
-    return sensor, stage, Agent(role, bench.scenario, sensor, stage, **kw)
+    return sensor, stage, Agent(role, bench.scenario, sensor, stage, **{"sensor_timeout_s": 1.0, **kw})
 
 
 def _rows(path):
@@ -50,7 +53,7 @@ def test_leader_runs_a_few_cycles_and_logs_each(tmp_path):
 
 def test_agent_stops_its_stage_on_sensor_timeout(tmp_path):
     with Bench("paper") as bench:
-        sensor, stage, agent = _agent(bench, "follower", rate_hz=100, max_steps=100_000,
+        sensor, stage, agent = _agent(bench, "follower", rate_hz=100, max_steps=100_000, sensor_timeout_s=0.1,
                                       log_path=tmp_path / "f.jsonl")
         result = []
         with sensor, stage:

@@ -344,7 +344,8 @@ def test_an_agent_whose_stage_hits_a_limit_switch_stops_it_and_ends_in_one_line(
         sensor.read(2.0)
         t = s.stage.travel_um
         with sensor, DS102Stage(bench.stage_url("leader"), [[-t, t]] * 3, DS102Settings(pipeline=True)) as stage:
-            agent = Agent("leader", s, sensor, stage, rate_hz=100, max_steps=200, log_path=tmp_path / "l.jsonl")
+            agent = Agent("leader", s, sensor, stage, rate_hz=100, max_steps=200, sensor_timeout_s=1.0,
+                          log_path=tmp_path / "l.jsonl")
             assert agent.run() == EXIT_STAGE
         assert agent.reason.startswith("stage_error: DS102 axis ") and "limit" in agent.reason
         assert "\n" not in agent.reason

@@ -102,7 +102,7 @@ def test_an_agent_on_pynetft_drives_the_bench(tmp_path):
         sensor.start()
         sensor.read(2.0)
         with sensor, LineStageDriver(bench.stage_url("leader"), timeout_s=1.0) as stage:
-            agent = Agent("leader", bench.scenario, sensor, stage, rate_hz=100, max_steps=5,
+            agent = Agent("leader", bench.scenario, sensor, stage, rate_hz=100, max_steps=5, sensor_timeout_s=1.0,
                           log_path=tmp_path / "leader.jsonl")
             assert agent.run() == 0, agent.reason
         assert bench.stages["leader"].move_count == 5

@@ -61,8 +61,8 @@ def test_an_agent_records_every_cycle_as_its_log_does(tmp_path):
         sensor.start()
         sensor.read(5.0)          # the first record (a loaded machine takes its time)
         stage = LineStageDriver(bench.stage_url("leader"), timeout_s=1.0)
-        agent = Agent("leader", bench.scenario, sensor, stage, rate_hz=100, max_steps=25, log_path=log,
-                      mcap_path=mcap)
+        agent = Agent("leader", bench.scenario, sensor, stage, rate_hz=100, max_steps=25, sensor_timeout_s=1.0,
+                      log_path=log, mcap_path=mcap)
         with sensor, stage:
             assert agent.run() == 0
     rec, steps, n = check_against_log(mcap, log, "leader")
