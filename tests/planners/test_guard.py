@@ -733,6 +733,20 @@ def test_a_suspicion_the_probe_cannot_settle_latches_unresolved_tare(read_back):
     assert max(forces) <= 300.0 + 1e-6
 
 
+def test_only_the_steps_the_suspicion_cuts_count_towards_unresolved_tare():
+    """At 100 mN with no read-back, the planner's 5 um lengthening steps are cut by the share
+    rule whether or not a (here tiny) offset is suspected: the suspicion holds nothing back, and
+    sixty such steps do not latch (each counted would have latched after twenty)."""
+    u = F / np.linalg.norm(F)
+    g = guard(noise_mN=0.5, max_step_um=5.0, max_held_steps=20)
+    f = 100.0 * u
+    g.filter(np.zeros(3), f)
+    g.state[0]["offset"] = 1e-3 * u
+    for _ in range(60):
+        assert np.dot(g.filter(-5.0 * u, f), u) < 0.0        # cut, yet moving
+    assert not g.stopped and int(g.state[0]["probe_held"]) == 0
+
+
 def test_a_stage_that_moves_again_settles_the_suspicion_and_is_not_latched():
     """Read late each cycle, as an agent reads (``partner_steps(1)``: two moves of the other
     arm between readings), the other arm comes 10 um closer (slack) while this arm's stage is

@@ -88,8 +88,8 @@ the planner commands (um), and returns the increment that is safe to execute:
   towards the limit for ever; its own force reading is all it needs to tell. Off by
   default. With it, a suspected tare that the slack probe cannot settle latches too
   (``"unresolved_tare"``), after that many steps held with no verdict: the moves of rounds
-  that ended at their spare moves (a blocked stage, one at its travel) and the steps the
-  offset cut with no read-back to probe by.
+  that ended at their spare moves (a blocked stage, one at its travel) and the steps that
+  only the offset cut, with no read-back to probe by.
 
 Forces in mN, lengths in um, stiffness in mN/um. The rules are compiled kernels on a
 :data:`GUARD_MODEL` and a :data:`GUARD_STATE` record (:func:`guard_filter`,
@@ -747,9 +747,9 @@ def track_offset(model, state, reading, has_position, position):
 @kernel
 def _count_unresolved(model, state, steps):
     """Count ``steps`` more steps a suspected tare held the arm with no verdict (a probe round
-    that ended at its spare moves: a blocked stage, one at its travel; a step the offset cuts
-    with no read-back to probe by); after ``max_held_steps`` of them with no verdict between
-    the guard latches (``unresolved_tare``)."""
+    that ended at its spare moves: a blocked stage, one at its travel; a step that only the
+    offset cuts, with no read-back to probe by); after ``max_held_steps`` of them with no
+    verdict between, whatever the steps between, the guard latches (``unresolved_tare``)."""
     s = state
     s.probe_held += steps
     if model.max_held_steps > 0 and s.probe_held >= model.max_held_steps:
@@ -837,11 +837,15 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         _start_probe(m, s, _probe_pull(m, s, vec3.add(force, offset), position), position)
         s.held_in_row = 0
         return probe_move(m, s, position)
-    if _nonzero(offset):                                  # cut, and no read-back to probe by
-        _count_unresolved(m, s, 1)
-        if s.stopped:
-            s.holds += 1
-            return zero
+    if _nonzero(offset):                                  # no read-back to probe by
+        plain = vec3.norm(force) + m.error                # as the guard would judge it unsuspecting
+        plain_target = plain + m.share * (m.limit - plain) if plain < m.limit else plain
+        if predicted_force_norm_along(m, force, as_made(step, m.stage_resolution), zero, direction,
+                                      tilt) <= plain_target:
+            _count_unresolved(m, s, 1)                    # the suspicion alone cuts this step
+            if s.stopped:
+                s.holds += 1
+                return zero
     # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
     lo, hi = 0.0, 1.0
     if predicted_force_norm_along(m, force, zero, offset, direction, tilt) > target:
