@@ -749,13 +749,24 @@ def _count_unresolved(model, state, steps):
     """Count ``steps`` more steps a suspected tare held the arm with no verdict (a probe round
     that ended at its spare moves: a blocked stage, one at its travel; a step that only the
     offset cuts, with no read-back to probe by); after ``max_held_steps`` of them with no
-    verdict between, whatever the steps between, the guard latches (``unresolved_tare``)."""
+    verdict between, whatever the steps between, the guard latches (``unresolved_tare``).
+    Returns whether it did."""
     s = state
     s.probe_held += steps
     if model.max_held_steps > 0 and s.probe_held >= model.max_held_steps:
         s.probing = False
         s.stopped = True
         s.reason = UNRESOLVED_TARE
+        return True
+    return False
+
+
+@kernel
+def _rise_target(model, worst_mN):
+    """The force (mN) a step may raise the wire to from a worst true force ``worst_mN``: ``share``
+    of the room left below the limit ``L``; above ``L``, no rise."""
+    m = model
+    return worst_mN + m.share * (m.limit - worst_mN) if worst_mN < m.limit else worst_mN
 
 
 @kernel
@@ -810,8 +821,7 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         s.held_in_row = 0
         if _finite(has_position, position):
             return probe_move(m, s, position)
-        _count_unresolved(m, s, 1)                        # no read-back to judge a move by: held
-        if s.stopped:
+        if _count_unresolved(m, s, 1):                    # no read-back to judge a move by: held
             s.holds += 1
         return zero
     if s.returning:                                       # back where the probe began, judged as any step
@@ -828,7 +838,7 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
     if m.max_step > 0 and n > m.max_step:
         step = vec3.scale(step, m.max_step / n) if math.isfinite(n) else zero
     fn = vec3.norm(force) + lost + m.error               # the worst true force now
-    target = fn + m.share * (m.limit - fn) if fn < m.limit else fn   # above: no rise
+    target = _rise_target(m, fn)
     if predicted_force_norm_along(m, force, as_made(step, m.stage_resolution), offset, direction, tilt) <= target:
         s.held_in_row = 0
         return step                                       # judged as the stage will make it
@@ -838,12 +848,10 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         s.held_in_row = 0
         return probe_move(m, s, position)
     if _nonzero(offset):                                  # no read-back to probe by
-        plain = vec3.norm(force) + m.error                # as the guard would judge it unsuspecting
-        plain_target = plain + m.share * (m.limit - plain) if plain < m.limit else plain
-        if predicted_force_norm_along(m, force, as_made(step, m.stage_resolution), zero, direction,
-                                      tilt) <= plain_target:
-            _count_unresolved(m, s, 1)                    # the suspicion alone cuts this step
-            if s.stopped:
+        unsuspecting = _rise_target(m, vec3.norm(force) + m.error)
+        made = as_made(step, m.stage_resolution)
+        if predicted_force_norm_along(m, force, made, zero, direction, tilt) <= unsuspecting:
+            if _count_unresolved(m, s, 1):               # the suspicion alone cuts this step
                 s.holds += 1
                 return zero
     # |d - t s| is convex in t, so the allowed t form an interval from 0: bisect its end.
@@ -1175,7 +1183,8 @@ class SafetyGuard:
     def partner_steps(self, steps: int) -> None:
         """The other arm may move ``steps`` more times before this arm's next reading than the
         once a step the averaged direction counts (a caller that skipped cycles, or reads late,
-        after the other arm's move): its bound grows by that many of ``partner_max_step_um``."""
+        after the other arm's move): its bound grows by that many of ``partner_max_step_um``, and
+        the slack probe plans its rounds for them (:func:`partner_reach` each)."""
         self.state[0]["far_steps"] += max(int(steps), 0)
         self.state[0]["probe_partner"] += max(int(steps), 0)
         self.state[0]["partner_extra"] += max(int(steps), 0)
