@@ -6,6 +6,7 @@ waits are socket timeouts, and loops that wait for a record are bounded.
 
 from __future__ import annotations
 
+import itertools
 import socket
 import struct
 import threading
@@ -497,30 +498,53 @@ def test_record_layout_matches_struct():
 
 
 def test_read_mean_averages_the_records_since_the_last_call():
-    rng = np.random.default_rng(7)
-    with NetFTServer(source=lambda: [100.0, 0.0, 0.0] + rng.normal(0.0, 10.0, 3), rate_hz=1000.0) as srv, \
+    """The box's k-th sample is k mN along x and carries ft_sequence k, so the mean of the
+    records since the last call is known exactly: (first + newest) / 2. Between calls the test
+    waits until the box has sent five more records (how many of them have reached the socket
+    when the client drains is up to the kernel), until five means of at least five records
+    each were checked."""
+    calls = itertools.count(1)
+    with NetFTServer(source=lambda: [float(next(calls)), 0.0, 0.0], rate_hz=1000.0) as srv, \
             NetFTClient(*srv.address, timeout_s=1.0) as client:
         client.start()
-        client.read(1.0)
-        singles, means = [], []
-        for _ in range(25):
-            time.sleep(0.02)                                  # about 20 records a call
-            means.append(client.read_mean().force_mN)
-            time.sleep(0.02)
-            singles.append(client.read().force_mN)
-    singles, means = np.array(singles), np.array(means)
-    assert np.all(np.abs(means.mean(axis=0) - [100.0, 0.0, 0.0]) < 3.0)
-    assert singles.std(axis=0).mean() > 6.0                   # one record: 10 mN per axis
-    assert means.std(axis=0).mean() < 4.5                     # ~20 records: about 2.2 mN
+        last = client.read(1.0).ft_sequence
+        averaged, deadline = 0, time.monotonic() + 20.0
+        while averaged < 5:
+            assert time.monotonic() < deadline, f"{averaged} means of five records or more in 20 s"
+            sent = srv.stats.sent
+            while srv.stats.sent < sent + 5 and time.monotonic() < deadline:
+                time.sleep(0.001)
+            r = client.read_mean()
+            assert r.ft_sequence > last
+            assert r.force_mN[0] == pytest.approx((last + 1 + r.ft_sequence) / 2.0, abs=1e-3)
+            assert r.force_mN[1] == r.force_mN[2] == 0.0
+            averaged += r.ft_sequence - last >= 5
+            single = client.read()                            # one record: the newest alone
+            assert single.force_mN[0] == pytest.approx(single.ft_sequence, abs=1e-3)
+            last = single.ft_sequence
 
 
 def test_one_faulty_record_makes_the_mean_faulty():
-    values = iter([[1.0, 2.0, 3.0]] * 5 + [[np.nan, 0.0, 0.0]] + [[1.0, 2.0, 3.0]] * 10_000)
-    with NetFTServer(source=lambda: next(values), rate_hz=1000.0) as srv, \
+    armed, fired = threading.Event(), []                      # the ft_sequence of the faulty sample
+
+    def source():
+        k = next(calls)
+        if armed.is_set() and not fired:
+            fired.append(k)
+            return [np.nan, 0.0, 0.0]
+        return [1.0, 2.0, 3.0]
+
+    calls = itertools.count(1)
+    with NetFTServer(source=source, rate_hz=1000.0) as srv, \
             NetFTClient(*srv.address, timeout_s=1.0) as client:
         client.start()
-        time.sleep(0.05)
-        r = client.read_mean()
+        client.read(1.0)
+        armed.set()                                           # the stream runs: one sample goes bad
+        while True:
+            r = client.read_mean()
+            if fired and r.ft_sequence >= fired[0]:
+                break
+            assert r.ok                                       # every record before the faulty one
         assert not r.ok and r.status & STATUS_FAULT
-        time.sleep(0.02)
-        assert client.read_mean().ok                          # the next period is clean
+        r = client.read_mean()
+        assert r.ok and r.force_mN == pytest.approx([1.0, 2.0, 3.0])   # the next period is clean
