@@ -5,14 +5,18 @@ of seconds. Done here, up front, so that no test's own timing (an agent's first 
 timeout) includes it; what the tests measure is then the code, not the compiler.
 
 Hypothesis runs without its per-example deadline: a deadline is a wall-clock time, and on a
-loaded two-core machine a first example that compiles or waits for the CPU exceeds it.
+loaded two-core machine a first example that compiles or waits for the CPU exceeds it. The
+profile extends the one Hypothesis chose: on a CI machine (``CI`` set) that is its ``ci``
+profile, which derandomizes, so a CI run draws the same examples every time and a failure
+there is one anybody can rerun; elsewhere the examples are new each run.
 """
 
 import numpy as np
 import pytest
 from hypothesis import settings
 
-settings.register_profile("comanip", deadline=None)
+settings.register_profile("comanip", parent=settings.get_profile(settings.get_current_profile_name()),
+                          deadline=None)
 settings.load_profile("comanip")
 
 
