@@ -13,7 +13,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from comanip import vec3
 from comanip.jit import kernel
@@ -68,7 +67,11 @@ def rodrigues(force_mN, desired_force_mN, angle):
 
 
 def rotation_towards(force_mN, desired_force_mN, angle: float) -> np.ndarray:
-    """Eq. 8 by scipy's ``Rotation``: the reference :func:`rodrigues` is tested against."""
+    """Eq. 8 by scipy's ``Rotation``: the reference :func:`rodrigues` is tested against.
+
+    scipy is imported here, not with the module: it is a third of a second of every process's
+    start, and the planners never call this."""
+    from scipy.spatial.transform import Rotation
     axis = np.cross(force_mN, desired_force_mN)
     n = np.linalg.norm(axis)
     if n < 1e-12 or angle == 0.0:
