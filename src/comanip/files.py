@@ -3,14 +3,16 @@
 Every output of comanip (logs, metrics, summaries, figures, parameter files) is written to
 a temporary file in the same folder, flushed to disk and renamed over its target
 (``os.replace`` is atomic on POSIX and Windows within one file system). A reader, or a run
-that resumes, never sees half a file.
+that resumes, never sees half a file. The new file gets the permissions a plain ``open`` would
+give it (``0o666`` less the umask), or those of the file it replaces.
 """
 
 from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import secrets
+import stat
 from pathlib import Path
 from typing import Iterator
 
@@ -26,9 +28,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     ...     tmp.write_text("...")
     """
     path = Path(path)
-    fd, name = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    tmp = Path(name)
+    tmp = _new_file_beside(path)
     try:
         yield tmp
         with open(tmp, "rb+") as fh:               # what was written reaches the disk before the rename
@@ -38,6 +38,30 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def _new_file_beside(path: Path) -> Path:
+    """An empty, new file ``.<name>.<random>.tmp`` in ``path``'s folder, with the permissions
+    ``path`` has, or else those of a newly opened file (the umask applies, as for ``open``;
+    ``tempfile.mkstemp`` would make it readable by its owner alone)."""
+    try:
+        mode = stat.S_IMODE(os.stat(path).st_mode)
+    except OSError:
+        mode = None
+    for _ in range(100):
+        tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
+        try:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:
+            continue
+        try:
+            if mode is not None:
+                with contextlib.suppress(OSError):       # best effort: some file systems refuse
+                    os.chmod(fd if os.chmod in os.supports_fd else tmp, mode)
+        finally:
+            os.close(fd)
+        return tmp
+    raise FileExistsError(f"no free temporary name beside {path}")
 
 
 def write_text(path: str | Path, text: str) -> Path:
