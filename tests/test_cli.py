@@ -1,6 +1,10 @@
 """The command line: a bad scenario file, ``--set``, ``--seed`` or ``--out`` is one line on stderr
 and exit 2 before anything runs; a failed episode says which criterion failed; counts print as
-whole numbers."""
+whole numbers; output to a reader that went away ends quietly."""
+
+import os
+import subprocess
+import sys
 
 import pytest
 
@@ -99,3 +103,29 @@ def test_metrics_table_counts_and_measurements():
     assert lines["slack events"] == "3" and lines["success (1 = yes)"] == "0"
     assert lines["steps until both done"] == "never" and lines["peak force (mN)"] == "12.00"
     assert lines["steps until |F - F_d| stays within 10 %"] == "2.50"      # not a whole number: as is
+
+
+def test_output_to_a_reader_that_went_away_ends_quietly():
+    """`comanip scenarios paper | head`: the reader closes the pipe; no traceback, and the
+    exit status of a writer ended by a broken pipe (141)."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)                                    # the reader is gone before a byte
+    try:
+        p = subprocess.run([sys.executable, "-m", "comanip.cli", "scenarios", "paper"], stdout=write_end,
+                           stderr=subprocess.PIPE, text=True, timeout=60)
+    finally:
+        os.close(write_end)
+    assert p.stderr == "" and p.returncode == 141
+
+
+def test_a_broken_pipe_that_is_not_the_output_is_not_hidden(monkeypatch):
+    """A socket's broken pipe (a stage server gone) is an error: main does not swallow it."""
+    import comanip.cli as cli
+
+    def run(args):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr("comanip.commands.scenarios.run", run)
+    monkeypatch.setattr(cli, "_stdout_reader_gone", lambda: False, raising=False)
+    with pytest.raises(BrokenPipeError):
+        main(["scenarios"])

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import select
 import sys
 
 from comanip.config import ConfigError
@@ -56,7 +58,9 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args._run(args) or 0)
+        code = int(args._run(args) or 0)
+        sys.stdout.flush()                # a reader gone shows here, not at the exit's flush
+        return code
     except (ConfigError, PlannerInputError) as exc:
         print(f"comanip: {exc}", file=sys.stderr)
         return 2
@@ -66,6 +70,24 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("comanip: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        if not _stdout_reader_gone():
+            raise                         # a socket's, not the output's: not ours to hide
+        # `comanip scenarios paper | head`: the reader has what it wanted. Point stdout at
+        # /dev/null so that the flush at exit does not fail again, and end as `head`'s
+        # writers do.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
+
+
+def _stdout_reader_gone() -> bool:
+    """Whether stdout is a pipe whose reading end was closed (poll reports an error on it)."""
+    try:
+        poller = select.poll()
+        poller.register(sys.stdout.fileno(), select.POLLOUT)
+        return any(ev & select.POLLERR for _, ev in poller.poll(0))
+    except (AttributeError, OSError, ValueError):   # no poll (Windows), no real stdout
+        return False
 
 
 if __name__ == "__main__":  # pragma: no cover
