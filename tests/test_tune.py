@@ -172,3 +172,52 @@ def test_bad_scenario_options_are_one_line_before_any_trial(tmp_path, capsys, ar
     assert out == "" and err.count("\n") == 1 and err.startswith("comanip: ") and "Traceback" not in err
     assert message in err
     assert not db.exists()
+
+
+def _my_bench(path, stiffness=40.0, noise=3.0):
+    """The shipped paper scenario with another wire and sensor noise: a user's own bench."""
+    from importlib import resources
+    text = resources.files("comanip.scenarios").joinpath("paper.toml").read_text()
+    text = text.replace("stiffness = 69.3", f"stiffness = {stiffness}", 1)
+    path.write_text(text.replace('name = "paper"', 'name = "mybench"') + f"\n")
+    from comanip.scenarios import load_scenario
+    s = load_scenario(path)
+    assert s.wire.stiffness == stiffness
+    return s
+
+
+def test_tuning_scenarios_around_a_users_scenario_keep_its_wire_and_sensor(tmp_path):
+    mine = _my_bench(tmp_path / "mybench.toml")
+    scen = tuning_scenarios(3, seed=1, base=tmp_path / "mybench.toml", max_steps=100)
+    assert scen[0].wire == mine.wire and scen[0].leader.goal_um == mine.leader.goal_um
+    for s in scen[1:]:                                     # drawn around it, as evaluate --scenario
+        assert s.wire.stiffness == 40.0 and s.sensor.samples == mine.sensor.samples
+        assert s.leader.goal_um != mine.leader.goal_um
+    paper = tuning_scenarios(3, seed=1, max_steps=100)     # no base: paper and evaluate's own episodes
+    assert [s.wire.stiffness for s in paper] == [69.3] * 4
+
+
+def test_tune_scenario_file_from_the_command_line_and_its_resume(tmp_path, capsys):
+    from comanip.cli import main
+    path = tmp_path / "mybench.toml"
+    mine = _my_bench(path)
+    db, out = tmp_path / "t.db", tmp_path / "tuned.toml"
+    head = ["tune", "--scenario", str(path), "--storage", f"sqlite:///{db}", "--max-steps", "80", "--no-progress",
+            "--scenarios", "1", "--out", str(out)]
+    assert main([*head, "--trials", "2"]) == 0
+    report = capsys.readouterr().out
+    assert "scenarios: mybench + 1 random" in report
+    meta = tomllib.loads(out.read_text())["meta"]
+    noise, quantum = mine.sensor.noise_mN / mine.sensor.samples ** 0.5, mine.sensor.quantum_mN
+    assert meta["scenario"] == "mybench" and meta["trials"] == 2
+    assert (meta["noise_mN"], meta["quantum_mN"]) == pytest.approx((noise, quantum))   # its own sensor's
+    assert main([*head, "--trials", "3"]) == 0             # the same settings resume
+    capsys.readouterr()
+    assert main([*head[:-4], "--scenarios", "2", "--out", str(out), "--trials", "4"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--scenarios was 1, now 2" in err and "use another --study" in err
+    path.write_text(path.read_text().replace("stiffness = 40.0", "stiffness = 41.0"))
+    assert main([*head, "--trials", "4"]) == 2              # the file was edited: another scenario
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--scenario file's content changed" in err
+    assert len(_complete(f"sqlite:///{db}", "comanip")) == 3

@@ -64,11 +64,11 @@ def _tilt(u: np.ndarray, angle: float, rng) -> np.ndarray:
 
 
 def random_scenario(seed: int, index: int, noise_mN: float, quantum_mN: float = NANO43_QUANTUM_MN,
-                    faults: str = "none", around: str | None = None, stage_resolution_um: float | None = None,
+                    faults: str = "none", around=None, stage_resolution_um: float | None = None,
                     belief_stiffness: float = 1.0, belief_length: float = 1.0):
     """Episode ``index`` of an evaluation seeded by ``seed``, at reading noise ``noise_mN`` (mN).
 
-    ``around`` (a scenario's name or path; default: none): the episode is drawn around that
+    ``around`` (a scenario's name or path, or a ``Scenario``; default: none): the episode is drawn around that
     scenario instead (:func:`_around`), its arms, wire, sensor and ``[scale]`` kept.
 
     ``stage_resolution_um`` (default: the scenario's) sets both stages' resolution (um); the
@@ -123,9 +123,9 @@ def _bench_keys(job: dict) -> dict:
             "belief_length": job.get("belief_length", 1.0)}
 
 
-def _around(name: str, rng, noise_mN: float, quantum_mN: float, faults: str):
-    """An episode drawn around the scenario ``name``: its start force turned by up to 20 deg and
-    0.6-1.4 times as large, its goal 0.3-1.2 times as far and turned by up to 25 deg, its desired
+def _around(name, rng, noise_mN: float, quantum_mN: float, faults: str):
+    """An episode drawn around the scenario ``name`` (a name, a path or a ``Scenario``): its
+    start force turned by up to 20 deg and 0.6-1.4 times as large, its goal 0.3-1.2 times as far and turned by up to 25 deg, its desired
     force turned by up to 15 deg and 0.7-1.3 times as large (each below the force limit), its
     sensor's reading noise ``noise_mN`` (mN, the scenario's samples a reading) and counts
     ``quantum_mN``; ``faults="mild"`` as for the paper's, spikes scaled by its ``[scale]``."""
@@ -166,17 +166,22 @@ def _fault(rng, faults: str, spike_mN: float) -> tuple[str, dict]:
     }[kind]
 
 
+def _scenario(scenario):
+    """A scenario given by name, by path (read once a process) or as a ``Scenario``."""
+    return _load(scenario) if isinstance(scenario, (str, Path)) else scenario
+
+
 @functools.lru_cache(maxsize=8)
-def _scenario(name: str):
-    """A scenario by name or path, read once a process."""
+def _load(name: str | Path):
     from comanip.scenarios import load_scenario
     return load_scenario(name)
 
 
-def scenario_levels(name: str) -> tuple[float, float]:
-    """The reading noise (mN per axis, before rounding) and counts (mN) of the scenario ``name``'s
-    own sensor: ``comanip evaluate --scenario``'s defaults."""
-    sens = _scenario(name).sensor
+def scenario_levels(scenario) -> tuple[float, float]:
+    """The reading noise (mN per axis, before rounding) and counts (mN) of a scenario's own
+    sensor (a name, a path or a ``Scenario``): the defaults of ``comanip evaluate --scenario``
+    and ``comanip tune --scenario``."""
+    sens = _scenario(scenario).sensor
     return float(sens.noise_mN / math.sqrt(sens.samples)), float(sens.quantum_mN)
 
 

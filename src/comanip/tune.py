@@ -12,7 +12,10 @@ guarded runs; ``--faults mild`` gives each random episode one of evaluate's mild
 (missed stage steps, force spikes, a blocked or reversing leader, a short dropout) and
 needs ``--guard``: without it the planners refuse a dropout's missing readings and the
 trial stops. The settings are part of the study (a resume with others is refused) and
-of the parameter file's ``[meta]``. The objective is minimised and lexicographic in effect::
+of the parameter file's ``[meta]``. ``--scenario NAME|FILE`` tunes for another bench: that
+scenario (its wire, sensor, arms and limits) instead of "paper", and random episodes drawn
+around it as ``comanip evaluate --scenario`` draws them (its sensor's noise and counts unless
+``--noise``/``--quantum`` say otherwise). The objective is minimised and lexicographic in effect::
 
     J = 1000 * (1 - success rate) + mean(peak force / Fm) + 0.1 * mean(steps / max_steps)
 
@@ -36,6 +39,7 @@ the best trial is never worse than them. Trials run ``--workers`` at a time on
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import math
 import os
@@ -47,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from comanip.batch import BATCH_METHODS, run_batch
-from comanip.evaluate import NANO43_QUANTUM_MN, random_scenario
+from comanip.evaluate import NANO43_QUANTUM_MN, random_scenario, scenario_levels
 from comanip.config import ConfigError, record_to_dict
 from comanip.files import atomic_path
 from comanip.planners.params import PlannerParams, default_params, load_params, params_to_toml, replace
@@ -126,17 +130,20 @@ def suggest(trial, space: dict) -> dict:
     return out
 
 
-def tuning_scenarios(n_random: int = 20, seed: int = 0, base: str | Scenario = "paper",
+def tuning_scenarios(n_random: int = 20, seed: int = 0, base: str | Scenario | None = None,
                      max_steps: int | None = None, noise_mN: float = 0.5, quantum_mN: float = NANO43_QUANTUM_MN,
                      faults: str = "none") -> list[Scenario]:
-    """``base`` plus ``n_random`` episodes of ``comanip evaluate`` drawn from ``seed``
-    (:func:`comanip.evaluate.random_scenario`, at reading noise ``noise_mN`` mN per axis,
-    counts of ``quantum_mN``, ``faults`` "none" or "mild"): the distribution the evaluation
-    reports on is the one tuned for."""
-    base = base if isinstance(base, Scenario) else load_scenario(base)
-    out = [base]
+    """The scenario set of a study: ``base`` plus ``n_random`` episodes of ``comanip evaluate``
+    drawn from ``seed`` (:func:`comanip.evaluate.random_scenario`, at reading noise
+    ``noise_mN`` mN per axis, counts of ``quantum_mN``, ``faults`` "none" or "mild"): the
+    distribution the evaluation reports on is the one tuned for.
+
+    ``base`` None: the shipped "paper" and evaluate's own episodes; a scenario (name, path or
+    :class:`Scenario`): it, and episodes drawn around it (as ``evaluate --scenario``)."""
+    around = None if base is None else (base if isinstance(base, Scenario) else load_scenario(base))
+    out = [around if around is not None else load_scenario("paper")]
     for i in range(n_random):
-        s, _ = random_scenario(seed, i, noise_mN, quantum_mN, faults)
+        s, _ = random_scenario(seed, i, noise_mN, quantum_mN, faults, around=around)
         out.append(s.with_overrides(name=f"random{i}"))
     if max_steps is not None:
         out = [s.with_overrides(max_steps=int(max_steps)) for s in out]
@@ -213,9 +220,41 @@ class TuneResult:
 def _settings(c: dict) -> str:
     """One line of a study's config: its scenario set and how the episodes run."""
     steps = "" if c.get("max_steps") is None else f", max_steps {c['max_steps']}"
-    return (f"scenarios: paper + {c['n_random']} random (seed {c['seed']}, noise {c['noise_mN']:g} mN, "
+    return (f"scenarios: {c.get('scenario', 'paper')} + {c['n_random']} random (seed {c['seed']}, noise {c['noise_mN']:g} mN, "
             f"quantum {c['quantum_mN']:g} mN, faults {c['faults']}){steps}, method {c['method']}, "
             f"{c['seeds_per_scenario']} seed(s) each, guard {'on' if c['guard'] else 'off'}")
+
+
+def _digest(scenario: Scenario) -> str:
+    """A scenario's fingerprint (its validated content, not its file's bytes): a study resumed
+    with an edited scenario file is refused."""
+    text = json.dumps(scenario.to_dict(), sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+
+#: A study's config keys as the options that set them.
+_OPTION = {"n_random": "--scenarios", "seed": "--seed", "method": "--method", "max_steps": "--max-steps",
+           "seeds_per_scenario": "--seeds-per-scenario", "guard": "--guard", "faults": "--faults",
+           "noise_mN": "--noise", "quantum_mN": "--quantum", "scenario": "--scenario",
+           "scenario_sha256": "the --scenario file's content"}
+
+
+def _differences(was: dict, now: dict) -> str:
+    """What differs between a study's stored config and this run's, in the options' names."""
+    out = []
+    for key in [*was, *(k for k in now if k not in was)]:
+        a, b = was.get(key, "(none)"), now.get(key, "(none)")
+        if a != b:
+            name = _OPTION.get(key, key)
+            out.append(f"{name} was {a}, now {b}" if key != "scenario_sha256" else f"{name} changed")
+    return ", ".join(out) or "(none)"
+
+
+def _levels(base: Scenario | None, noise_mN, quantum_mN) -> tuple:
+    """The reading noise and counts (mN) of a study's random episodes: as given, else the base
+    scenario's own sensor's, else 0.5 mN and a Nano-43's counts (evaluate's paper episodes)."""
+    own = (0.5, NANO43_QUANTUM_MN) if base is None else scenario_levels(base)
+    return (own[0] if noise_mN is None else noise_mN), (own[1] if quantum_mN is None else quantum_mN)
 
 
 def _check_settings(noise_mN: float, quantum_mN: float, faults: str, guard: bool) -> None:
@@ -268,12 +307,14 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
          n_random: int = 20, seed: int = 0, method: str = "proposed", max_steps: int | None = None,
          seeds_per_scenario: int = 1, scheduler: str | None = None, workers: int | None = None,
          out: str | Path | None = None, progress: bool = True, sampler_seed: int | None = None,
-         guard: bool = False, faults: str = "none", noise_mN: float = 0.5,
-         quantum_mN: float = NANO43_QUANTUM_MN) -> TuneResult:
+         guard: bool = False, faults: str = "none", noise_mN: float | None = None,
+         quantum_mN: float | None = None, scenario: str | Scenario | None = None) -> TuneResult:
     """Run (or resume) an Optuna study until it holds ``trials`` finished trials.
 
-    ``storage``: any Optuna storage URL (None: in memory). ``n_random``/``seed``/``noise_mN``/
-    ``quantum_mN``/``faults``: the scenario set (:func:`tuning_scenarios`; ``faults="mild"``
+    ``storage``: any Optuna storage URL (None: in memory). ``scenario``/``n_random``/``seed``/
+    ``noise_mN``/``quantum_mN``/``faults``: the scenario set (:func:`tuning_scenarios`;
+    ``scenario`` None: "paper"; ``noise_mN`` and ``quantum_mN`` default to the scenario's own
+    sensor, or 0.5 mN and a Nano-43's counts for "paper"'s evaluate episodes; ``faults="mild"``
     needs ``guard``); ``max_steps`` caps every episode; ``guard``: every episode with the
     safety guard. All of them are the study's: a resume with others is refused.
     ``workers``/``scheduler``: as :func:`comanip.executors.get_executor`; that many
@@ -291,11 +332,13 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
         raise ConfigError(f"tune: method {method!r} is not modelled by the batched simulator "
                           f"(tunable: {', '.join(BATCH_METHODS)})")
     guard = bool(guard)
+    base = None if scenario is None else (scenario if isinstance(scenario, Scenario) else load_scenario(scenario))
+    noise_mN, quantum_mN = _levels(base, noise_mN, quantum_mN)
     _check_settings(noise_mN, quantum_mN, faults, guard)
     noise_mN, quantum_mN = float(noise_mN), float(quantum_mN)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    scenarios = tuning_scenarios(n_random, seed, max_steps=max_steps, noise_mN=noise_mN, quantum_mN=quantum_mN,
-                                 faults=faults)
+    scenarios = tuning_scenarios(n_random, seed, base=base, max_steps=max_steps, noise_mN=noise_mN,
+                                 quantum_mN=quantum_mN, faults=faults)
     space = search_space(method)
     sampler = optuna.samplers.TPESampler(seed=sampler_seed if sampler_seed is not None else seed,
                                          n_startup_trials=min(20, max(trials // 5, 5)))
@@ -304,9 +347,12 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
     config = {"n_random": n_random, "seed": seed, "method": method, "max_steps": max_steps,
               "seeds_per_scenario": seeds_per_scenario, "guard": guard, "faults": faults,
               "noise_mN": noise_mN, "quantum_mN": quantum_mN}
+    if base is not None:              # a study of "paper" keeps the config it always had
+        config["scenario"] = base.name
+        config["scenario_sha256"] = _digest(base)
     if "config" in study.user_attrs and study.user_attrs["config"] != config:
-        raise ConfigError(f"study {study_name!r} was run with {study.user_attrs['config']}, not {config}: "
-                          "use another --study")
+        raise ConfigError(f"study {study_name!r} was run with other settings: "
+                          f"{_differences(study.user_attrs['config'], config)}; use another --study")
     study.set_user_attr("config", config)
     _recover_stale(study)
     if not study.get_trials(deepcopy=False):
@@ -365,6 +411,8 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
                 "default_objective": dv, "trials": len(done), "method": method, "scenarios": n_random,
                 "seed": seed, "seeds_per_scenario": seeds_per_scenario, "noise_mN": noise_mN,
                 "quantum_mN": quantum_mN, "faults": faults, "guard": guard}
+        if base is not None:
+            meta["scenario"] = base.name
         if max_steps is not None:
             meta["max_steps"] = int(max_steps)
         text += "\n[meta]\n" + "".join(f"{k} = {_toml_value(v)}\n" for k, v in meta.items())
@@ -388,23 +436,30 @@ def _toml_value(v) -> str:
 
 # -- the CLI ---------------------------------------------------------------------------------
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--trials", type=int, default=100, help="total finished trials wanted (resume continues to it)")
+    parser.add_argument("--trials", type=int, default=100,
+                        help="total finished trials wanted (resume continues to it; default 100)")
     parser.add_argument("--storage", default="sqlite:///comanip-tune.db",
                         help="Optuna storage URL (default: sqlite:///comanip-tune.db; 'memory': none)")
-    parser.add_argument("--study", default="comanip", help="study name in the storage")
-    parser.add_argument("--scenarios", type=int, default=20, help="random scenarios besides 'paper'")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the random scenarios and the sampler")
-    parser.add_argument("--seeds-per-scenario", type=int, default=1, help="noise seeds per scenario")
-    parser.add_argument("--method", default="proposed", choices=BATCH_METHODS)
+    parser.add_argument("--study", default="comanip", help="study name in the storage (default comanip)")
+    parser.add_argument("--scenario", default=None, metavar="NAME|FILE",
+                        help="tune for this scenario (your wire, sensor and arms), with the random episodes drawn "
+                             "around it as evaluate --scenario does (default: paper, and evaluate's own episodes)")
+    parser.add_argument("--scenarios", type=int, default=20,
+                        help="random episodes besides the scenario itself (default 20)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the random scenarios and the sampler (default 0)")
+    parser.add_argument("--seeds-per-scenario", type=int, default=1, help="noise seeds per scenario (default 1)")
+    parser.add_argument("--method", default="proposed", choices=BATCH_METHODS, help="(default proposed)")
     parser.add_argument("--max-steps", type=int, default=None, help="cap of every episode (default: scenario's)")
     parser.add_argument("--guard", action="store_true",
                         help="tune with the safety guard on in every episode (as comanip evaluate --guard)")
     parser.add_argument("--faults", default="none", metavar="none|mild",
                         help="mild: one random fault in each random episode, as comanip evaluate (needs --guard)")
-    parser.add_argument("--noise", default=0.5, metavar="MN",
-                        help="reading noise of the random episodes, mN per axis before rounding (default 0.5)")
-    parser.add_argument("--quantum", default=NANO43_QUANTUM_MN, metavar="MN",
-                        help="sensor count of the random episodes in mN (default: Nano-43, 7.8125; 0: none)")
+    parser.add_argument("--noise", default=None, metavar="MN",
+                        help="reading noise of the random episodes, mN per axis before rounding "
+                             "(default 0.5; with --scenario, its sensor's)")
+    parser.add_argument("--quantum", default=None, metavar="MN",
+                        help="sensor count of the random episodes in mN "
+                             "(default: Nano-43, 7.8125; with --scenario, its sensor's; 0: none)")
     parser.add_argument("--workers", type=int, default=None, help="trials at a time (local processes; 1: serial)")
     parser.add_argument("--scheduler", default=None, help="Dask scheduler address tcp://host:port")
     parser.add_argument("--out", default=None, help="parameter file to write (default: tuned-<study>.toml)")
@@ -431,8 +486,10 @@ def run(args: argparse.Namespace) -> int:
                                ("--max-steps", args.max_steps, 1), ("--workers", args.workers, 1)):
         if value is not None and value < least:
             raise ConfigError(f"{name} must be >= {least}, got {value}")
-    noise, quantum = _mN("--noise", args.noise), _mN("--quantum", args.quantum)
-    _check_settings(noise, quantum, args.faults, args.guard)
+    base = load_scenario(args.scenario) if args.scenario is not None else None
+    noise = None if args.noise is None else _mN("--noise", args.noise)
+    quantum = None if args.quantum is None else _mN("--quantum", args.quantum)
+    _check_settings(*_levels(base, noise, quantum), args.faults, args.guard)
     storage = None if args.storage in ("memory", "") else args.storage
     out = args.out or f"tuned-{args.study}.toml"
     _check_writable(Path(out))
@@ -440,7 +497,7 @@ def run(args: argparse.Namespace) -> int:
                seed=args.seed, method=args.method, max_steps=args.max_steps,
                seeds_per_scenario=args.seeds_per_scenario, scheduler=args.scheduler, workers=args.workers,
                out=out, progress=not args.no_progress, guard=args.guard, faults=args.faults,
-               noise_mN=noise, quantum_mN=quantum)
+               noise_mN=noise, quantum_mN=quantum, scenario=base)
     print(res.report())
     return 0
 
