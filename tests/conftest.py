@@ -11,7 +11,6 @@ profile, which derandomizes, so a CI run draws the same examples every time and 
 there is one anybody can rerun; elsewhere the examples are new each run.
 """
 
-import numpy as np
 import pytest
 from hypothesis import settings
 
@@ -22,24 +21,6 @@ settings.load_profile("comanip")
 
 @pytest.fixture(scope="session", autouse=True)
 def compiled_engine():
-    from comanip.cycle import cycle
-    from comanip.episode import episode_loop, make_guard, make_planners, run_episode
-    from comanip.scenarios import load_scenario
-    for guard in (False, True):
-        run_episode("paper", "robust", max_steps=20, guard=guard)
-    loop = episode_loop("paper", max_steps=3, guard=True, external_follower=True)   # the follower played outside
-    try:
-        observation = next(loop)
-        while True:
-            observation = loop.send(np.zeros(3))
-    except StopIteration:
-        pass
-    scenario = load_scenario("paper")
-    for role, planner in zip(("leader", "follower"), make_planners(scenario, "robust")):
-        force = np.asarray(scenario.follower.initial_force_mN, float) * (-1.0 if role == "leader" else 1.0)
-        planner.step(force, np.zeros(3))
-        guard = make_guard(role, scenario)
-        guard.check_reading(force, 1)
-        guard.filter(np.zeros(3), force, 1, np.zeros(3))
-        cycle(planner, guard, force, 2, np.zeros(3))
+    from comanip.episode import warm_up
+    warm_up()
     yield

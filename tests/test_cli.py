@@ -129,3 +129,28 @@ def test_a_broken_pipe_that_is_not_the_output_is_not_hidden(monkeypatch):
     monkeypatch.setattr(cli, "_stdout_reader_gone", lambda: False, raising=False)
     with pytest.raises(BrokenPipeError):
         main(["scenarios"])
+
+
+def test_a_compile_at_a_terminal_says_so_once(monkeypatch, capsys):
+    """A cold cache compiles for a minute: at a terminal the CLI says so, once; a kernel
+    already compiled (or loaded from the cache) says nothing."""
+    import numba
+    from numba.core import event
+
+    import comanip.cli as cli
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
+    note = cli._say_when_compiling()
+    try:
+        first = numba.njit(lambda x: x + 1)
+        second = numba.njit(lambda x: x * 2)
+        assert first(1) == 2 and second(2) == 4 and first(5) == 6
+    finally:
+        event.unregister("numba:compile", note)
+    err = capsys.readouterr().err
+    assert err.count("compiling the engine") == 1 and err.count("\n") == 1
+
+
+def test_no_compile_note_when_stderr_is_no_terminal(monkeypatch):
+    import comanip.cli as cli
+    monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
+    assert cli._say_when_compiling() is None

@@ -57,6 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
+    _say_when_compiling()
     try:
         code = int(args._run(args) or 0)
         sys.stdout.flush()                # a reader gone shows here, not at the exit's flush
@@ -78,6 +79,32 @@ def main(argv: list[str] | None = None) -> int:
         # writers do.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+
+
+def _say_when_compiling():
+    """At a terminal, one line on stderr when the engine starts to compile (a cold cache: the
+    first use after an install or an update), so that the wait is not silence. A kernel loaded
+    from the cache is no compile and says nothing; neither does output that is not a terminal.
+    Returns the listener (None when not at a terminal)."""
+    if not sys.stderr.isatty():
+        return None
+    from numba.core import event
+
+    class Note(event.Listener):
+        said = False
+
+        def on_start(self, ev):
+            if not self.said:
+                self.said = True
+                print("comanip: compiling the engine: once after an install or an update, 20-85 s ...",
+                      file=sys.stderr, flush=True)
+
+        def on_end(self, ev):
+            pass
+
+    note = Note()
+    event.register("numba:compile", note)
+    return note
 
 
 def _stdout_reader_gone() -> bool:

@@ -39,7 +39,7 @@ from comanip.scenarios import Scenario, load_scenario
 
 __all__ = ["EpisodeResult", "run_episode", "episode_loop", "ExternalFollower", "METHODS", "METHOD_ALIASES",
            "canonical_method", "make_planners", "make_leader", "make_follower", "make_guard", "make_guards",
-           "compute_metrics", "failed_criteria", "simulate"]
+           "compute_metrics", "failed_criteria", "simulate", "warm_up"]
 
 #: Method name -> (leader method, follower class, follower method).
 METHODS = {
@@ -278,6 +278,35 @@ def run_episode(scenario: Scenario | str = "paper", method: str = "proposed",
             if ep.k > k:
                 on_step(k, ep.row(k))
     return episode_result(ep)
+
+
+def warm_up() -> None:
+    """Compile, or load from the cache, the kernels that an episode, the bench and an agent run
+    (every method, guard on and off, a follower played from outside, one arm-cycle of each
+    planner). With a warm cache a fraction of a second; with a cold one (the first use after
+    an install or an update) it is the compile, done once, here, before anything waits on it:
+    ``comanip demo`` calls it before it starts its processes, the tests before the first test."""
+    from comanip.cycle import cycle
+    from comanip.scenarios import load_scenario
+    for method in METHODS:
+        for guard in (False, True):
+            run_episode("paper", method, max_steps=20, guard=guard)
+    loop = episode_loop("paper", max_steps=3, guard=True, external_follower=True)
+    try:
+        next(loop)
+        while True:
+            loop.send(np.zeros(3))
+    except StopIteration:
+        pass
+    scenario = load_scenario("paper")
+    for method in METHODS:
+        for role, planner in zip(("leader", "follower"), make_planners(scenario, method)):
+            force = np.asarray(scenario.follower.initial_force_mN, float) * (-1.0 if role == "leader" else 1.0)
+            planner.step(force, np.zeros(3))
+            guard = make_guard(role, scenario)
+            guard.check_reading(force, 1)
+            guard.filter(np.zeros(3), force, 1, np.zeros(3))
+            cycle(planner, guard, force, 2, np.zeros(3))
 
 
 def episode_result(ep: Episode) -> EpisodeResult:

@@ -22,7 +22,8 @@ def add_arguments(p) -> None:
                    help="also write the episode as MCAP (ROS 2 poses and wrenches, JSON diagnostics: "
                         "Foxglove, PlotJuggler; the extra 'mcap')")
     p.add_argument("--guard", action="store_true",
-                   help="a safety guard between each planner and its stage (as the agents run)")
+                   help="a safety guard between each planner and its stage: the agents' rules, with 5 %% of "
+                        "max_force in reserve (an agent holds 20 %%: on a bench the arms do not move in step)")
 
 
 def run(args) -> int:

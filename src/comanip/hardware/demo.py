@@ -346,6 +346,10 @@ def run(args) -> int:
     mcap = mcap_paths(getattr(args, "mcap", None))
     procs: dict[str, subprocess.Popen] = {}
     codes: dict[str, int | None] = {}
+    # The engine is compiled (or loaded) here first: on a cold cache the bench and both agents
+    # would each compile it at once, and an agent would not be ready within its time.
+    from comanip.episode import warm_up
+    warm_up()
     try:
         procs["bench"] = subprocess.Popen(
             _cmd("bench", *common, "--ports-file", str(ports_file), "--log", str(bench_log),
