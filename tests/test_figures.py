@@ -84,7 +84,8 @@ def _summary_rows():
     for noise, rates in ((0.05, (0.0, 0.996, 0.062)), (2.0, (0.0, 1.0, 0.5))):
         for m, rate in zip(("paper", "robust", "comparative"), rates):
             rows.append({"method": m, "noise_mN": noise, "success_rate": rate, "peak_p50_mN": 200.0 + 100 * rate,
-                         "peak_p95_mN": 350.0, "peak_max_mN": 420.0, "episodes": 10})
+                         "peak_p95_mN": 350.0, "peak_max_mN": 420.0, "episodes": 10,
+                         "reading_noise_mN": {0.05: 2.26, 2.0: 3.01}[noise]})   # Nano-43 counts
     return rows
 
 
@@ -272,6 +273,19 @@ def test_fig9_table_has_units_and_integer_counts(drawn, episodes):
         for key in ("settle_step", "done_step", "slack_events"):
             v = res.metrics[key]
             assert f"{int(v)}" in cells and f"{v:.1f}" not in cells, (key, v, cells)
+
+
+def test_summary_says_the_noise_before_and_after_the_counts(drawn):
+    """evaluate's levels are the noise before the Nano-43's rounding; the planners see the
+    rounded reading's, 2.26 mN at the level 0.05: both are on the axis."""
+    fig = drawn("evaluation")
+    for ax in fig.axes[:2]:
+        assert [t.get_text() for t in ax.get_xticklabels()] == ["0.05\n(2.3)", "2\n(3)"]
+        assert "with the rounding to counts" in ax.get_xlabel()
+    plain = figures.evaluation_figure([dict(r, reading_noise_mN=r["noise_mN"]) for r in _summary_rows()])
+    assert [t.get_text() for t in plain.axes[0].get_xticklabels()] == ["0.05", "2"]
+    assert plain.axes[0].get_xlabel() == "reading noise (mN per axis)"
+    plt.close(plain)
 
 
 def test_summary_shows_a_zero_percent_bar(drawn):

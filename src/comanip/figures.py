@@ -482,11 +482,21 @@ def evaluation_figure(rows: list[dict], max_force_mN: float | None = None, title
         b.plot(xs, pmax, "o", color=color, mec="k", ms=5)
     if max_force_mN is not None:
         b.axhline(max_force_mN, color="tab:red", ls="--", lw=0.9, label="max force (dashed)")
-    labels = [f"{n:g}" for n in noise]
+    # The level is the noise before the counts' rounding; with counts, the reading's own error
+    # (noise and rounding, averaged: what the planners see) is much larger, so it is shown too.
+    read = {}
+    for n in noise:
+        vals = [float(r["reading_noise_mN"]) for r in rows
+                if float(r["noise_mN"]) == n and r.get("reading_noise_mN") is not None]
+        read[n] = float(np.mean(vals)) if vals else np.nan
+    rounded = any(np.isfinite(read[n]) and abs(read[n] - n) > 0.01 * max(n, 1e-9) for n in noise)
+    labels = [f"{n:g}\n({read[n]:.2g})" if rounded and np.isfinite(read[n]) else f"{n:g}" for n in noise]
+    xlabel = ("reading noise; in brackets, with the rounding to counts (mN per axis)" if rounded
+              else "reading noise (mN per axis)")
     a.set(title="(a) success rate", ylabel="success rate (%)", ylim=(0, 122), xticks=x, xticklabels=labels,
-          xlabel="sensor noise (mN per axis)", yticks=np.arange(0, 101, 20))
+          xlabel=xlabel, yticks=np.arange(0, 101, 20))
     b.set(title="(b) peak force: p50 (bar), p95 (whisker), max (dot)", ylabel="peak force (mN)", xticks=x,
-          xticklabels=labels, xlabel="sensor noise (mN per axis)")
+          xticklabels=labels, xlabel=xlabel)
     for ax in (a, b):
         ax.grid(alpha=0.3, axis="y")
     a.legend(ncol=max(len(methods), 1), loc="upper center", **_LEGEND)
