@@ -154,3 +154,24 @@ def test_no_compile_note_when_stderr_is_no_terminal(monkeypatch):
     import comanip.cli as cli
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
     assert cli._say_when_compiling() is None
+
+
+def test_a_scenario_given_as_params_says_to_give_it_as_scenario(capsys):
+    from importlib import resources
+    with resources.as_file(resources.files("comanip.scenarios").joinpath("paper.toml")) as path:
+        assert main(["run", "--params", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "a scenario (it has a [wire] table), not a parameter file" in err
+    assert "--scenario" in err
+
+
+@pytest.mark.parametrize("argv, missing", [
+    (["--stage-url", "/dev/null"], "give --ports-file, or --sensor-port:"),
+    (["--stage-port", "5"], "give --ports-file, or --sensor-port:"),
+    ([], "give --ports-file, or --sensor-port and --stage-port (or --stage-url):"),
+])
+def test_an_agent_without_its_sensor_or_stage_names_what_is_missing(capsys, argv, missing):
+    pytest.importorskip("serial")
+    assert main(["agent", "leader", *argv]) == 2             # a usage error, as every other
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and missing in err

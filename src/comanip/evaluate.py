@@ -544,12 +544,13 @@ def _floats(text: str) -> list[float]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--episodes", type=int, default=100, help="random episodes per method and level")
+    parser.add_argument("--episodes", type=int, default=100, help="random episodes per method and level (default 100)")
     parser.add_argument("--noise", type=_floats, default=None,
                         help="reading noise levels, mN per axis before rounding (default 0.05,0.5,2; with "
                              "--scenario, its sensor's)")
-    parser.add_argument("--methods", default="paper,robust,comparative", help="comma-separated")
-    parser.add_argument("--seed", type=int, default=0, help="seeds every episode")
+    parser.add_argument("--methods", default="paper,robust,comparative",
+                        help="comma-separated (default paper,robust,comparative)")
+    parser.add_argument("--seed", type=int, default=0, help="seeds every episode (default 0)")
     parser.add_argument("--guard", action="store_true", help="run every episode with the safety guard")
     parser.add_argument("--faults", choices=("none", "mild"), default="none",
                         help="mild: one random fault per episode")
@@ -560,11 +561,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stage-resolution", type=float, default=None, metavar="UM",
                         help="both stages' resolution (um; default: the scenario's, 0.05 for paper)")
     parser.add_argument("--belief-stiffness", type=float, default=1.0, metavar="FACTOR",
-                        help="the planners are told the wire's stiffness times this (the bench keeps the truth)")
+                        help="the planners are told the wire's stiffness times this (the bench keeps the truth; default 1)")
     parser.add_argument("--belief-length", type=float, default=1.0, metavar="FACTOR",
-                        help="the planners are told the wire's natural length times this")
+                        help="the planners are told the wire's natural length times this (default 1)")
     parser.add_argument("--params", default=None, help="a parameter file (load_params)")
-    parser.add_argument("--out", default="evaluation", help="output directory")
+    parser.add_argument("--out", default="evaluation", help="output directory (default ./evaluation)")
     parser.add_argument("--workers", type=int, default=None,
                         help="local processes (default: all cores); 1: this process, a thread a core")
     parser.add_argument("--scheduler", default=None, help="a Dask scheduler address")

@@ -228,6 +228,10 @@ def load_params(source: str | Path | Mapping[str, Any] | PlannerParams | None = 
     else:
         where, data = "params", dict(source)
     data.pop("meta", None)  # free-form provenance written by `comanip tune`
+    if isinstance(data, Mapping) and "wire" in data:
+        raise ConfigError(f"{where}: a scenario (it has a [wire] table), not a parameter file: give it as "
+                          "--scenario (a parameter file holds [leader] and [follower] tables of planner "
+                          "parameters, as comanip tune writes)")
     return build(PlannerParams, data, where)
 
 

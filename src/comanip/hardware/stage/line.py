@@ -159,7 +159,8 @@ class LineStageDriver:
             try:
                 import serial  # pyserial: the 'hardware' extra
             except ImportError:
-                raise ImportError("LineStageDriver needs pyserial: pip install 'comanip[hardware]'") from None
+                raise ImportError("LineStageDriver needs pyserial: install the extra 'hardware' "
+                                  "(pip install -e '.[hardware]' in a checkout)") from None
 
             port = serial.serial_for_url(url, baudrate=baudrate, timeout=t, write_timeout=t)
         self._port = port
