@@ -277,13 +277,14 @@ def fig8(result):
     L = result.log
     fig = plt.figure(figsize=(12, 5.6), constrained_layout=True)
     panels = (("x_a", "(a) leader"),
-              ("x_b", "(b) follower (its own stage reads [0, 0, 0] at the start)"))
+              ("x_b", "(b) follower (its own stage reads about [0, 0, 0] at the start)"))
     for j, (key, title) in enumerate(panels):
         ax = fig.add_subplot(1, 2, j + 1, projection="3d")
         p = L[key]
         ax.plot(p[:, 0], p[:, 1], p[:, 2], "k-", lw=1, label="path")
         ax.scatter(*p[0], color="tab:green", s=30, label="start")
-        ax.scatter(*p[-1], color="tab:red", s=30, label="end")
+        ax.scatter(*p[-1], facecolors="none", edgecolors="tab:red", s=60, linewidths=1.5,
+                   label="end")                 # a ring: the goal's cross shows through it
         if key == "x_a":
             ax.scatter(*result.scenario.leader.goal_um, color="tab:orange", marker="x", s=50, label="goal")
         for axis in (ax.xaxis, ax.yaxis, ax.zaxis):
