@@ -943,7 +943,7 @@ def calibration_figure(cal: Calibration):
     # (c) the turn of the force across the wire
     dx, F, kinds, d0 = d["fit_dx"], d["fit_forces"], d["fit_kinds"], d["d0"]
     u0 = d0 / np.linalg.norm(d0)
-    for e_vec, color, name in ((d["e1"], "tab:purple", "e1"), (d["e2"], "tab:orange", "e2")):
+    for e_vec, color, name, marker in ((d["e1"], "tab:purple", "e1", "o"), (d["e2"], "tab:orange", "e2", "x")):
         e_vec = e_vec - (e_vec @ u0) * u0
         e_vec = e_vec / np.linalg.norm(e_vec)
         side = dx @ e_vec
@@ -951,12 +951,12 @@ def calibration_figure(cal: Calibration):
         if not sel.any():
             continue
         ang = np.arctan2(F[sel] @ e_vec, F[sel] @ u0)
-        c.plot(side[sel], 1e3 * ang, "o", ms=4, color=color, label=f"across {name}")
+        c.plot(side[sel], 1e3 * ang, marker, ms=5, ls="none", color=color, label=f"across {name}")
         sg = np.linspace(side[sel].min(), side[sel].max(), 50)
         model = [(d0 - dx_i) for dx_i in np.outer(sg, e_vec)]
         c.plot(sg, [1e3 * math.atan2(v @ e_vec, v @ u0) for v in model], "-", color=color, lw=1)
-        rc.plot(side[sel], d["direction_residuals"][sel] @ e_vec, "o", ms=3, color=color)
-    c.set_title(f"(c) turn across the wire: l0 = {cal.natural_length:.2f} +- {cal.natural_length_std:.2f} um")
+        rc.plot(side[sel], d["direction_residuals"][sel] @ e_vec, marker, ms=4, ls="none", color=color)
+    c.set_title(f"(c) turn across the wire\nl0 = {cal.natural_length:.2f} +- {cal.natural_length_std:.2f} um")
     c.set_ylabel("angle of F from the wire at the start (mrad)")
     c.legend(fontsize=8, loc="lower left")
     rc.axhline(0, color="0.5", lw=0.8)
