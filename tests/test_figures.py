@@ -60,6 +60,10 @@ def _agent_rows(role, t0, n, rng, rate=100.0):
     return rows + [{"role": role, "event": "end", "reason": "done", "code": 0}]
 
 
+#: An event drawn on the bench run, as comanip demo --kill draws its kill (wall time, s).
+KILL = {"the follower killed": 1000.3}
+
+
 def _bench_run(tmp_path):
     """A run of both agents and the simulated bench in the logs' format (see runlog.py): the
     bench's rows every 5 ms, its force jumping to 245 mN between one arm's move and the
@@ -101,7 +105,7 @@ def drawn(episodes, tmp_path_factory):
     makers = {"fig7": lambda: figures.fig7(proposed), "fig8": lambda: figures.fig8(proposed),
               "fig9": lambda: figures.fig9(proposed, comparative),
               "run": lambda: figures.bench_run_figure(_bench_run(tmp_path_factory.mktemp("run")),
-                                                      load_scenario("paper")),
+                                                      load_scenario("paper"), events=KILL),
               "evaluation": lambda: figures.evaluation_figure(_summary_rows(), max_force_mN=500.0)}
     cache = {}
 
@@ -207,6 +211,8 @@ def test_no_legend_hides_a_line(drawn, name):
         for ax in _axes(fig):
             frame = ax.get_window_extent(renderer)
             for line in ax.get_lines():
+                if line.get_gid() == figures._MARK:
+                    continue                # an instant across the panel, not data: see the events' test
                 xy = _points(line)
                 xy = xy[_within(xy, frame)]
                 if len(xy):
@@ -273,6 +279,30 @@ def test_fig9_table_has_units_and_integer_counts(drawn, episodes):
         for key in ("settle_step", "done_step", "slack_events"):
             v = res.metrics[key]
             assert f"{int(v)}" in cells and f"{v:.1f}" not in cells, (key, v, cells)
+
+
+def test_a_run_marks_its_events_on_every_panel_and_names_them_once(drawn):
+    fig = drawn("run")
+    panels = [ax for ax in fig.axes if ax.get_title().startswith("(")]
+    assert len(panels) == 6
+    for ax in panels:
+        marks = [ln for ln in ax.get_lines() if ln.get_gid() == figures._MARK]
+        assert len(marks) == 1
+        t0 = 1000.0                                        # the first cycle: the run's origin
+        assert np.allclose(marks[0].get_xdata(), 1000.3 - t0)
+    labels = [t.get_text() for t in panels[0].get_legend().get_texts()]
+    assert "the follower killed (thin black line)" in labels
+    renderer = fig.canvas.get_renderer()
+    for ax in panels:                                      # a legend may cross a mark, not hide it
+        mark = next(ln for ln in ax.get_lines() if ln.get_gid() == figures._MARK)
+        xy = _points(mark)
+        xy = xy[_within(xy, ax.get_window_extent(renderer))]
+        legend = ax.get_legend()
+        if legend is not None:
+            assert np.mean(_within(xy, legend.get_window_extent(renderer))) <= 0.5
+    assert all(ax.get_legend() is None or not any("killed" in t.get_text() for t in ax.get_legend().get_texts())
+               for ax in panels[1:])
+    assert panels[0].get_ylim()[0] == 0.0                  # a magnitude, from zero
 
 
 def test_summary_says_the_noise_before_and_after_the_counts(drawn):

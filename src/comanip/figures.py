@@ -141,6 +141,10 @@ def _covered(bbox, lines, obstacles):
     return worst
 
 
+#: The gid of a line that marks an instant across a panel (an event): no data a legend must spare.
+_MARK = "comanip-mark"
+
+
 def _place_legends(fig, tol=0.002, worst=0.03):
     """Move each axes legend of ``fig`` to the corner or side where it covers the least of
     any line (:func:`_covered`). When none covers at most ``tol``, raise the panel's upper
@@ -161,7 +165,7 @@ def _place_legends(fig, tol=0.002, worst=0.03):
         def score(locs):
             near = [o for o in every if o.get_visible() and frame.overlaps(o.get_window_extent(renderer))]
             lines = [(_display_points(ln), o.get_window_extent(renderer))
-                     for o in near for ln in o.get_lines() if ln.get_visible()]
+                     for o in near for ln in o.get_lines() if ln.get_visible() and ln.get_gid() != _MARK]
             lines += [(_segment_points(c), o.get_window_extent(renderer))
                       for o in near for c in o.collections if isinstance(c, LineCollection) and c.get_visible()]
             obs = [(o.get_tightbbox(renderer), 1.0) for o in near if o not in group and o.axison]
@@ -371,7 +375,7 @@ def save_paper_figures(proposed, comparative, out_dir: str | Path, dpi: int = 11
 _ROLE_STYLE = {"leader": dict(color="tab:purple"), "follower": dict(color="tab:orange")}
 
 
-def bench_run_figure(run, scenario=None, rate_hz: float | None = None):
+def bench_run_figure(run, scenario=None, rate_hz: float | None = None, events=None):
     """One bench run, from both agents' logs (and the simulated bench's, if there is one).
 
     (a) the force magnitude each arm read at its planning instants, with the bench's true
@@ -382,6 +386,8 @@ def bench_run_figure(run, scenario=None, rate_hz: float | None = None):
     against the period, late cycles marked; (f) the interval between cycle starts.
     ``scenario`` gives ``F_d``, the goal and ``max_force``; ``rate_hz`` the period (default:
     the agents' logged rate). All panels share one time axis: s since the first cycle.
+    ``events``: ``{label: wall time (s, time.time())}``, each drawn as a thin purple line across
+    every panel and named in (a)'s legend (``comanip demo --kill``: the kill).
     """
     fig, axes = plt.subplots(3, 2, figsize=(12, 10), sharex=True, constrained_layout=True)
     a, b, c, d, e, f = axes.ravel()
@@ -430,7 +436,12 @@ def bench_run_figure(run, scenario=None, rate_hz: float | None = None):
         goal = None if scenario is None else scenario.leader.goal_um
         _components(c, run.t(ld.t_wall), ld.position_um, desired=goal)
         _legend(c, [_dashed("goal (dashed)")] if goal is not None else [], ncol=2)
+    for label, t_event in (events or {}).items():
+        for ax in axes.ravel():
+            ax.axvline(float(run.t(t_event)), color="k", lw=0.9, alpha=0.6, gid=_MARK,
+                       label=f"{label} (thin black line)" if ax is a else None)
     a.set(title="(a) force magnitude", ylabel="force (mN)")
+    a.set_ylim(bottom=0.0)                 # a magnitude: from zero, so a fall reads as one
     b.set(title="(b) follower's force (dashed: desired)", ylabel="follower force (mN)")
     c.set(title="(c) leader's position, its own frame (dashed: goal)", ylabel="leader position (um)")
     d.set(title="(d) step length: executed (solid), planned (dotted)", ylabel="step length (um)")

@@ -27,9 +27,11 @@ def add_arguments(p) -> None:
                    help="override a scenario entry (repeatable)")
 
 
-def plot_run(directory=None, *, leader=None, follower=None, bench=None, scenario=None, out=None) -> Path:
+def plot_run(directory=None, *, leader=None, follower=None, bench=None, scenario=None, out=None,
+             events=None) -> Path:
     """Load a run (:func:`comanip.hardware.runlog.load_run`), draw it
-    (:func:`comanip.figures.bench_run_figure`) and write the PNG; returns its path."""
+    (:func:`comanip.figures.bench_run_figure`, with its ``events``) and write the PNG; returns
+    its path."""
     import matplotlib.pyplot as plt
 
     from comanip.figures import bench_run_figure
@@ -43,7 +45,7 @@ def plot_run(directory=None, *, leader=None, follower=None, bench=None, scenario
             scenario = load_scenario(run.scenario)
         except ValueError:     # a scenario file that is not here (ConfigError): draw without references
             scenario = None
-    fig = bench_run_figure(run, scenario)
+    fig = bench_run_figure(run, scenario, events=events)
     path = Path(out) if out else (Path(directory) if directory else Path(".")) / "run.png"
     path.parent.mkdir(parents=True, exist_ok=True)
     try:

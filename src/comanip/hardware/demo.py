@@ -309,14 +309,15 @@ def check_arguments(args) -> None:
             options.output_file("--mcap", path)
 
 
-def _draw(o: dict, args, out_dir: Path, scenario) -> None:
-    """Draw the run into ``OUT/run.png`` (``comanip plot``) unless ``--no-figure``; its path goes
+def _draw(o: dict, args, out_dir: Path, scenario, events=None) -> None:
+    """Draw the run into ``OUT/run.png`` (``comanip plot``; ``events`` as
+    :func:`comanip.figures.bench_run_figure` takes them) unless ``--no-figure``; its path goes
     into the outcome as ``figure``."""
     if args.no_figure:
         return
     from comanip.commands.plot import plot_run
     try:
-        o["figure"] = str(plot_run(out_dir, scenario=scenario))
+        o["figure"] = str(plot_run(out_dir, scenario=scenario, events=events))
     except (ValueError, OSError, KeyError) as e:      # a figure is a bonus: the outcome stands without it
         print(f"comanip demo: no figure: {e}", file=sys.stderr)
 
@@ -415,7 +416,7 @@ def run(args) -> int:
         o["stage"] = args.stage + ("-sequential" if args.stage == "ds102" and args.ds102_sequential else "")
         if mcap:
             o["mcap"] = {role: str(path) for role, path in mcap.items()}
-        _draw(o, args, out_dir, scenario)
+        _draw(o, args, out_dir, scenario, events={f"the {args.kill} killed": killed_at})
         if args.json:
             print(json.dumps(o), flush=True)
         else:
