@@ -14,8 +14,7 @@ there is one anybody can rerun; elsewhere the examples are new each run.
 import pytest
 from hypothesis import settings
 
-settings.register_profile("comanip", parent=settings.get_profile(settings.get_current_profile_name()),
-                          deadline=None)
+settings.register_profile("comanip", parent=settings.default, deadline=None)   # the profile in force
 settings.load_profile("comanip")
 
 

@@ -133,27 +133,37 @@ def test_a_broken_pipe_that_is_not_the_output_is_not_hidden(monkeypatch):
 
 def test_a_compile_at_a_terminal_says_so_once(monkeypatch, capsys):
     """A cold cache compiles for a minute: at a terminal the CLI says so, once; a kernel
-    already compiled (or loaded from the cache) says nothing."""
+    already compiled (or loaded from the cache) says nothing; after the command, nothing."""
     import numba
-    from numba.core import event
-
+    if numba.config.DISABLE_JIT:
+        pytest.skip("no compiling as plain Python")
     import comanip.cli as cli
     monkeypatch.setattr(sys.stderr, "isatty", lambda: True)
-    note = cli._say_when_compiling()
-    try:
+    with cli.compile_note():
         first = numba.njit(lambda x: x + 1)
         second = numba.njit(lambda x: x * 2)
         assert first(1) == 2 and second(2) == 4 and first(5) == 6
-    finally:
-        event.unregister("numba:compile", note)
     err = capsys.readouterr().err
     assert err.count("compiling the engine") == 1 and err.count("\n") == 1
+    assert numba.njit(lambda x: x - 1)(1) == 0             # the listener went with the context
+    assert capsys.readouterr().err == ""
 
 
-def test_no_compile_note_when_stderr_is_no_terminal(monkeypatch):
+def test_no_compile_note_when_stderr_is_no_terminal(monkeypatch, capsys):
+    import numba
+
     import comanip.cli as cli
     monkeypatch.setattr(sys.stderr, "isatty", lambda: False)
-    assert cli._say_when_compiling() is None
+    with cli.compile_note():
+        if not numba.config.DISABLE_JIT:
+            assert numba.njit(lambda x: x + 3)(1) == 4
+    assert capsys.readouterr().err == ""
+
+
+def test_a_closed_stdout_is_no_traceback(monkeypatch, capsys):
+    monkeypatch.setattr(sys, "stdout", None)                # `comanip scenarios >&-`
+    assert main(["scenarios", "paper"]) == 0
+    assert "Traceback" not in capsys.readouterr().err
 
 
 def test_a_scenario_given_as_params_says_to_give_it_as_scenario(capsys):
@@ -169,6 +179,7 @@ def test_a_scenario_given_as_params_says_to_give_it_as_scenario(capsys):
     (["--stage-url", "/dev/null"], "give --ports-file, or --sensor-port:"),
     (["--stage-port", "5"], "give --ports-file, or --sensor-port:"),
     ([], "give --ports-file, or --sensor-port and --stage-port (or --stage-url):"),
+    (["--sensor-port", "5"], "give --ports-file, or --stage-port (or --stage-url):"),
 ])
 def test_an_agent_without_its_sensor_or_stage_names_what_is_missing(capsys, argv, missing):
     pytest.importorskip("serial")

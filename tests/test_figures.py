@@ -316,6 +316,10 @@ def test_summary_says_the_noise_before_and_after_the_counts(drawn):
     assert [t.get_text() for t in plain.axes[0].get_xticklabels()] == ["0.05", "2"]
     assert plain.axes[0].get_xlabel() == "reading noise (mN per axis)"
     plt.close(plain)
+    # without counts, evaluate's rounding of the reading noise to 1e-3 mN is no rounding to counts
+    fine = figures.evaluation_figure([dict(r, noise_mN=0.0125, reading_noise_mN=0.013) for r in _summary_rows()])
+    assert fine.axes[0].get_xlabel() == "reading noise (mN per axis)"
+    plt.close(fine)
 
 
 def test_summary_shows_a_zero_percent_bar(drawn):

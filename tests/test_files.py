@@ -48,3 +48,14 @@ def test_a_replaced_file_keeps_its_permissions(tmp_path):
     write_text(target, "new")
     assert stat.S_IMODE(target.stat().st_mode) == 0o640
     assert target.read_text() == "new"
+
+
+def test_a_read_only_file_is_replaced_and_stays_read_only(tmp_path):
+    """The target's mode is given to the new file after it is written, so a 0o444 file can be
+    replaced (as before) and keeps its mode."""
+    target = tmp_path / "tuned.toml"
+    target.write_text("old")
+    target.chmod(0o444)
+    write_text(target, "new")
+    assert target.read_text() == "new" and stat.S_IMODE(target.stat().st_mode) == 0o444
+    assert [p.name for p in tmp_path.iterdir()] == ["tuned.toml"]

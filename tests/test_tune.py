@@ -221,3 +221,12 @@ def test_tune_scenario_file_from_the_command_line_and_its_resume(tmp_path, capsy
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "--scenario file's content changed" in err
     assert len(_complete(f"sqlite:///{db}", "comanip")) == 3
+
+
+def test_a_scenario_whose_sensor_drops_readings_needs_the_guard(capsys):
+    from comanip.cli import main
+    assert main(["tune", "--scenario", "fault-dropout", "--storage", "memory", "--trials", "1",
+                 "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "--scenario fault-dropout: its sensor drops readings" in err
+    assert "needs --guard" in err

@@ -7,6 +7,7 @@ Each subcommand lives in the module that does its work and offers two functions,
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import os
 import select
@@ -57,10 +58,11 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "_run", None):
         parser.print_help()
         return 2
-    _say_when_compiling()
     try:
-        code = int(args._run(args) or 0)
-        sys.stdout.flush()                # a reader gone shows here, not at the exit's flush
+        with compile_note():
+            code = int(args._run(args) or 0)
+        if sys.stdout is not None:
+            sys.stdout.flush()            # a reader gone shows here, not at the exit's flush
         return code
     except (ConfigError, PlannerInputError) as exc:
         print(f"comanip: {exc}", file=sys.stderr)
@@ -77,17 +79,19 @@ def main(argv: list[str] | None = None) -> int:
         # `comanip scenarios paper | head`: the reader has what it wanted. Point stdout at
         # /dev/null so that the flush at exit does not fail again, and end as `head`'s
         # writers do.
-        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
         return 141
 
 
-def _say_when_compiling():
-    """At a terminal, one line on stderr when the engine starts to compile (a cold cache: the
-    first use after an install or an update), so that the wait is not silence. A kernel loaded
-    from the cache is no compile and says nothing; neither does output that is not a terminal.
-    Returns the listener (None when not at a terminal)."""
+def compile_note():
+    """A context in which, at a terminal, the engine's first compile (a cold cache: the first
+    use after an install or an update) prints one line on stderr, so that the wait is not
+    silence. A kernel loaded from the cache is no compile and says nothing; neither does output
+    that is not a terminal. The listener lives only as long as the context."""
     if not sys.stderr.isatty():
-        return None
+        return contextlib.nullcontext()
     from numba.core import event
 
     class Note(event.Listener):
@@ -102,17 +106,16 @@ def _say_when_compiling():
         def on_end(self, ev):
             pass
 
-    note = Note()
-    event.register("numba:compile", note)
-    return note
+    return event.install_listener("numba:compile", Note())
 
 
 def _stdout_reader_gone() -> bool:
-    """Whether stdout is a pipe whose reading end was closed (poll reports an error on it)."""
+    """Whether stdout is a pipe or socket whose other end was closed (poll reports an error or
+    a hang-up on it; a live one polls as writable only)."""
     try:
         poller = select.poll()
         poller.register(sys.stdout.fileno(), select.POLLOUT)
-        return any(ev & select.POLLERR for _, ev in poller.poll(0))
+        return any(ev & (select.POLLERR | select.POLLHUP) for _, ev in poller.poll(0))
     except (AttributeError, OSError, ValueError):   # no poll (Windows), no real stdout
         return False
 

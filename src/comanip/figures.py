@@ -501,7 +501,8 @@ def evaluation_figure(rows: list[dict], max_force_mN: float | None = None, title
         vals = [float(r["reading_noise_mN"]) for r in rows
                 if float(r["noise_mN"]) == n and r.get("reading_noise_mN") is not None]
         read[n] = float(np.mean(vals)) if vals else np.nan
-    rounded = any(np.isfinite(read[n]) and abs(read[n] - n) > 0.01 * max(n, 1e-9) for n in noise)
+    # (evaluate rounds the reading's noise to 1e-3 mN: a level of 0.0125 without counts reads 0.013)
+    rounded = any(np.isfinite(read[n]) and abs(read[n] - n) > max(0.01 * n, 2e-3) for n in noise)
     labels = [f"{n:g}\n({read[n]:.2g})" if rounded and np.isfinite(read[n]) else f"{n:g}" for n in noise]
     xlabel = ("reading noise; in brackets, with the rounding to counts (mN per axis)" if rounded
               else "reading noise (mN per axis)")

@@ -33,6 +33,7 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
         yield tmp
         with open(tmp, "rb+") as fh:               # what was written reaches the disk before the rename
             os.fsync(fh.fileno())
+        _keep_mode(path, tmp)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -41,27 +42,29 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
 
 
 def _new_file_beside(path: Path) -> Path:
-    """An empty, new file ``.<name>.<random>.tmp`` in ``path``'s folder, with the permissions
-    ``path`` has, or else those of a newly opened file (the umask applies, as for ``open``;
-    ``tempfile.mkstemp`` would make it readable by its owner alone)."""
-    try:
-        mode = stat.S_IMODE(os.stat(path).st_mode)
-    except OSError:
-        mode = None
+    """An empty, new file ``.<name>.<random>.tmp`` in ``path``'s folder, with the permissions a
+    newly opened file gets (the umask applies, as for ``open``; ``tempfile.mkstemp`` would make
+    it readable by its owner alone)."""
     for _ in range(100):
         tmp = path.parent / f".{path.name}.{secrets.token_hex(4)}.tmp"
         try:
-            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+            os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666))
         except FileExistsError:
             continue
-        try:
-            if mode is not None:
-                with contextlib.suppress(OSError):       # best effort: some file systems refuse
-                    os.chmod(fd if os.chmod in os.supports_fd else tmp, mode)
-        finally:
-            os.close(fd)
         return tmp
     raise FileExistsError(f"no free temporary name beside {path}")
+
+
+def _keep_mode(path: Path, tmp: Path) -> None:
+    """Give the written ``tmp`` the permissions of the file ``path`` it replaces, if there is one
+    (after the writing: a read-only target's mode would have refused it). Best effort: some
+    file systems refuse a chmod."""
+    try:
+        mode = stat.S_IMODE(os.stat(path).st_mode)
+    except OSError:
+        return
+    with contextlib.suppress(OSError):
+        os.chmod(tmp, mode)
 
 
 def write_text(path: str | Path, text: str) -> Path:

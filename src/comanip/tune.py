@@ -257,6 +257,15 @@ def _levels(base: Scenario | None, noise_mN, quantum_mN) -> tuple:
     return (own[0] if noise_mN is None else noise_mN), (own[1] if quantum_mN is None else quantum_mN)
 
 
+def _check_base(base: Scenario | None, guard: bool) -> None:
+    """One ``ConfigError`` line for a ``--scenario`` that cannot be tuned unguarded: one whose
+    sensor drops readings (an unguarded planner refuses a missing reading)."""
+    if base is not None and not guard and (base.sensor.dropout_rate > 0 or base.faults.dropout_steps > 0):
+        raise ConfigError(f"--scenario {base.name}: its sensor drops readings ([sensor] dropout_rate or "
+                          "[faults] dropout_steps), which needs --guard: without the guard the planners "
+                          "refuse a missing reading and every trial stops")
+
+
 def _check_settings(noise_mN: float, quantum_mN: float, faults: str, guard: bool) -> None:
     """One ``ConfigError`` line for a scenario setting ``tune`` cannot run with."""
     if faults not in FAULTS:
@@ -334,6 +343,7 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
     guard = bool(guard)
     base = None if scenario is None else (scenario if isinstance(scenario, Scenario) else load_scenario(scenario))
     noise_mN, quantum_mN = _levels(base, noise_mN, quantum_mN)
+    _check_base(base, guard)
     _check_settings(noise_mN, quantum_mN, faults, guard)
     noise_mN, quantum_mN = float(noise_mN), float(quantum_mN)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
@@ -489,6 +499,7 @@ def run(args: argparse.Namespace) -> int:
     base = load_scenario(args.scenario) if args.scenario is not None else None
     noise = None if args.noise is None else _mN("--noise", args.noise)
     quantum = None if args.quantum is None else _mN("--quantum", args.quantum)
+    _check_base(base, args.guard)
     _check_settings(*_levels(base, noise, quantum), args.faults, args.guard)
     storage = None if args.storage in ("memory", "") else args.storage
     out = args.out or f"tuned-{args.study}.toml"

@@ -718,8 +718,10 @@ def _endpoints(args) -> tuple[str, int, str]:
             raise ConfigError("give --ports-file or --sensor-port")
         return host, int(sensor_port), ARM_SIM
     if sensor_port is None or (stage_port is None and args.stage_url is None):
-        missing = "--sensor-port" if stage_port is not None or args.stage_url is not None else \
-            "--sensor-port and --stage-port (or --stage-url)"
+        stage_given = stage_port is not None or args.stage_url is not None
+        missing = ("--sensor-port" if stage_given else
+                   "--stage-port (or --stage-url)" if sensor_port is not None else
+                   "--sensor-port and --stage-port (or --stage-url)")
         raise ConfigError(f"give --ports-file, or {missing}: the agent needs both its sensor and its stage")
     url = args.stage_url or f"socket://{stage_host}:{stage_port}"
     return host, int(sensor_port), url
