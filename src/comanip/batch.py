@@ -22,7 +22,7 @@ import numpy as np
 from comanip.engine import LOG_CODES, LOG_SCALARS, LOG_VECTORS, LogBuffers, log_text
 from comanip.episode import METHODS, EpisodeResult, canonical_method, compute_metrics, refuse_bad_input, simulate
 from comanip.planners.params import PlannerParams, load_params
-from comanip.scenarios import Scenario, load_scenario
+from comanip.scenarios import Scenario, as_scenario
 
 __all__ = ["run_batch", "BatchResult", "METRIC_NAMES", "sweep", "run_chunk", "log_metrics", "BATCH_METHODS"]
 
@@ -109,7 +109,7 @@ class BatchResult:
 def _as_list(scenarios, seeds):
     if isinstance(scenarios, (Scenario, str)):
         scenarios = [scenarios]
-    scenarios = [s if isinstance(s, Scenario) else load_scenario(s) for s in scenarios]
+    scenarios = [as_scenario(s) for s in scenarios]
     if seeds is None:
         seeds = [s.seed for s in scenarios]
     elif isinstance(seeds, (int, np.integer)):

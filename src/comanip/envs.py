@@ -38,7 +38,7 @@ except ImportError:  # pragma: no cover - depends on the install
     raise ImportError("comanip.envs needs gymnasium: install the extra 'gym' (pip install -e '.[gym]' in a checkout)") from None
 
 from comanip.episode import EpisodeResult, ExternalFollower, episode_loop
-from comanip.scenarios import Scenario, load_scenario
+from comanip.scenarios import Scenario, as_scenario
 
 __all__ = ["FollowerEnv"]
 
@@ -52,7 +52,7 @@ class FollowerEnv(gym.Env):
     def __init__(self, scenario: Scenario | str = "paper", leader_method: str = "proposed", params=None,
                  guard: bool | dict = False, max_steps: int | None = None, settle_window: int = 20,
                  tolerance: float = 0.1, limit_penalty: float = 10.0):
-        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        self.scenario = as_scenario(scenario)
         self.leader_method = leader_method
         self.params, self.guard = params, guard
         self.max_steps = self.scenario.max_steps if max_steps is None else int(max_steps)

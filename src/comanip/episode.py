@@ -287,7 +287,6 @@ def warm_up() -> None:
     an install or an update) it is the compile, done once, here, before anything waits on it:
     ``comanip demo`` calls it before it starts its processes, the tests before the first test."""
     from comanip.cycle import cycle
-    from comanip.scenarios import load_scenario
     for method in METHODS:
         for guard in (False, True):
             run_episode("paper", method, max_steps=20, guard=guard)

@@ -68,8 +68,9 @@ def random_scenario(seed: int, index: int, noise_mN: float, quantum_mN: float = 
                     belief_stiffness: float = 1.0, belief_length: float = 1.0):
     """Episode ``index`` of an evaluation seeded by ``seed``, at reading noise ``noise_mN`` (mN).
 
-    ``around`` (a scenario's name or path, or a ``Scenario``; default: none): the episode is drawn around that
-    scenario instead (:func:`_around`), its arms, wire, sensor and ``[scale]`` kept.
+    ``around`` (a scenario's name or path, or a ``Scenario``; default: none): the episode is
+    drawn around that scenario instead (:func:`_around`), its arms, wire, sensor and
+    ``[scale]`` kept.
 
     ``stage_resolution_um`` (default: the scenario's) sets both stages' resolution (um); the
     goals are drawn at random, so they lie off any stage grid. ``belief_stiffness`` and
@@ -125,10 +126,10 @@ def _bench_keys(job: dict) -> dict:
 
 def _around(name, rng, noise_mN: float, quantum_mN: float, faults: str):
     """An episode drawn around the scenario ``name`` (a name, a path or a ``Scenario``): its
-    start force turned by up to 20 deg and 0.6-1.4 times as large, its goal 0.3-1.2 times as far and turned by up to 25 deg, its desired
-    force turned by up to 15 deg and 0.7-1.3 times as large (each below the force limit), its
-    sensor's reading noise ``noise_mN`` (mN, the scenario's samples a reading) and counts
-    ``quantum_mN``; ``faults="mild"`` as for the paper's, spikes scaled by its ``[scale]``."""
+    start force turned by up to 20 deg and 0.6-1.4 times as large, its goal 0.3-1.2 times as
+    far and turned by up to 25 deg, its desired force turned by up to 15 deg and 0.7-1.3 times
+    as large (each below the force limit), its sensor's reading noise ``noise_mN`` (mN, the
+    scenario's samples a reading) and counts ``quantum_mN``; ``faults="mild"`` as for the paper's, spikes scaled by its ``[scale]``."""
     base = _scenario(name)
     cap = 0.8 * base.max_force_mN
     f0, fd = (np.asarray(v, float) for v in (base.follower.initial_force_mN, base.follower.desired_force_mN))

@@ -55,7 +55,7 @@ from comanip.evaluate import NANO43_QUANTUM_MN, random_scenario, scenario_levels
 from comanip.config import ConfigError, record_to_dict
 from comanip.files import atomic_path
 from comanip.planners.params import PlannerParams, default_params, load_params, params_to_toml, replace
-from comanip.scenarios import Scenario, load_scenario, scenario_from_dict
+from comanip.scenarios import Scenario, as_scenario, load_scenario, scenario_from_dict
 
 #: the values of ``--faults`` (those of :func:`comanip.evaluate.random_scenario`)
 FAULTS = ("none", "mild")
@@ -140,7 +140,7 @@ def tuning_scenarios(n_random: int = 20, seed: int = 0, base: str | Scenario | N
 
     ``base`` None: the shipped "paper" and evaluate's own episodes; a scenario (name, path or
     :class:`Scenario`): it, and episodes drawn around it (as ``evaluate --scenario``)."""
-    around = None if base is None else (base if isinstance(base, Scenario) else load_scenario(base))
+    around = None if base is None else as_scenario(base)
     out = [around if around is not None else load_scenario("paper")]
     for i in range(n_random):
         s, _ = random_scenario(seed, i, noise_mN, quantum_mN, faults, around=around)
@@ -341,7 +341,7 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
         raise ConfigError(f"tune: method {method!r} is not modelled by the batched simulator "
                           f"(tunable: {', '.join(BATCH_METHODS)})")
     guard = bool(guard)
-    base = None if scenario is None else (scenario if isinstance(scenario, Scenario) else load_scenario(scenario))
+    base = None if scenario is None else as_scenario(scenario)
     noise_mN, quantum_mN = _levels(base, noise_mN, quantum_mN)
     _check_base(base, guard)
     _check_settings(noise_mN, quantum_mN, faults, guard)

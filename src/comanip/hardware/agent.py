@@ -108,6 +108,8 @@ HELD_CYCLES = HELD_STEPS
 #: stops. The simulated bench answers in under a millisecond, but a busy machine stalls a
 #: process for 100-200 ms now and then (docs/hardware.md); 0.5 s is past any of those.
 MOVE_TIMEOUT_S = 0.5
+#: Seconds an agent waits for a sensor record before it stops its stage (``--sensor-timeout``).
+SENSOR_TIMEOUT_S = 0.1
 
 
 def guard_options(scenario: Scenario, held_cycles: int | None = HELD_CYCLES) -> dict:
@@ -177,7 +179,7 @@ class Agent:
     """
 
     def __init__(self, role: str, scenario: Scenario, sensor, stage, *, rate_hz: float = 100.0,
-                 max_steps: int = 10_000, done_cycles: int = 1, sensor_timeout_s: float = 0.1,
+                 max_steps: int = 10_000, done_cycles: int = 1, sensor_timeout_s: float = SENSOR_TIMEOUT_S,
                  move_timeout_s: float = MOVE_TIMEOUT_S, log_path: str | Path | None = None, method: str = "proposed",
                  params=None, guard: bool | dict = True, move_phase: float = 0.3, held_cycles: int | None = HELD_CYCLES,
                  catch_up: float = 0.5, clock=time.monotonic, sleep=time.sleep, sensor_to_stage=None,
@@ -595,7 +597,8 @@ def add_arguments(p) -> None:
     p.add_argument("--max-steps", type=int, default=10_000, help="stop after this many cycles (default: %(default)s)")
     p.add_argument("--done-cycles", type=int, default=1,
                    help="exit once the planner has been done this many cycles in a row (default: %(default)s)")
-    p.add_argument("--sensor-timeout", type=float, default=0.1, help="seconds without a record before stopping")
+    p.add_argument("--sensor-timeout", type=float, default=SENSOR_TIMEOUT_S,
+                   help="seconds without a record before stopping (default: %(default)s)")
     p.add_argument("--move-timeout", type=float, default=MOVE_TIMEOUT_S,
                    help="seconds a move may take (MOVW's reply, or MOVA and the wait) before stopping "
                         "(default: %(default)s)")
@@ -649,7 +652,27 @@ def check_sensor_options(args) -> None:
     if args.sensor_rotation is not None:
         for axis, angle in zip("XYZ", args.sensor_rotation):
             options.number(f"--sensor-rotation R{axis}", angle, -360, 360, unit="deg")
-    options.number("--sensor-timeout", args.sensor_timeout, 0, 3600, low_open=True, unit="s")
+    check_sensor_timeout(args.sensor_timeout)
+
+
+def check_sensor_timeout(seconds) -> None:
+    """``--sensor-timeout`` (s): above 0, at most an hour; None (not given) passes. The agent's,
+    calibrate's and the one ``comanip demo`` passes on to its agents."""
+    from comanip.hardware import options
+    if seconds is not None:
+        options.number("--sensor-timeout", seconds, 0, 3600, low_open=True, unit="s")
+
+
+def check_cycle_options(args) -> None:
+    """The options of the agent's cycle that ``comanip demo`` passes on to both agents (rate in
+    Hz, cycle counts, the move phase and catch-up window as fractions of the period): one-line
+    ConfigError for a bad one. A ``max_steps`` of None (not given) passes."""
+    from comanip.hardware import options
+    options.number("--rate", args.rate, 0, 10_000, low_open=True, unit="Hz")
+    options.integer("--max-steps", args.max_steps, 1)
+    options.integer("--done-cycles", args.done_cycles, 1)
+    options.number("--move-phase", args.move_phase, 0, 1, high_open=True, unit="(a fraction of the period)")
+    options.number("--catch-up", args.catch_up, 0, 1, high_open=True, unit="(a fraction of the period)")
 
 
 def check_start(flag: str, start_at) -> float:
@@ -674,14 +697,10 @@ def check_arguments(args) -> None:
     options.port("--sensor-port", args.sensor_port)
     options.port("--stage-port", args.stage_port)
     check_stage_options(args)
-    options.number("--rate", args.rate, 0, 10_000, low_open=True, unit="Hz")
-    options.integer("--max-steps", args.max_steps, 1)
-    options.integer("--done-cycles", args.done_cycles, 1)
+    check_cycle_options(args)
     options.integer("--held-cycles", args.held_cycles, 0)
     options.number("--startup-timeout", args.startup_timeout, 0, 3600, low_open=True, unit="s")
     options.number("--move-timeout", args.move_timeout, 0, 3600, low_open=True, unit="s")
-    options.number("--move-phase", args.move_phase, 0, 1, high_open=True, unit="(a fraction of the period)")
-    options.number("--catch-up", args.catch_up, 0, 1, high_open=True, unit="(a fraction of the period)")
     if args.start_at is not None:
         check_start("--start-at", args.start_at)
     options.output_file("--timing-file", args.timing_file)

@@ -53,7 +53,7 @@ from comanip.bench.stage import round_to_resolution
 from comanip.engine import bench_generators, initial_positions, sensor_records
 from comanip.hardware.netft import NetFTServer
 from comanip.hardware.stage import STAGE_PROTOCOLS, SimulatedStage, StageServer
-from comanip.scenarios import Scenario, load_scenario
+from comanip.scenarios import Scenario, as_scenario
 
 __all__ = ["Bench", "WatchedStage", "add_arguments", "run"]
 
@@ -226,7 +226,7 @@ class Bench:
                  host: str = "127.0.0.1", rate_hz: float = 200.0, sensor_rate_hz: float = 1000.0,
                  log_path: str | Path | None = None, ports: dict | None = None,
                  sensor_processes: bool = False, stage_protocol: str = "line", ds102: dict | None = None):
-        self.scenario = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        self.scenario = as_scenario(scenario)
         s = self.scenario
         self.seed = s.seed if seed is None else int(seed)
         self.host = host

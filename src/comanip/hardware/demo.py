@@ -33,6 +33,7 @@ __all__ = ["add_arguments", "run", "outcome"]
 
 def add_arguments(p) -> None:
     from comanip.commands._common import add_scenario_arguments
+    from comanip.hardware.agent import SENSOR_TIMEOUT_S
     add_scenario_arguments(p)
     p.add_argument("--processes", action="store_true", default=True,
                    help="run the bench and each arm as a separate OS process (the only mode; default)")
@@ -60,7 +61,7 @@ def add_arguments(p) -> None:
                         "default: on)")
     p.add_argument("--sensor-timeout", type=float, default=None,
                    help="each agent stops its stage after this many seconds without a Net F/T record "
-                        "(default: the agent's, 0.1 s)")
+                        f"(default: the agent's, {SENSOR_TIMEOUT_S:g} s)")
     p.add_argument("--timeout", type=float, default=120.0, help="seconds to wait for the agents (default: %(default)s)")
     p.add_argument("--out", default=None, help="directory for the ports file and the logs (default: a temporary one)")
     p.add_argument("--realtime", action="store_true",
@@ -281,16 +282,12 @@ def mcap_paths(spec: str | None) -> dict[str, Path]:
 def check_arguments(args) -> None:
     """One-line :class:`~comanip.config.ConfigError` for a bad option, before anything starts."""
     from comanip.hardware import options
-    options.number("--rate", args.rate, 0, 10_000, low_open=True, unit="Hz")
+    from comanip.hardware.agent import check_cycle_options, check_sensor_timeout
+    check_cycle_options(args)                         # what both agents are given: their checks
+    check_sensor_timeout(args.sensor_timeout)
     options.number("--bench-rate", args.bench_rate, 0, 10_000, low_open=True, unit="Hz")
     options.number("--sensor-rate", args.sensor_rate, 0, 100_000, low_open=True, unit="Hz")
-    options.integer("--max-steps", args.max_steps, 1)
-    options.integer("--done-cycles", args.done_cycles, 1)
-    options.number("--move-phase", args.move_phase, 0, 1, high_open=True, unit="(a fraction of the period)")
-    options.number("--catch-up", args.catch_up, 0, 1, high_open=True, unit="(a fraction of the period)")
     options.number("--timeout", args.timeout, 0, 86_400, low_open=True, unit="s")
-    if args.sensor_timeout is not None:
-        options.number("--sensor-timeout", args.sensor_timeout, 0, 3600, low_open=True, unit="s")
     options.number("--kill-after", args.kill_after, 0, 3600, unit="s")
     if args.out is not None and Path(args.out).exists() and not Path(args.out).is_dir():
         from comanip.config import ConfigError

@@ -839,7 +839,8 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         step = vec3.scale(step, m.max_step / n) if math.isfinite(n) else zero
     fn = vec3.norm(force) + lost + m.error               # the worst true force now
     target = _rise_target(m, fn)
-    if predicted_force_norm_along(m, force, as_made(step, m.stage_resolution), offset, direction, tilt) <= target:
+    made = as_made(step, m.stage_resolution)              # the step as the stage will make it (um)
+    if predicted_force_norm_along(m, force, made, offset, direction, tilt) <= target:
         s.held_in_row = 0
         return step                                       # judged as the stage will make it
     if _nonzero(offset) and _finite(has_position, position):
@@ -849,7 +850,6 @@ def _filter(model, state, step, step_ok, force, input_fault, has_sequence, seque
         return probe_move(m, s, position)
     if _nonzero(offset):                                  # no read-back to probe by
         unsuspecting = _rise_target(m, vec3.norm(force) + m.error)
-        made = as_made(step, m.stage_resolution)
         if predicted_force_norm_along(m, force, made, zero, direction, tilt) <= unsuspecting:
             if _count_unresolved(m, s, 1):               # the suspicion alone cuts this step
                 s.holds += 1

@@ -23,7 +23,7 @@ import numpy as np
 
 from comanip.config import ConfigError, build, field, load_toml, record_to_dict
 
-__all__ = ["ArmSpec", "ScaleSpec", "BeliefSpec", "FaultSpec", "SensorSpec", "Scenario", "load_scenario", "scenario_names", "scenario_from_dict", "ConfigError"]
+__all__ = ["ArmSpec", "ScaleSpec", "BeliefSpec", "FaultSpec", "SensorSpec", "Scenario", "as_scenario", "load_scenario", "scenario_names", "scenario_from_dict", "ConfigError"]
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -301,6 +301,11 @@ def scenario_from_dict(data: Mapping[str, Any], where: str = "scenario") -> Scen
 def scenario_names() -> list[str]:
     """The names of the scenarios shipped with comanip."""
     return sorted(p.name[:-5] for p in resources.files(__name__).iterdir() if p.name.endswith(".toml"))
+
+
+def as_scenario(scenario: Scenario | str | Path) -> Scenario:
+    """A :class:`Scenario` as it is, or :func:`load_scenario` of a name or path."""
+    return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
 
 
 def load_scenario(name_or_path: str | Path) -> Scenario:
