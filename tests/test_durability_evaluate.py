@@ -102,7 +102,7 @@ def _key(rec):
     return rec["index"], rec["method"], rec["noise_mN"]
 
 
-def test_sigkilled_evaluate_keeps_every_finished_episode_and_resumes_to_the_full_count(tmp_path):
+def test_sigkilled_evaluate_keeps_every_finished_episode_and_resumes_to_the_full_count(tmp_path, capsys):
     out, log = tmp_path / "ev", tmp_path / "ev" / "episodes.jsonl"
     first = _run_and_kill_after(out, log, 2)
     assert len(first) == 2 and all(json.loads(x) for x in first)
@@ -115,8 +115,7 @@ def test_sigkilled_evaluate_keeps_every_finished_episode_and_resumes_to_the_full
     hooked = subprocess.run(_cmd(out, "--resume", hook=True), capture_output=True, timeout=60)
     assert hooked.returncode == -signal.SIGKILL, hooked.stderr.decode()[-2000:]
     assert _complete_lines(log) == second                  # the old log, whole
-    done = subprocess.run(_cmd(out, "--resume"), capture_output=True, text=True, timeout=120)
-    assert done.returncode == 0, done.stderr[-2000:]
+    assert main(_cmd(out, "--resume")[3:]) == 0            # the last resume, in this process
     final = [json.loads(x) for x in _complete_lines(log)]
     assert log.read_bytes().endswith(b"\n")
     assert len(final) == TOTAL and len({_key(r) for r in final}) == TOTAL    # every episode, once

@@ -56,12 +56,17 @@ def _id(case) -> str:
     return f"{fname.removesuffix('.npz.xz')}/{name}"
 
 
-@functools.lru_cache(maxsize=2)        # the cases run file by file: one file's arrays at a time
+@functools.lru_cache(maxsize=None)     # every file once (82 MB of arrays): both tests read each file
 def _group(fname: str) -> dict[str, np.ndarray]:
-    """A golden file's arrays (xz-compressed uncompressed .npz; nothing is unpickled)."""
+    """A golden file's arrays (xz-compressed uncompressed .npz; nothing is unpickled), checked
+    against index.json as they are read: the file's own ``__index__`` must be the entry the
+    cases were drawn from."""
     data = lzma.decompress((GOLDEN / fname).read_bytes())
     with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        return {name: z[name] for name in z.files}
+        arrays = {name: z[name] for name in z.files}
+    entry = json.loads((GOLDEN / "index.json").read_text())["files"][fname]
+    assert json.loads(str(arrays["__index__"])) == entry, f"{fname}: its __index__ differs from index.json"
+    return arrays
 
 
 def _scenario(key: dict):
@@ -140,13 +145,10 @@ def compare_log(where: str, new_log: dict[str, np.ndarray], old: dict[str, np.nd
         raise AssertionError(msg)                                       # pragma: no cover
     assert new_steps == n_steps, (f"{where}: {new_steps} steps, golden {n_steps} "
                                   f"(every signal agrees over the first {min(new_steps, n_steps)})")
-    for col in columns:                                                 # the stated check, column by column
-        new = new_log[col]
-        if old[col].dtype.kind in "UO":
-            assert [str(x) for x in new] == old[col].tolist(), f"{where}/{col}"
-        else:
-            np.testing.assert_allclose(np.asarray(new, float), old[col], rtol=RTOL, atol=ATOL, equal_nan=True,
-                                       err_msg=f"{where}/{col}")
+    # No column differs over the common steps (``_first_bad``, numpy's isclose: the tolerance as
+    # stated), and each has as many rows as the golden one.
+    for col in columns:
+        assert len(new_log[col]) == len(old[col]), f"{where}/{col}: {len(new_log[col])} rows, golden {len(old[col])}"
 
 
 def compare_metrics(where: str, new: dict, old: dict) -> None:
@@ -268,7 +270,9 @@ def test_batch_reproduces_golden(cases):
 
 def test_the_golden_cases_are_all_there():
     """The index covers every shipped scenario x method x guard x seed and the evaluation's
-    36 episodes, each file agrees with it, and the batch test covers some cases."""
+    36 episodes, each of its files is there, and the batch test covers some cases. (That each
+    file agrees with the index is checked as the cases read it, in ``_group``: reading every
+    file again here took 3.4 s.)"""
     from comanip.scenarios import scenario_names
     keys = [key for _, _, key in CASES]
     shipped = {(k["scenario"], k["method"], k["guard"], k["seed"]) for k in keys if k["kind"] == "scenario"}
@@ -279,6 +283,5 @@ def test_the_golden_cases_are_all_there():
     assert sum(k["kind"] == "evaluate" for k in keys) == 36
     assert len(BATCH_CASES) > 0
     index = json.loads((GOLDEN / "index.json").read_text())
-    for fname, entry in index["files"].items():
-        inner = json.loads(str(_group(fname)["__index__"]))
-        assert inner == entry, f"{fname}: its __index__ differs from index.json"
+    on_disk = {p.name for p in GOLDEN.glob("*.npz.xz")}
+    assert set(index["files"]) == on_disk, f"index.json and tests/golden/ differ: {set(index['files']) ^ on_disk}"

@@ -79,7 +79,7 @@ def test_objective_is_lexicographic_in_success_then_force():
     assert fields <= set(vars(default_params().leader)) | set(vars(default_params().follower))
 
 
-def test_killed_tune_resumes_to_the_target_without_losing_trials(tmp_path):
+def test_killed_tune_resumes_to_the_target_without_losing_trials(tmp_path, capsys):
     db = tmp_path / "kill.db"
     storage = f"sqlite:///{db}"
     target = 16
@@ -102,13 +102,14 @@ def test_killed_tune_resumes_to_the_target_without_losing_trials(tmp_path):
     assert proc.returncode == -signal.SIGKILL
     before = _complete(storage, "k")
     assert 3 <= len(before) < target
-    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
-    assert done.returncode == 0, done.stdout + done.stderr
+    from comanip.cli import main
+    assert main(cmd[3:]) == 0                                 # the resume, in this process
     after = _complete(storage, "k")
     assert len(after) == target
     for number, value in before.items():                     # nothing finished before the kill is lost
         assert after[number] == value
-    assert "default" in done.stdout and "best" in done.stdout
+    out = capsys.readouterr().out
+    assert "default" in out and "best" in out
     load_params(tmp_path / "k.toml")
 
 

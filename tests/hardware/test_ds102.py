@@ -282,7 +282,10 @@ def test_a_fuzzed_controller_gives_one_line_a_stop_and_no_move_after_it(fuzzed, 
         fuzz.reset(kind, at, garbage)
     port.reset_input_buffer()
     cfg = DS102Settings(unit=unit, pulses_per_um=20.0 if unit == "pulse" else None, pipeline=pipeline)
-    drv = DS102Stage(port=port, travel_um=((-60, 60), (-60, 60), (-40, 40)), settings=cfg, timeout_s=0.15)
+    # A reply the fuzz withholds is waited for 0.15 s; where none is withheld the wait is never
+    # reached, and 2 s keeps a loaded machine's stall from reading as a silent controller.
+    wait_s = 0.15 if kind in ("garbage", "silent", "late") else 2.0
+    drv = DS102Stage(port=port, travel_um=((-60, 60), (-60, 60), (-40, 40)), settings=cfg, timeout_s=wait_s)
     stops = c.stops
     fuzz.armed = True
     error = None

@@ -4,8 +4,6 @@ three-process demo, and a follower killed with SIGKILL mid-run (its file read up
 import dataclasses
 import json
 import math
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -76,31 +74,22 @@ def test_an_agent_records_every_cycle_as_its_log_does(tmp_path):
     assert [e["event"] for e in rec.topic("/leader/events")] == ["start", "end"]
 
 
-def _demo(tmp_path, *extra):
-    p = subprocess.run([sys.executable, "-m", "comanip.cli", "demo", "--processes", "--json", "--no-figure",
-                        "--timeout", "30", "--sensor-timeout", "1", "--out", str(tmp_path),
-                        "--mcap", str(tmp_path / "mcap") + "/", *extra],
-                       capture_output=True, text=True, timeout=90)
-    assert p.returncode == 0, p.stderr
-    return json.loads(p.stdout.strip().splitlines()[-1])
-
-
-def test_a_demo_records_both_arms_and_every_step_matches_the_logs(tmp_path):
-    o = _demo(tmp_path, "--set", "leader.goal_um=[10.0, 12.0, 2.0]", "--max-steps", "400")
-    assert o["mcap"] == {role: str(tmp_path / "mcap" / f"{role}.mcap") for role in ("leader", "follower")}
+def test_a_demo_records_both_arms_and_every_step_matches_the_logs(demo_run):
+    out, o = demo_run
+    assert o["mcap"] == {role: str(out / "mcap" / f"{role}.mcap") for role in ("leader", "follower")}
     for role in ("leader", "follower"):
-        rec, steps, n = check_against_log(o["mcap"][role], tmp_path / f"{role}.jsonl", role)
+        rec, steps, n = check_against_log(o["mcap"][role], out / f"{role}.jsonl", role)
         assert rec.complete and n == len(steps) == o["agents"][role]["steps"] > 0     # every step of both arms
 
 
-def test_a_killed_followers_file_reads_up_to_its_last_chunk(tmp_path):
-    o = _demo(tmp_path, "--kill", "follower", "--kill-after", "0.6")
+def test_a_killed_followers_file_reads_up_to_its_last_chunk(killed_demo_run):
+    out, o = killed_demo_run
     assert o["killed"] == "follower" and o["criteria"]["all"]
-    rec, steps, n = check_against_log(o["mcap"]["follower"], tmp_path / "follower.jsonl", "follower")
+    rec, steps, n = check_against_log(o["mcap"]["follower"], out / "follower.jsonl", "follower")
     assert not rec.complete                            # SIGKILL: no summary, no footer
     assert n % FLUSH_STEPS == 0 and n == FLUSH_STEPS * rec.chunks
     assert len(steps) - FLUSH_STEPS <= n <= len(steps) and n > 0      # at most one chunk lost
     assert "end" not in rec.metadata and rec.metadata["run"]["role"] == "follower"
-    leader, lsteps, ln = check_against_log(o["mcap"]["leader"], tmp_path / "leader.jsonl", "leader")
+    leader, lsteps, ln = check_against_log(o["mcap"]["leader"], out / "leader.jsonl", "leader")
     assert leader.complete and ln == len(lsteps)       # the survivor stopped by itself and closed its file
     assert json.loads(leader.metadata["end"]["reason"]) == "guard: held_at_limit"

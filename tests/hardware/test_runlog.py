@@ -1,7 +1,6 @@
 """A bench run read back from its logs, and drawn."""
 
 import json
-import subprocess
 import sys
 
 import numpy as np
@@ -56,13 +55,12 @@ def test_a_folder_without_agent_logs_is_a_clear_error(tmp_path):
         load_run(tmp_path)
 
 
-def test_plot_command_draws_one_arm_alone(tmp_path):
+def test_plot_command_draws_one_arm_alone(tmp_path, capsys):
+    from comanip.cli import main
     _write(tmp_path / "f.jsonl", _agent_rows("follower", 5.0, 30))
-    p = subprocess.run([sys.executable, "-m", "comanip.cli", "plot", "--follower-log", str(tmp_path / "f.jsonl"),
-                        "--out", str(tmp_path / "f.png")], capture_output=True, text=True, timeout=60)
-    assert p.returncode == 0, p.stderr
+    assert main(["plot", "--follower-log", str(tmp_path / "f.jsonl"), "--out", str(tmp_path / "f.png")]) == 0
     assert (tmp_path / "f.png").read_bytes()[:4] == b"\x89PNG"
-    p = subprocess.run([sys.executable, "-m", "comanip.cli", "plot", str(tmp_path / "nothing")],
-                       capture_output=True, text=True, timeout=60)
-    assert p.returncode == 2 and p.stderr.strip() == \
+    capsys.readouterr()
+    assert main(["plot", str(tmp_path / "nothing")]) == 2
+    assert capsys.readouterr().err.strip() == \
         f"comanip plot: no agent log (leader.jsonl or follower.jsonl) in {tmp_path / 'nothing'}"
