@@ -131,3 +131,15 @@ def test_process_workers_write_the_records_of_this_process(tmp_path):
     a, b = (sorted((tmp_path / d / "episodes.jsonl").read_text().splitlines()) for d in ("one", "two"))
     assert len(a) == 8 and a == b
     assert (tmp_path / "one" / "summary.json").read_bytes() == (tmp_path / "two" / "summary.json").read_bytes()
+
+
+def test_the_api_defaults_to_the_scenarios_own_sensor_as_the_cli_does(tmp_path):
+    from comanip.evaluate import NANO43_QUANTUM_MN, evaluation_levels, scenario_levels
+    noise, quantum = scenario_levels("paper-nano43")
+    assert evaluation_levels("paper-nano43") == ((noise,), quantum)
+    assert evaluation_levels(None) == ((0.05, 0.5, 2.0), NANO43_QUANTUM_MN)
+    assert evaluation_levels("paper-nano43", 2, 0) == ((2.0,), 0.0)
+    rows = evaluate(episodes=1, methods=("robust",), scenario="paper-nano43", out=tmp_path, workers=1,
+                    progress=False)
+    assert [r["noise_mN"] for r in rows] == [pytest.approx(noise)]
+    assert json.loads((tmp_path / "config.json").read_text())["quantum_mN"] == pytest.approx(quantum)

@@ -186,6 +186,17 @@ def scenario_levels(scenario) -> tuple[float, float]:
     return float(sens.noise_mN / math.sqrt(sens.samples)), float(sens.quantum_mN)
 
 
+def evaluation_levels(scenario, noise=None, quantum=None) -> tuple[tuple[float, ...], float]:
+    """The reading noise levels (mN per axis, before rounding) and counts (mN) an evaluation
+    runs at: those given, else ``scenario``'s own sensor's (:func:`scenario_levels`), else
+    0.05, 0.5 and 2 mN in a Nano-43's counts (around the paper's set-up)."""
+    own = scenario_levels(scenario) if scenario is not None else ((0.05, 0.5, 2.0), NANO43_QUANTUM_MN)
+    if noise is None:
+        noise = own[0]
+    levels = tuple(float(n) for n in (noise if isinstance(noise, (list, tuple, np.ndarray)) else [noise]))
+    return levels, float(own[1] if quantum is None else quantum)
+
+
 @functools.lru_cache(maxsize=1)
 def _paper_scenario():
     """The shipped scenario ``paper`` (read once a process: a :class:`Scenario` is frozen)."""
@@ -373,13 +384,17 @@ def _read_config(path: Path) -> dict | None:
     return before
 
 
-def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "robust", "comparative"),
+def evaluate(episodes: int = 100, noise=None, methods=("paper", "robust", "comparative"),
              seed: int = 0, guard: bool = False, params=None, out: str | Path = "evaluation",
-             faults: str = "none", quantum: float = NANO43_QUANTUM_MN, workers: int | None = None,
+             faults: str = "none", quantum: float | None = None, workers: int | None = None,
              scheduler: str | None = None, resume: bool = False, progress: bool = True,
              overwrite: bool = False, scenario: str | None = None, stage_resolution_um: float | None = None,
              belief_stiffness: float = 1.0, belief_length: float = 1.0) -> list[dict]:
     """Run (or resume) an evaluation; return the summary rows (also written to ``out``).
+
+    ``noise`` (mN per axis, before rounding; a level or several) and ``quantum`` (mN, the
+    counts a reading is rounded to): by default the levels of ``scenario``'s own sensor
+    (:func:`scenario_levels`), else 0.05, 0.5 and 2 mN in a Nano-43's counts.
 
     ``scenario`` (a name or path): draw the episodes around it (:func:`random_scenario`'s
     ``around``) instead of around the paper's. ``stage_resolution_um`` (um; default the
@@ -398,6 +413,7 @@ def evaluate(episodes: int = 100, noise=(0.05, 0.5, 2.0), methods=("paper", "rob
     for m in methods:
         if m not in METHOD_ALIASES:
             raise ValueError(f"unknown method {m!r} (known: paper, robust, comparative)")
+    noise, quantum = evaluation_levels(scenario, noise, quantum)
     p = load_params(params) if params is not None else None
     _prepare_out(out)
     # What the episodes depend on besides (index, method, noise): a resume must match it.
@@ -577,9 +593,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args) -> int:
     from comanip.config import ConfigError
-    own = scenario_levels(args.scenario) if args.scenario else ([0.05, 0.5, 2.0], NANO43_QUANTUM_MN)
-    args.noise = args.noise if args.noise is not None else ([own[0]] if args.scenario else own[0])
-    args.quantum = args.quantum if args.quantum is not None else own[1]
+    noise, args.quantum = evaluation_levels(args.scenario, args.noise, args.quantum)
     if args.episodes < 1:
         raise ConfigError("--episodes must be >= 1")
     if not (math.isfinite(args.quantum) and args.quantum >= 0):
@@ -600,7 +614,7 @@ def run(args) -> int:
     for m in methods:
         if m not in METHOD_ALIASES:
             raise ConfigError(f"--methods: unknown method {m!r} (known: paper, robust, comparative)")
-    rows = evaluate(episodes=args.episodes, noise=tuple(args.noise), methods=methods, seed=args.seed,
+    rows = evaluate(episodes=args.episodes, noise=noise, methods=methods, seed=args.seed,
                     guard=args.guard, params=args.params, out=args.out, faults=args.faults,
                     quantum=args.quantum, workers=args.workers, scheduler=args.scheduler,
                     resume=args.resume, overwrite=args.overwrite, scenario=args.scenario,

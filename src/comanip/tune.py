@@ -131,7 +131,7 @@ def suggest(trial, space: dict) -> dict:
 
 
 def tuning_scenarios(n_random: int = 20, seed: int = 0, base: str | Scenario | None = None,
-                     max_steps: int | None = None, noise_mN: float = 0.5, quantum_mN: float = NANO43_QUANTUM_MN,
+                     max_steps: int | None = None, noise_mN: float | None = None, quantum_mN: float | None = None,
                      faults: str = "none") -> list[Scenario]:
     """The scenario set of a study: ``base`` plus ``n_random`` episodes of ``comanip evaluate``
     drawn from ``seed`` (:func:`comanip.evaluate.random_scenario`, at reading noise
@@ -139,8 +139,11 @@ def tuning_scenarios(n_random: int = 20, seed: int = 0, base: str | Scenario | N
     distribution the evaluation reports on is the one tuned for.
 
     ``base`` None: the shipped "paper" and evaluate's own episodes; a scenario (name, path or
-    :class:`Scenario`): it, and episodes drawn around it (as ``evaluate --scenario``)."""
+    :class:`Scenario`): it, and episodes drawn around it (as ``evaluate --scenario``). The
+    noise and counts default to the base scenario's own sensor's, else 0.5 mN in a Nano-43's
+    counts (:func:`_levels`)."""
     around = None if base is None else as_scenario(base)
+    noise_mN, quantum_mN = _levels(around, noise_mN, quantum_mN)
     out = [around if around is not None else load_scenario("paper")]
     for i in range(n_random):
         s, _ = random_scenario(seed, i, noise_mN, quantum_mN, faults, around=around)
