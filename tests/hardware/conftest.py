@@ -2,6 +2,10 @@
 
 import contextlib
 import http.server
+import importlib.util
+import json
+import subprocess
+import sys
 import threading
 
 import pytest
@@ -44,11 +48,6 @@ def _demo(out, *extra):
     0.1 s default: five processes share the test machine's cores, and one stalled 100-200 ms now
     and then would end a run on a sensor timeout (tests/hardware/test_agent.py tests that
     timeout itself)."""
-    import importlib.util
-    import json
-    import subprocess
-    import sys
-
     mcap = ["--mcap", str(out / "mcap") + "/"] if importlib.util.find_spec("mcap_ros2") else []
     p = subprocess.run([sys.executable, "-m", "comanip.cli", "demo", "--processes", "--json", "--timeout", "30",
                         "--sensor-timeout", "1", "--out", str(out), *mcap, *extra],
