@@ -2,6 +2,7 @@
 
 import json
 
+import numpy as np
 import pytest
 
 from comanip.cli import main
@@ -135,11 +136,14 @@ def test_process_workers_write_the_records_of_this_process(tmp_path):
 
 def test_the_api_defaults_to_the_scenarios_own_sensor_as_the_cli_does(tmp_path):
     from comanip.evaluate import NANO43_QUANTUM_MN, evaluation_levels, scenario_levels
-    noise, quantum = scenario_levels("paper-nano43")
-    assert evaluation_levels("paper-nano43") == ((noise,), quantum)
+    noise, quantum = scenario_levels("cable-ur5e")
+    assert noise not in (0.05, 0.5, 2.0) and quantum != NANO43_QUANTUM_MN   # else the test could not tell
+    assert evaluation_levels("cable-ur5e") == ((noise,), quantum)
     assert evaluation_levels(None) == ((0.05, 0.5, 2.0), NANO43_QUANTUM_MN)
-    assert evaluation_levels("paper-nano43", 2, 0) == ((2.0,), 0.0)
-    rows = evaluate(episodes=1, methods=("robust",), scenario="paper-nano43", out=tmp_path, workers=1,
+    assert evaluation_levels("cable-ur5e", 2, 0) == ((2.0,), 0.0)
+    for levels in ([0.5, 2], (0.5, 2), range(1, 3), np.array([0.5, 2.0])):      # any iterable of levels
+        assert evaluation_levels(None, levels)[0] == tuple(float(x) for x in levels)
+    rows = evaluate(episodes=1, methods=("robust",), scenario="cable-ur5e", out=tmp_path, workers=1,
                     progress=False)
     assert [r["noise_mN"] for r in rows] == [pytest.approx(noise)]
     assert json.loads((tmp_path / "config.json").read_text())["quantum_mN"] == pytest.approx(quantum)

@@ -236,11 +236,11 @@ def test_a_scenario_whose_sensor_drops_readings_needs_the_guard(capsys):
 def test_tuning_scenarios_draw_at_the_base_scenarios_own_sensor_unless_told():
     """The Python API defaults as ``tune --scenario`` does: the base's reading noise and counts."""
     from comanip.evaluate import NANO43_QUANTUM_MN, scenario_levels
-    own = scenario_levels("paper-nano43")
-    assert own != (0.5, NANO43_QUANTUM_MN)                 # else the test could not tell
-    for s in tuning_scenarios(2, seed=3, base="paper-nano43")[1:]:
+    own = scenario_levels("cable-ur5e")
+    assert own[0] != 0.5 and own[1] != NANO43_QUANTUM_MN    # else the test could not tell
+    for s in tuning_scenarios(2, seed=3, base="cable-ur5e")[1:]:
         assert scenario_levels(s) == pytest.approx(own)
-    for s in tuning_scenarios(2, seed=3, base="paper-nano43", noise_mN=0.5, quantum_mN=0.0)[1:]:
+    for s in tuning_scenarios(2, seed=3, base="cable-ur5e", noise_mN=0.5, quantum_mN=0.0)[1:]:
         assert scenario_levels(s) == pytest.approx((0.5, 0.0))
     for s in tuning_scenarios(2, seed=3)[1:]:              # no base: evaluate's paper episodes at 0.5 mN
         assert scenario_levels(s) == pytest.approx((0.5, NANO43_QUANTUM_MN))

@@ -40,7 +40,8 @@ import numpy as np
 
 from comanip.files import atomic_path, save_figure, write_text
 
-__all__ = ["random_scenario", "run_one", "run_chunk", "evaluate", "read_episodes", "summarise", "add_arguments", "run"]
+__all__ = ["random_scenario", "run_one", "run_chunk", "evaluate", "evaluation_levels", "scenario_levels", "read_episodes",
+           "summarise", "add_arguments", "run"]
 
 SAMPLE_RATE_HZ = 1000.0
 PLANNING_RATE_HZ = 20.0
@@ -193,7 +194,10 @@ def evaluation_levels(scenario, noise=None, quantum=None) -> tuple[tuple[float, 
     own = scenario_levels(scenario) if scenario is not None else ((0.05, 0.5, 2.0), NANO43_QUANTUM_MN)
     if noise is None:
         noise = own[0]
-    levels = tuple(float(n) for n in (noise if isinstance(noise, (list, tuple, np.ndarray)) else [noise]))
+    try:
+        levels = tuple(float(n) for n in noise)           # a list, tuple, range, array, ... of levels
+    except TypeError:
+        levels = (float(noise),)                          # one level
     return levels, float(own[1] if quantum is None else quantum)
 
 
