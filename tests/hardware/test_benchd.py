@@ -15,15 +15,16 @@ from comanip.hardware.stage import LineStageDriver
 from comanip.scenarios import load_scenario
 
 
-def _fresh(client, timeout=1.0):
-    """A record sampled after the caller's last move: one sampled just before it may still be
-    on its way when the queue is drained, so wait 20 ms (20 sample periods) before draining."""
-    time.sleep(0.02)
-    try:
-        client.read(0)          # drain what was sampled before
-    except Exception:
-        pass
-    return client.read(timeout)
+def _changed(client, before_mN, timeout_s=1.0):
+    """The first record whose force differs from ``before_mN`` (mN): one sampled after the
+    caller's move. The sensor is noiseless, so every record sampled before the move reads
+    ``before_mN`` exactly, however late it arrives; a bench that never shows the move fails
+    after ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        record = client.read(max(deadline - time.monotonic(), 0.0))
+        if not np.array_equal(record.force_mN, before_mN):
+            return record
 
 
 @pytest.mark.parametrize("sensor_processes", [False, True], ids=["sensor-threads", "sensor-processes"])
@@ -39,17 +40,17 @@ def test_bench_serves_both_arms_and_force_follows_the_stage(tmp_path, sensor_pro
                 LineStageDriver(bench.stage_url("leader"), timeout_s=1.0) as sa:
             fb.start()
             fa.start()
-            f0 = fb.read(1.0).force_mN
+            f0, f0_leader = fb.read(1.0).force_mN, fa.read(1.0).force_mN
             np.testing.assert_allclose(f0, s.follower.initial_force_mN, atol=0.01)
-            np.testing.assert_allclose(fa.read(1.0).force_mN, -f0, atol=0.01)
+            np.testing.assert_allclose(f0_leader, -f0, atol=0.01)
             np.testing.assert_allclose(sa.get_position(), s.leader.start_um)
             sa.move_to([2.0, 0.0, 0.0])           # away from the follower: the wire stretches
-            f1 = _fresh(fb).force_mN
+            f1 = _changed(fb, f0).force_mN
             xa, xb = bench.true_positions()
             np.testing.assert_allclose(f1, Wire(s.wire.stiffness, s.wire.natural_length).force_on_follower(xa, xb),
                                        atol=0.01)
             assert np.linalg.norm(f1) > np.linalg.norm(f0) + 50
-            np.testing.assert_allclose(_fresh(fa).force_mN, -f1, atol=0.01)
+            np.testing.assert_allclose(_changed(fa, f0_leader).force_mN, -f1, atol=0.01)
         time.sleep(0.05)
         assert bench.peak_force_mN == pytest.approx(np.linalg.norm(f1), abs=0.01)
     rows = read_log(log)
