@@ -175,12 +175,12 @@ def test_bad_scenario_options_are_one_line_before_any_trial(tmp_path, capsys, ar
     assert not db.exists()
 
 
-def _my_bench(path, stiffness=40.0, noise=3.0):
-    """The shipped paper scenario with another wire and sensor noise: a user's own bench."""
+def _my_bench(path, stiffness=40.0):
+    """The shipped paper scenario with another wire: a user's own bench."""
     from importlib import resources
     text = resources.files("comanip.scenarios").joinpath("paper.toml").read_text()
     text = text.replace("stiffness = 69.3", f"stiffness = {stiffness}", 1)
-    path.write_text(text.replace('name = "paper"', 'name = "mybench"') + f"\n")
+    path.write_text(text.replace('name = "paper"', 'name = "mybench"') + "\n")
     from comanip.scenarios import load_scenario
     s = load_scenario(path)
     assert s.wire.stiffness == stiffness

@@ -130,7 +130,8 @@ def _around(name, rng, noise_mN: float, quantum_mN: float, faults: str):
     start force turned by up to 20 deg and 0.6-1.4 times as large, its goal 0.3-1.2 times as
     far and turned by up to 25 deg, its desired force turned by up to 15 deg and 0.7-1.3 times
     as large (each below the force limit), its sensor's reading noise ``noise_mN`` (mN, the
-    scenario's samples a reading) and counts ``quantum_mN``; ``faults="mild"`` as for the paper's, spikes scaled by its ``[scale]``."""
+    scenario's samples a reading) and counts ``quantum_mN`` (mN); ``faults="mild"`` as for the
+    paper's, spikes scaled by its ``[scale]``."""
     base = _scenario(name)
     cap = 0.8 * base.max_force_mN
     f0, fd = (np.asarray(v, float) for v in (base.follower.initial_force_mN, base.follower.desired_force_mN))

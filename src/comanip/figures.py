@@ -386,7 +386,7 @@ def bench_run_figure(run, scenario=None, rate_hz: float | None = None, events=No
     against the period, late cycles marked; (f) the interval between cycle starts.
     ``scenario`` gives ``F_d``, the goal and ``max_force``; ``rate_hz`` the period (default:
     the agents' logged rate). All panels share one time axis: s since the first cycle.
-    ``events``: ``{label: wall time (s, time.time())}``, each drawn as a thin purple line across
+    ``events``: ``{label: wall time (s, time.time())}``, each drawn as a thin black line across
     every panel and named in (a)'s legend (``comanip demo --kill``: the kill).
     """
     fig, axes = plt.subplots(3, 2, figsize=(12, 10), sharex=True, constrained_layout=True)

@@ -51,7 +51,7 @@ from pathlib import Path
 import numpy as np
 
 from comanip.batch import BATCH_METHODS, run_batch
-from comanip.evaluate import NANO43_QUANTUM_MN, random_scenario, scenario_levels
+from comanip.evaluate import evaluation_levels, random_scenario
 from comanip.config import ConfigError, record_to_dict
 from comanip.files import atomic_path
 from comanip.planners.params import PlannerParams, default_params, load_params, params_to_toml, replace
@@ -254,10 +254,11 @@ def _differences(was: dict, now: dict) -> str:
 
 
 def _levels(base: Scenario | None, noise_mN, quantum_mN) -> tuple:
-    """The reading noise and counts (mN) of a study's random episodes: as given, else the base
-    scenario's own sensor's, else 0.5 mN and a Nano-43's counts (evaluate's paper episodes)."""
-    own = (0.5, NANO43_QUANTUM_MN) if base is None else scenario_levels(base)
-    return (own[0] if noise_mN is None else noise_mN), (own[1] if quantum_mN is None else quantum_mN)
+    """The reading noise and counts (mN) of a study's random episodes: as given (checked by
+    :func:`_check_settings`), else as :func:`comanip.evaluate.evaluation_levels` gives them, a
+    study's one level 0.5 mN where there is no base scenario."""
+    (own_noise,), own_quantum = evaluation_levels(base, None if base is not None else 0.5)
+    return (own_noise if noise_mN is None else noise_mN), (own_quantum if quantum_mN is None else quantum_mN)
 
 
 def _check_base(base: Scenario | None, guard: bool) -> None:
