@@ -119,6 +119,30 @@ def guard_options(scenario: Scenario, held_cycles: int | None = HELD_CYCLES) -> 
     return {"reserve_mN": RESERVE_FRACTION * scenario.max_force_mN, "max_held_steps": held_cycles}
 
 
+def warm_up(planner, guard=None) -> None:
+    """Load (or compile) the compiled arm cycle of ``planner`` and ``guard`` (None: unguarded):
+    one cycle on copies of both, so that nothing of their state changes. Without it an arm's
+    first cycle carries the load (half a second from numba's cache, seconds when it compiles)."""
+    import copy
+    force, position = np.ones(3), np.zeros(3)
+    planner = copy.deepcopy(planner)
+    if guard is None:
+        planner.step(force, position)
+    else:
+        cycle(planner, copy.deepcopy(guard), force, 1, position)
+
+
+def wait_for_ports_file(path: str | Path, seconds: float) -> None:
+    """Wait up to ``seconds`` (s) for the ports file a bench started beside this agent writes
+    (whole, by a rename); one-line ConfigError if none came."""
+    from comanip.config import ConfigError
+    deadline = time.monotonic() + seconds
+    while not Path(path).exists():
+        if time.monotonic() >= deadline:
+            raise ConfigError(f"--ports-file {path}: no bench wrote it within --ports-wait {seconds:g} s")
+        time.sleep(0.02)
+
+
 def make_guard(role: str, scenario: Scenario, held_cycles: int | None = HELD_CYCLES, **options):
     """The arm's :class:`SafetyGuard`: :func:`comanip.episode.make_guard` with 20 % of
     ``max_force`` in reserve (the simulated episode holds 5 %): on a real bench the two arms
@@ -317,16 +341,9 @@ class Agent:
         return cycle(self.planner, self.guard, _NAN3 if bad else force, self._guard_sequence(reading), position)
 
     def warm_up(self) -> None:
-        """Load (or compile) the compiled arm cycle before tick 0: one cycle on copies of the
-        planner and the guard, so that nothing of this arm's state changes. Without it the first
-        cycle carries the load (half a second from numba's cache, seconds when it compiles)."""
-        import copy
-        force, position = np.ones(3), np.zeros(3)
-        planner = copy.deepcopy(self.planner)
-        if self.guard is None:
-            planner.step(force, position)
-        else:
-            cycle(planner, copy.deepcopy(self.guard), force, 1, position)
+        """Load (or compile) the compiled arm cycle before tick 0 (:func:`warm_up`), so that
+        the first cycle does not carry the load."""
+        warm_up(self.planner, self.guard)
 
     def run(self, start_at_monotonic: float | None = None) -> int:
         """Run until done, ``max_steps``, a stop request or a fault; returns the exit code.
@@ -588,6 +605,9 @@ def add_arguments(p) -> None:
     p.add_argument("--stage-port", type=int, default=None, help="this arm's stage (TCP) port")
     p.add_argument("--ports-file", default=None,
                    help="read this arm's ports from the file `comanip bench --ports-file` wrote")
+    p.add_argument("--ports-wait", type=float, default=0.0, metavar="SECONDS",
+                   help="wait up to this long for --ports-file to appear (a bench started beside this agent), "
+                        "loading the engine meanwhile (default: %(default)s, the file must be there)")
     add_stage_arguments(p)
     add_sensor_arguments(p)
     p.add_argument("--average", action="store_true",
@@ -700,6 +720,10 @@ def check_arguments(args) -> None:
     check_cycle_options(args)
     options.integer("--held-cycles", args.held_cycles, 0)
     options.number("--startup-timeout", args.startup_timeout, 0, 3600, low_open=True, unit="s")
+    options.number("--ports-wait", args.ports_wait, 0, 3600, unit="s")
+    if args.ports_wait > 0 and not args.ports_file:
+        from comanip.config import ConfigError
+        raise ConfigError("--ports-wait: give --ports-file, the file to wait for")
     options.number("--move-timeout", args.move_timeout, 0, 3600, low_open=True, unit="s")
     if args.start_at is not None:
         check_start("--start-at", args.start_at)
@@ -798,6 +822,12 @@ def run(args) -> int:
     if args.stage_protocol == ARM_SIM:
         arm_spec(args, scenario)
     sched = set_realtime() if args.realtime else "normal"
+    guard_options = (not args.no_guard) and {"tare_watch": args.tare_watch}
+    if args.ports_wait > 0:
+        # Beside a bench still starting: load the engine while it does, then read its ports.
+        warm_up(make_planner(args.role, scenario, args.method, args.params),
+                make_guard(args.role, scenario, args.held_cycles or None, **guard_options) if guard_options else None)
+        wait_for_ports_file(args.ports_file, args.ports_wait)
     host, sensor_port, url = _endpoints(args)
     try:
         sensor = make_sensor(args, host, sensor_port)
@@ -816,7 +846,7 @@ def run(args) -> int:
         agent = Agent(args.role, scenario, sensor, stage, rate_hz=args.rate, max_steps=args.max_steps,
                       done_cycles=args.done_cycles, sensor_timeout_s=args.sensor_timeout, log_path=args.log,
                       method=args.method, params=args.params,
-                      guard=(not args.no_guard) and {"tare_watch": args.tare_watch},
+                      guard=guard_options,
                       move_phase=args.move_phase, held_cycles=args.held_cycles or None,
                       catch_up=args.catch_up, sensor_to_stage=sensor_to_stage(args), average=args.average,
                       move_timeout_s=args.move_timeout, mcap_path=args.mcap)

@@ -1,13 +1,14 @@
 """``comanip demo --processes``: the bench and both arms as three separate OS processes.
 
-Starts ``comanip bench`` (ports to a file, true state to a JSONL log), then
-``comanip agent leader`` and ``comanip agent follower`` against their own endpoints with
-``--wait-start``; once both report ready, tells both the same start time on their stdin
-(the operator's "go"; with one clock the arms then tick together and share nothing else), waits for both to finish (``--timeout``), stops the
-bench with SIGTERM and prints the outcome, from the bench's true-state log and the agents'
-timing reports: the leader's final error to its goal (um), the final force against the
-desired one (mN), the peak force (mN), each agent's achieved rate and late cycles, and the
-same scenario's in-process simulation (``run_episode``) for comparison. Every process it
+Starts ``comanip bench`` (ports to a file, true state to a JSONL log) and, beside it,
+``comanip agent leader`` and ``comanip agent follower`` with ``--ports-wait`` (each loads the
+engine while the bench starts, then connects to its own endpoints) and ``--wait-start``;
+once both report ready, tells both the same start time on their stdin (the operator's "go";
+with one clock the arms then tick together and share nothing else), waits for both to finish
+(``--timeout``), stops the bench with SIGTERM and prints the outcome, from the bench's
+true-state log and the agents' timing reports: the leader's final error to its goal (um), the
+final force against the desired one (mN), the peak force (mN), each agent's achieved rate and
+late cycles, and the same scenario's in-process simulation (``run_episode``) for comparison. Every process it
 started is stopped before it returns, whatever happens, and ends by itself if the demo is
 killed (:mod:`comanip.lifeline`).
 """
@@ -77,6 +78,10 @@ def add_arguments(p) -> None:
     p.add_argument("--no-figure", action="store_true", help="do not draw the run (OUT/run.png, as `comanip plot`)")
     p.add_argument("--json", action="store_true", help="print the outcome as one JSON line only")
     p.add_argument("--strict", action="store_true", help="exit 1 when the done-when criteria are not all met")
+
+
+#: Seconds the bench may take to write its ports file (the agents wait as long for it).
+BENCH_START_S = 20.0
 
 
 def _cmd(*args: str) -> list[str]:
@@ -354,12 +359,14 @@ def run(args) -> int:
                  "--rate", str(args.bench_rate), "--sensor-rate", str(args.sensor_rate),
                  "--stage-protocol", args.stage, *rt),
             stdout=subprocess.DEVNULL, env=child_environment())
-        _wait_file(ports_file, procs["bench"], 20.0)
+        # The agents start beside the bench: each loads the engine while the bench starts, then
+        # reads the bench's ports file once it is there.
         for role in ("leader", "follower"):
             (out_dir / f"{role}.jsonl").unlink(missing_ok=True)
             (out_dir / f"{role}-timing.json").unlink(missing_ok=True)
             procs[role] = subprocess.Popen(
-                _cmd("agent", role, *common, "--ports-file", str(ports_file), "--rate", str(args.rate),
+                _cmd("agent", role, *common, "--ports-file", str(ports_file), "--ports-wait", str(BENCH_START_S),
+                     "--rate", str(args.rate),
                      "--max-steps", str(max_steps), "--done-cycles", str(args.done_cycles), "--wait-start", *rt,
                      "--move-phase", str(args.move_phase), "--catch-up", str(args.catch_up),
                      "--method", args.method, "--tare-watch" if args.tare_watch else "--no-tare-watch",
@@ -369,6 +376,7 @@ def run(args) -> int:
                      "--log", str(out_dir / f"{role}.jsonl"), "--timing-file", str(out_dir / f"{role}-timing.json"),
                      *(["--mcap", str(mcap[role])] if mcap else [])),
                 stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=child_environment())
+        _wait_file(ports_file, procs["bench"], BENCH_START_S)
         for role in ("leader", "follower"):
             _wait_ready(procs[role], role, 30.0)
         start_at = time.time() + 0.1      # the operator's "go": one start time, told to each arm
