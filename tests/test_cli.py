@@ -186,3 +186,11 @@ def test_an_agent_without_its_sensor_or_stage_names_what_is_missing(capsys, argv
     assert main(["agent", "leader", *argv]) == 2             # a usage error, as every other
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and missing in err
+
+
+def test_version(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["--version"])
+    assert exit_.value.code == 0
+    from comanip import __version__
+    assert capsys.readouterr().out.strip() == f"comanip {__version__}"

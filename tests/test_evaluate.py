@@ -147,3 +147,24 @@ def test_the_api_defaults_to_the_scenarios_own_sensor_as_the_cli_does(tmp_path):
                     progress=False)
     assert [r["noise_mN"] for r in rows] == [pytest.approx(noise)]
     assert json.loads((tmp_path / "config.json").read_text())["quantum_mN"] == pytest.approx(quantum)
+
+
+def test_the_printed_table_counts_in_whole_numbers_and_the_json_has_no_nan(tmp_path, capsys):
+    """Counts print as counts, a median of no finished episode as '-', success as a percent,
+    and summary.json is strict JSON (null where no episode finished)."""
+    from comanip.evaluate import TABLE_COLUMNS, format_table
+    row = {c: 0.0 for c in TABLE_COLUMNS}
+    row.update(method="paper", noise_mN=2.0, episodes=500, success_rate=0.998, peak_max_mN=1555.4,
+               steps_to_done_p50=float("nan"), slack_events=18791.0, guard_held_steps=270.0)
+    cells = format_table([row]).splitlines()[2].strip("| ").split(" | ")
+    got = dict(zip(TABLE_COLUMNS, cells))
+    assert got["slack_events"] == "18791" and got["guard_held_steps"] == "270" and got["episodes"] == "500"
+    assert got["steps_to_done_p50"] == "-" and got["success_rate"] == "99.8 %" and got["peak_max_mN"] == "1555.4"
+    # an evaluation where no episode finishes: its median is null in summary.json
+    assert main(["evaluate", "--episodes", "1", "--noise", "2", "--methods", "paper", "--workers", "1",
+                 "--no-progress", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr()
+    assert "not_done" in out.out and "totals over the episodes" in out.out and "episodes:" not in out.err
+    rows = json.loads((tmp_path / "summary.json").read_text(),
+                      parse_constant=lambda c: pytest.fail(f"summary.json holds {c}"))
+    assert rows[0]["steps_to_done_p50"] is None and rows[0]["not_done"] == 1

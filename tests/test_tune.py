@@ -244,3 +244,15 @@ def test_tuning_scenarios_draw_at_the_base_scenarios_own_sensor_unless_told():
         assert scenario_levels(s) == pytest.approx((0.5, 0.0))
     for s in tuning_scenarios(2, seed=3)[1:]:              # no base: evaluate's paper episodes at 0.5 mN
         assert scenario_levels(s) == pytest.approx((0.5, NANO43_QUANTUM_MN))
+
+
+def test_tune_takes_the_paper_as_the_proposed_method(tmp_path, capsys):
+    """``--method paper`` is ``proposed``, as for ``run`` and ``evaluate``."""
+    from comanip.cli import main
+    assert main(["tune", "--trials", "1", "--storage", "memory", "--scenarios", "0", "--max-steps", "50",
+                 "--method", "paper", "--no-progress", "--out", str(tmp_path / "p.toml")]) == 0
+    load_params(tmp_path / "p.toml")
+    from comanip.config import ConfigError
+    from comanip.tune import tune
+    with pytest.raises(ConfigError, match="unknown method 'nope'"):
+        tune(trials=1, storage=None, method="nope", progress=False)

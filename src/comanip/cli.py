@@ -38,6 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Coordinated motion planning of independent manipulators: the paper's planners, "
                     "a simulated bench, evaluation, tuning and the hardware path.",
         epilog="Run `comanip COMMAND --help` for a command's options; the README answers the rest.")
+    from comanip import __version__
+    parser.add_argument("--version", action="version", version=f"comanip {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module, help_text) in COMMANDS.items():
         try:

@@ -540,18 +540,41 @@ def _write_summary(rows: list[dict], out: Path) -> None:
         w = csv.DictWriter(fh, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
-    write_text(out / "summary.json", json.dumps(rows, indent=2))
+    # NaN (no episode done: no median of its steps) is written as null, which JSON has.
+    clean = [{k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in r.items()} for r in rows]
+    write_text(out / "summary.json", json.dumps(clean, indent=2, allow_nan=False))
+
+
+#: The columns :func:`format_table` prints, in order; those that count (episodes, steps,
+#: events) print as whole numbers.
+TABLE_COLUMNS = ("method", "noise_mN", "reading_noise_mN", "stage_resolution_um", "episodes", "success_rate",
+                 "peak_p50_mN", "peak_p95_mN", "peak_max_mN", "steps_to_done_p50", "not_done", "slack_events",
+                 "limit_violations", "guard_held_steps", "guard_stopped_episodes", "errors")
+_COUNTS = ("episodes", "steps_to_done_p50", "not_done", "slack_events", "limit_violations", "guard_held_steps",
+           "guard_stopped_episodes", "errors")
+TABLE_NOTE = ("success_rate: the share of episodes that succeeded; peaks in mN over the episodes; "
+              "steps_to_done_p50: the median over the episodes that finished (- when none did); "
+              "not_done: episodes that did not finish; slack_events, guard_held_steps: totals over the "
+              "episodes; limit_violations: episodes with a force above max_force; guard_stopped_episodes: "
+              "episodes a guard ended; errors: episodes that raised.")
 
 
 def format_table(rows: list[dict]) -> str:
-    cols = ["method", "noise_mN", "reading_noise_mN", "stage_resolution_um", "episodes", "success_rate",
-            "peak_p50_mN", "peak_p95_mN", "peak_max_mN", "steps_to_done_p50", "slack_events", "limit_violations",
-            "guard_held_steps", "guard_stopped_episodes", "errors"]
-    cols = [c for c in cols if all(c in r for r in rows)]
-    def fmt(v):
-        return f"{v:.3g}" if isinstance(v, float) else str(v)
+    """The rows of :func:`summarise` as a Markdown table (:data:`TABLE_COLUMNS` that every row has)."""
+    cols = [c for c in TABLE_COLUMNS if all(c in r for r in rows)]
+
+    def fmt(name, v):
+        if isinstance(v, float) and math.isnan(v):
+            return "-"
+        if name == "success_rate":
+            return f"{100 * v:.1f} %"
+        if name in _COUNTS:
+            return f"{v:.0f}"
+        if name.endswith("_mN") and name.startswith("peak"):
+            return f"{v:.1f}"
+        return f"{v:g}" if isinstance(v, float) else str(v)
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
-    lines += ["| " + " | ".join(fmt(r[c]) for c in cols) + " |" for r in rows]
+    lines += ["| " + " | ".join(fmt(c, r[c]) for c in cols) + " |" for r in rows]
     return "\n".join(lines)
 
 
@@ -594,6 +617,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--resume", action="store_true", help="skip the episodes already in --out")
     parser.add_argument("--overwrite", action="store_true",
                         help="delete the results already in --out and start again")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def run(args) -> int:
@@ -624,7 +648,8 @@ def run(args) -> int:
                     quantum=args.quantum, workers=args.workers, scheduler=args.scheduler,
                     resume=args.resume, overwrite=args.overwrite, scenario=args.scenario,
                     stage_resolution_um=args.stage_resolution, belief_stiffness=args.belief_stiffness,
-                    belief_length=args.belief_length)
+                    belief_length=args.belief_length, progress=not args.no_progress)
     print(format_table(rows))
+    print("\n" + TABLE_NOTE)
     print(f"\nwritten: {Path(args.out) / 'episodes.jsonl'}, summary.csv, summary.json, summary.png")
     return 0

@@ -50,9 +50,10 @@ from pathlib import Path
 
 import numpy as np
 
-from comanip.batch import BATCH_METHODS, run_batch
+from comanip.batch import run_batch
 from comanip.evaluate import evaluation_levels, random_scenario
 from comanip.config import ConfigError, record_to_dict
+from comanip.episode import canonical_method
 from comanip.files import atomic_path
 from comanip.planners.params import PlannerParams, default_params, load_params, params_to_toml, replace
 from comanip.scenarios import Scenario, as_scenario, load_scenario, scenario_from_dict
@@ -341,9 +342,10 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
 
     from comanip.executors import get_executor, progress_bar
 
-    if method not in BATCH_METHODS:
-        raise ConfigError(f"tune: method {method!r} is not modelled by the batched simulator "
-                          f"(tunable: {', '.join(BATCH_METHODS)})")
+    try:
+        method = canonical_method(method)              # "paper" is "proposed"
+    except ValueError as e:
+        raise ConfigError(f"tune: {e}") from None
     guard = bool(guard)
     base = None if scenario is None else as_scenario(scenario)
     noise_mN, quantum_mN = _levels(base, noise_mN, quantum_mN)
@@ -462,7 +464,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="random episodes besides the scenario itself (default 20)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the random scenarios and the sampler (default 0)")
     parser.add_argument("--seeds-per-scenario", type=int, default=1, help="noise seeds per scenario (default 1)")
-    parser.add_argument("--method", default="proposed", choices=BATCH_METHODS, help="(default proposed)")
+    from comanip.commands._common import add_method_argument
+    add_method_argument(parser, "the method tuned")
     parser.add_argument("--max-steps", type=int, default=None, help="cap of every episode (default: scenario's)")
     parser.add_argument("--guard", action="store_true",
                         help="tune with the safety guard on in every episode (as comanip evaluate --guard)")
