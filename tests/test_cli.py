@@ -89,7 +89,10 @@ def test_counts_print_as_whole_numbers(capsys, tmp_path):
     assert main(["run", "--out", str(tmp_path / "new" / "folder")]) == 0
     out, err = capsys.readouterr()
     assert err == ""
-    rows = {line[:45].strip(): line[45:].split() for line in out.splitlines()[1:10]}
+    lines = out.splitlines()
+    assert lines[0] == "scenario 'paper', seed 0"
+    assert lines[11] == "(success: both done, final force error <= 10 mN, leader within 1 um of its goal, no force above 500 mN)"
+    rows = {line[:45].strip(): line[45:].split() for line in lines[2:11]}
     assert rows["peak force (mN)"] == ["248.09"]                   # measurements keep two decimals
     assert rows["slack events"] == ["2"] and rows["success (1 = yes)"] == ["1"]
     assert rows["steps until both done"] == ["273"] and rows["steps above max_force"] == ["0"]
@@ -194,3 +197,10 @@ def test_version(capsys):
     assert exit_.value.code == 0
     from comanip import __version__
     assert capsys.readouterr().out.strip() == f"comanip {__version__}"
+
+
+def test_a_scaled_scenario_says_its_own_success_tolerances():
+    from comanip.episode import success_tolerances
+    from comanip.scenarios import load_scenario
+    cable = load_scenario("cable-ur5e")                    # [scale] force 40, length 400
+    assert success_tolerances(cable) == (400.0, 400.0) and success_tolerances(load_scenario("paper")) == (10.0, 1.0)

@@ -441,13 +441,19 @@ def compute_metrics(log: dict[str, np.ndarray], scenario: Scenario, both_done_at
                       -1 if both_done_at is None else int(both_done_at), scenario, final_x_a)
 
 
+def success_tolerances(scenario: Scenario) -> tuple[float, float]:
+    """The final force error (mN) and the leader's final distance to its goal (um) a successful
+    episode may end with: 10 mN and 1 um, times the scenario's ``[scale]``."""
+    return 10.0 * scenario.force_scale, 1.0 * scenario.length_scale
+
+
 def failed_criteria(metrics: dict, scenario: Scenario) -> list[str]:
     """Which of an episode's success criteria failed, one phrase each (empty if it succeeded):
     both planners done, final force error within 10 mN, the leader within 1 um of its goal,
     the peak force within ``max_force_mN`` (the tolerances times the scenario's ``[scale]``).
     ``metrics`` as :func:`compute_metrics` makes them."""
     out = []
-    force_tol, position_tol = 10.0 * scenario.force_scale, 1.0 * scenario.length_scale
+    force_tol, position_tol = success_tolerances(scenario)
     if math.isnan(metrics.get("done_step", math.nan)):
         out.append(f"the planners were not both done within {metrics.get('steps', math.nan):.0f} steps")
     if not metrics["final_force_error_mN"] <= force_tol:

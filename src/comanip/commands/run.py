@@ -11,7 +11,7 @@ import sys
 
 from comanip.commands._common import (add_method_argument, add_scenario_arguments, metrics_table, scenario_from_args,
                                       writable_folder)
-from comanip.episode import failed_criteria, run_episode
+from comanip.episode import failed_criteria, run_episode, success_tolerances
 
 
 def add_arguments(p) -> None:
@@ -36,7 +36,11 @@ def run(args) -> int:
         output_file("--mcap", args.mcap)
         require()
     result = run_episode(scenario, args.method, params=args.params, seed=args.seed, guard=args.guard)
+    force_tol, position_tol = success_tolerances(scenario)
+    print(f"scenario {scenario.name!r}, seed {result.seed}{', guard on' if args.guard else ''}")
     print(metrics_table({args.method: result.metrics}))
+    print(f"(success: both done, final force error <= {force_tol:g} mN, leader within {position_tol:g} um "
+          f"of its goal, no force above {scenario.max_force_mN:g} mN)")
     if result.extras.get("guard_reason"):
         print(f"guard stopped the episode: {result.extras['guard_reason']}")
     if args.out:
