@@ -204,3 +204,18 @@ def test_a_scaled_scenario_says_its_own_success_tolerances():
     from comanip.scenarios import load_scenario
     cable = load_scenario("cable-ur5e")                    # [scale] force 40, length 400
     assert success_tolerances(cable) == (400.0, 400.0) and success_tolerances(load_scenario("paper")) == (10.0, 1.0)
+
+
+def test_a_shipped_scenario_prints_as_a_toml_file_that_loads_back(tmp_path, capsys, monkeypatch):
+    from comanip.scenarios import load_scenario
+    assert main(["scenarios", "paper-bench", "--toml"]) == 0
+    path = tmp_path / "mine.toml"
+    path.write_text(capsys.readouterr().out)
+    mine, shipped = load_scenario(path).to_dict(), load_scenario("paper-bench").to_dict()
+    assert mine.pop("name") == "mine" and shipped.pop("name") == "paper-bench" and mine == shipped
+    (tmp_path / "mine.json").write_text("{}")
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "--scenario", "mine.json"]) == 2           # a file, but not named as a scenario
+    assert "a scenario file is TOML" in capsys.readouterr().err
+    assert main(["run", "--scenario", str(tmp_path / "mine.json")]) == 2
+    assert "not valid TOML" in capsys.readouterr().err

@@ -303,6 +303,14 @@ def scenario_names() -> list[str]:
     return sorted(p.name[:-5] for p in resources.files(__name__).iterdir() if p.name.endswith(".toml"))
 
 
+def scenario_text(name: str) -> str:
+    """The TOML text of the shipped scenario ``name``, comments and all (a start for one's own)."""
+    if name not in scenario_names():
+        from comanip.config import show
+        raise ConfigError(f"unknown scenario {show(name)} (shipped: {', '.join(scenario_names())})")
+    return resources.files(__name__).joinpath(f"{name}.toml").read_text(encoding="utf-8")
+
+
 def as_scenario(scenario: Scenario | str | Path) -> Scenario:
     """A :class:`Scenario` as it is, or :func:`load_scenario` of a name or path."""
     return scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
@@ -324,6 +332,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         return scenario_from_dict(data, where=path.stem)
     if text not in scenario_names():
         from comanip.config import show
+        if Path(text).is_file():
+            raise ConfigError(f"{show(text)}: a scenario file is TOML, its name ending in .toml "
+                              "(comanip scenarios NAME --toml prints a shipped one as such a file)")
         raise ConfigError(f"unknown scenario {show(text)} (shipped: {', '.join(scenario_names())})")
     res = resources.files(__name__).joinpath(f"{text}.toml")
     with resources.as_file(res) as path:
