@@ -97,3 +97,12 @@ def test_a_dropout_shows_as_an_invalid_reading_and_the_guard_holds_a_nan_action(
         assert np.isfinite(reward)
     assert invalid >= 1
     assert env.result.log["guard_hold"].sum() >= invalid   # each invalid reading held by the guard
+
+
+def test_gymnasium_makes_the_environment_by_its_id():
+    from comanip.envs import ENV_ID
+    env = gym.make(ENV_ID, scenario="paper-nano43")
+    assert env.spec.id == ENV_ID and env.unwrapped.scenario.name == "paper-nano43"
+    obs, _ = env.reset(seed=3)
+    assert obs.shape == (10,)
+    env.close()

@@ -153,3 +153,10 @@ class FollowerEnv(gym.Env):
             self._loop.close()
             self._loop = None
 
+
+
+#: The id under which :class:`FollowerEnv` is registered with Gymnasium:
+#: ``gymnasium.make("comanip/Follower-v0", scenario="paper-nano43")`` once ``comanip.envs`` is imported.
+ENV_ID = "comanip/Follower-v0"
+if ENV_ID not in gym.registry:
+    gym.register(id=ENV_ID, entry_point="comanip.envs:FollowerEnv")
