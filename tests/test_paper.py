@@ -66,7 +66,7 @@ def test_comparative_has_larger_forces(runs):
     assert c["slack_events"] == 0                           # no prejudgement, no slack
 
 
-def test_seed_runs_are_each_seeds_run_episode():
+def test_seed_runs_are_each_seeds_run_episode(tmp_path):
     """`comanip paper --seeds N` runs its seeds in batches: the metrics of one run_episode each, and a
     refused episode raises the error the episodes one by one would have raised first."""
     from comanip.commands.paper import seed_metrics, seed_table
@@ -83,8 +83,12 @@ def test_seed_runs_are_each_seeds_run_episode():
         assert same(c, run_episode(scenario, "comparative", seed=seed).metrics)
     for (p, c), (p2, c2) in zip(got, seed_metrics(scenario, None, 3, threads=2)):
         assert same(p, p2) and same(c, c2)
-    table, _ = seed_table(scenario, None, 3)
+    table, _ = seed_table(scenario, None, 3, tmp_path / "seeds.csv")
     assert len(table.splitlines()) == 4 and table.splitlines()[1].split()[0] == "0"
+    import csv
+    rows = list(csv.DictReader((tmp_path / "seeds.csv").open()))
+    assert [(r["seed"], r["method"]) for r in rows[:2]] == [("0", "proposed"), ("0", "comparative")] and len(rows) == 6
+    assert float(rows[5]["peak_force_mN"]) == got[2][1]["peak_force_mN"]
     faulty = scenario.with_overrides(**{"faults.dropout_start": 20, "faults.dropout_steps": 3})
     with pytest.raises(PlannerInputError) as one_by_one:
         run_episode(faulty, "proposed", seed=0)

@@ -94,18 +94,29 @@ def seed_metrics(scenario, params, n: int, threads: int | None = None) -> list[t
     return out
 
 
-def seed_table(scenario, params, n: int) -> tuple[str, bool]:
-    """Both methods on seeds 0..n-1: one line a seed; and whether every proposed run succeeded."""
-    head = (f"{'seed':>4} {'ok':>3} {'peak':>7} {'done':>5} {'F err':>6} {'x err':>6} {'RMS':>6} {'slack':>5}"
-            f" | {'comp peak':>9} {'comp RMS':>8} | {'peak x':>6} {'RMS x':>6}")
+def seed_table(scenario, params, n: int, csv_path: str | Path | None = None) -> tuple[str, bool]:
+    """Both methods on seeds 0..n-1: one line a seed; and whether every proposed run succeeded.
+    ``csv_path``: also write every metric of both methods, one row a seed and method."""
+    head = (f"{'seed':>4} {'ok':>3} {'peak':>7} {'done':>5} {'F err':>6} {'goal err':>8} {'RMS':>6} {'slack':>5}"
+            f" | {'comp peak':>9} {'comp RMS':>8} | {'peak c/p':>8} {'RMS c/p':>7}")
     lines, all_ok = [head], True
-    for seed, (p, c) in enumerate(seed_metrics(scenario, params, n)):
+    metrics = seed_metrics(scenario, params, n)
+    if csv_path is not None:
+        import csv
+        names = list(metrics[0][0]) if metrics else []
+        with atomic_path(Path(csv_path)) as tmp, tmp.open("w", newline="") as fh:
+            w = csv.writer(fh)
+            w.writerow(["seed", "method", *names])
+            for seed, pair in enumerate(metrics):
+                for method, m in zip(("proposed", "comparative"), pair):
+                    w.writerow([seed, method, *(m[k] for k in names)])
+    for seed, (p, c) in enumerate(metrics):
         all_ok &= bool(p["success"])
         lines.append(f"{seed:>4} {'yes' if p['success'] else 'NO':>3} {p['peak_force_mN']:>7.1f} "
-                     f"{p['done_step']:>5.0f} {p['final_force_error_mN']:>6.2f} {p['final_position_error_um']:>6.2f} "
+                     f"{p['done_step']:>5.0f} {p['final_force_error_mN']:>6.2f} {p['final_position_error_um']:>8.2f} "
                      f"{p['rms_force_error_mN']:>6.1f} {p['slack_events']:>5.0f} | {c['peak_force_mN']:>9.1f} "
-                     f"{c['rms_force_error_mN']:>8.1f} | {c['peak_force_mN'] / p['peak_force_mN']:>6.2f} "
-                     f"{c['rms_force_error_mN'] / p['rms_force_error_mN']:>6.2f}")
+                     f"{c['rms_force_error_mN']:>8.1f} | {c['peak_force_mN'] / p['peak_force_mN']:>8.2f} "
+                     f"{c['rms_force_error_mN'] / p['rms_force_error_mN']:>7.2f}")
     return "\n".join(lines), all_ok
 
 
@@ -125,8 +136,10 @@ def run(args) -> int:
     figs = "" if args.no_figures else "fig7.png fig8.png fig9.png, "
     print(f"wrote {args.out}/ ({figs}proposed.csv comparative.csv, proposed.json comparative.json, metrics.json)")
     if args.seeds > 1:
-        table, all_ok = seed_table(scenario, args.params, args.seeds)
-        print(f"\nseeds 0-{args.seeds - 1} (peak, errors in mN and um; 'x': comparative / proposed)")
+        table, all_ok = seed_table(scenario, args.params, args.seeds, Path(args.out) / "seeds.csv")
+        print(f"\nseeds 0-{args.seeds - 1} (peak, F err, RMS in mN; goal err: the leader's, um; "
+              "'c/p': comparative / proposed)")
         print(table)
+        print(f"wrote {args.out}/seeds.csv (every metric of both methods, a row a seed and method)")
         return 0 if all_ok else 1
     return 0
