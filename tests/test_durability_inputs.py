@@ -27,8 +27,14 @@ def no_episodes(monkeypatch):
 EVALUATE = ["evaluate", "--episodes", "1", "--noise", "0.5", "--methods", "comparative"]
 
 
+HUGE = str(10 ** 30)
+
+
 @pytest.mark.parametrize("bad, says", [
     (["--workers", "-3"], "--workers"), (["--workers", "0"], "--workers"), (["--seed", "-1"], "--seed"),
+    (["--workers", HUGE], "--workers"), (["--workers", "100000"], "--workers"), (["--seed", HUGE], "--seed"),
+    (["--episodes", HUGE], "--episodes"), (["--methods", ""], "--methods"), (["--methods", ","], "--methods"),
+    (["--quantum", "1e308"], "--quantum"),
 ])
 def test_evaluate_refuses(tmp_path, capsys, no_episodes, bad, says):
     assert main([*EVALUATE, "--out", str(tmp_path / "ev"), *bad]) == 2
@@ -66,6 +72,9 @@ TUNE = ["tune", "--trials", "1", "--scenarios", "0", "--max-steps", "50", "--wor
     (["--trials", "0"], "--trials"), (["--trials", "-1"], "--trials"), (["--seed", "-1"], "--seed"),
     (["--workers", "0"], "--workers"), (["--seeds-per-scenario", "0"], "--seeds-per-scenario"),
     (["--max-steps", "0"], "--max-steps"), (["--scenarios", "-2"], "--scenarios"),
+    (["--seed", HUGE], "--seed"), (["--workers", HUGE], "--workers"), (["--trials", HUGE], "--trials"),
+    (["--scenarios", HUGE], "--scenarios"), (["--seeds-per-scenario", HUGE], "--seeds-per-scenario"),
+    (["--scenarios", "1000", "--seeds-per-scenario", "5000"], "--scenarios and --seeds-per-scenario"),
 ])
 def test_tune_refuses(tmp_path, capsys, bad, says):
     db = tmp_path / "t.db"
@@ -108,6 +117,7 @@ def test_tune_in_memory_says_so(tmp_path, capsys):
 
 @pytest.mark.parametrize("bad, says", [
     (["--seeds", "-1"], "--seeds"), (["--seeds", "0"], "--seeds"), (["--seed", "-1"], "--seed"),
+    (["--seeds", HUGE], "--seeds"),
 ])
 def test_paper_refuses(tmp_path, capsys, bad, says):
     assert main(["paper", "--no-figures", "--out", str(tmp_path / "p"), *bad]) == 2
@@ -127,3 +137,67 @@ def test_paper_lists_every_file_it_writes(tmp_path, capsys):
     written = sorted(p.name for p in tmp_path.iterdir())
     assert written == ["comparative.csv", "comparative.json", "metrics.json", "proposed.csv", "proposed.json"]
     assert all(name in line for name in written), line
+
+
+
+@pytest.mark.parametrize("noise", ["0.5,,1", "1e308", ","])
+def test_evaluate_noise_levels_are_numbers_within_range_in_one_line(capsys, noise):
+    with pytest.raises(SystemExit) as exit_:
+        main([*EVALUATE[:3], "--noise", noise])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err.count("\n") == 1 and err.startswith("comanip evaluate: argument --noise"), err
+
+
+def test_a_flag_argparse_refuses_is_one_line_naming_it(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["tune", "--method", "nope"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err.count("\n") == 1
+    assert err.startswith("comanip tune: argument --method: invalid choice: 'nope'") and "comanip tune --help" in err
+
+
+def test_paper_out_may_not_be_empty(capsys, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert main(["paper", "--no-figures", "--out", ""]) == 2
+    assert "--out" in _one_line(capsys) and not list(tmp_path.iterdir())
+
+
+@pytest.mark.parametrize("argv", [["scenarios", "/dev/zero"], ["run", "--scenario", "/dev/zero"],
+                                  ["run", "--params", "/dev/zero"], ["agent", "leader", "--ports-file", "/dev/zero"],
+                                  ["plot", "--leader-log", "/dev/zero"]])
+def test_an_endless_file_is_read_no_further_than_its_limit(capsys, argv):
+    """/dev/zero given as a file: a bounded read and one line, not all of memory."""
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "/dev/zero" in err and ("larger than" in err or "longer than" in err), err
+
+
+def test_a_bad_params_file_is_one_line_before_a_bench_or_an_agent_starts(tmp_path, capsys):
+    bad = tmp_path / "p.toml"
+    bad.write_text("[leader]\nk_dF = nan\n")
+    for argv in (["bench", "--duration", "1"], ["demo", "--out", str(tmp_path / "d")],
+                 ["agent", "leader", "--sensor-port", "1", "--stage-port", "1"]):
+        assert main([*argv, "--params", str(bad)]) == 2
+        assert "k_dF: must be finite" in _one_line(capsys)
+    assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.parametrize("host", ["bogus.invalid", "::1"])
+def test_a_host_the_bench_cannot_listen_on_is_one_line(capsys, host):
+    assert main(["bench", "--duration", "1", "--host", host]) == 2
+    assert "--host" in _one_line(capsys)
+
+
+def test_a_plot_log_line_that_is_no_record_is_one_line(tmp_path, capsys):
+    (tmp_path / "leader.jsonl").write_text('{"a": 1}\n[1, 2]\n')
+    assert main(["plot", "--leader-log", str(tmp_path / "leader.jsonl"), "--out", str(tmp_path / "r.png")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("comanip plot: ") and "line 2 is not a log record" in err and err.count("\n") == 1
+    assert main(["plot", "--leader-log", str(tmp_path / "leader.jsonl"), "--set", "wire.stiffness=nan"]) == 2
+    assert "--set: give --scenario too" in _one_line(capsys)
+
+
+def test_a_calibration_path_that_is_no_file_is_one_line(capsys):
+    assert main(["sensor", "--port", "9", "--calibration", "/nonexistent/netft.xml"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "/nonexistent/netft.xml: no such file" in err, err

@@ -32,8 +32,16 @@ COMMANDS = {
 }
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line on stderr (the command, the flag and what
+    was wrong, and where the usage is), exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="comanip",
         description="Coordinated motion planning of independent manipulators: the paper's planners, "
                     "a simulated bench, evaluation, tuning and the hardware path.",

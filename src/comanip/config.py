@@ -230,6 +230,10 @@ def record_to_dict(record) -> dict:
     return out
 
 
+#: The largest TOML file (bytes) comanip reads: scenarios, parameters and fragments are a few KB.
+TOML_MAX_BYTES = 10_000_000
+
+
 def load_toml(path: str | Path) -> dict:
     """Read a TOML file; any reason it cannot be read becomes a one-line :class:`ConfigError`.
 
@@ -239,7 +243,8 @@ def load_toml(path: str | Path) -> dict:
     path = Path(path)
     try:
         with path.open("rb") as fh:
-            data = tomllib.load(fh)
+            raw = fh.read(TOML_MAX_BYTES + 1)     # a bounded read: /dev/zero is a path too
+        data = tomllib.loads(raw.decode("utf-8")) if len(raw) <= TOML_MAX_BYTES else None
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
     except IsADirectoryError:
@@ -256,6 +261,8 @@ def load_toml(path: str | Path) -> dict:
         raise ConfigError(f"{path}: nested too deeply to read") from None
     except ValueError as exc:                   # a path open() refuses (an embedded NUL)
         raise ConfigError(f"{show(str(path))}: not a usable path ({exc})") from None
+    if data is None:
+        raise ConfigError(f"{path}: larger than {TOML_MAX_BYTES // 1_000_000} MB, not a scenario or parameter file")
     return data
 
 

@@ -48,6 +48,8 @@ PLANNING_RATE_HZ = 20.0
 NANO43_QUANTUM_MN = 1000.0 / 128.0
 METHOD_ALIASES = {"paper": "proposed", "proposed": "proposed", "robust": "robust",
                   "comparative": "comparative"}
+#: The most random episodes an evaluation runs a method and level (``--episodes``).
+EPISODES_MAX = 1_000_000
 #: The most episodes a chunk of an evaluation runs (one run_batch); smaller for short runs.
 CHUNK_MAX = 100
 
@@ -453,7 +455,9 @@ def evaluate(episodes: int = 100, noise=None, methods=("paper", "robust", "compa
             for i in range(episodes) for n in noise for m in methods]
     todo = [j for j in jobs if (j["index"], j["method"], j["noise"]) not in done]
     # a bad --scheduler fails before any write
-    ex, threads, parallel = _executor(scheduler, workers) if todo else (None, 1, 1)
+    # no more processes than episodes to run
+    ex, threads, parallel = _executor(scheduler, None if workers is None else min(workers, len(todo))) \
+        if todo else (None, 1, 1)
     try:
         write_text(config_path, json.dumps(config, indent=2))
         if not resume:
@@ -578,13 +582,17 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
+#: The largest reading noise level and count (mN) an evaluation takes: a hundred newtons.
+LEVEL_MAX_MN = 1e5
+
+
 def _floats(text: str) -> list[float]:
     try:
-        vals = [float(x) for x in text.split(",") if x.strip()]
+        vals = [float(x) for x in text.split(",")]
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected numbers separated by commas, got {text!r}") from None
-    if not vals or any(not (math.isfinite(v) and v >= 0) for v in vals):
-        raise argparse.ArgumentTypeError(f"noise levels must be finite and >= 0 mN, got {text!r}")
+    if not vals or any(not (math.isfinite(v) and 0 <= v <= LEVEL_MAX_MN) for v in vals):
+        raise argparse.ArgumentTypeError(f"noise levels must be within 0..{LEVEL_MAX_MN:g} mN, got {text!r}")
     return vals
 
 
@@ -621,16 +629,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args) -> int:
-    from comanip.config import ConfigError
+    from comanip.config import ConfigError, check_seed
+    from comanip.executors import check_workers
     noise, args.quantum = evaluation_levels(args.scenario, args.noise, args.quantum)
-    if args.episodes < 1:
-        raise ConfigError("--episodes must be >= 1")
-    if not (math.isfinite(args.quantum) and args.quantum >= 0):
-        raise ConfigError("--quantum must be finite and >= 0 mN")
-    if args.seed < 0:
-        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
-    if args.workers is not None and args.workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {args.workers}")
+    if not 1 <= args.episodes <= EPISODES_MAX:
+        raise ConfigError(f"--episodes must be within 1..{EPISODES_MAX:,} (a method and level), got {args.episodes}")
+    if not (math.isfinite(args.quantum) and 0 <= args.quantum <= LEVEL_MAX_MN):
+        raise ConfigError(f"--quantum must be within 0..{LEVEL_MAX_MN:g} mN, got {args.quantum!r}")
+    check_seed("--seed", args.seed)
+    check_workers(args.workers)
     if args.resume and args.overwrite:
         raise ConfigError("--resume and --overwrite: choose one")
     if args.stage_resolution is not None and not (math.isfinite(args.stage_resolution)
@@ -639,7 +646,9 @@ def run(args) -> int:
     for flag, v in (("--belief-stiffness", args.belief_stiffness), ("--belief-length", args.belief_length)):
         if not (math.isfinite(v) and 0.1 <= v <= 10):
             raise ConfigError(f"{flag} must be a factor in [0.1, 10], got {v}")
-    methods = tuple(m.strip() for m in args.methods.split(",") if m.strip())
+    methods = tuple(m.strip() for m in args.methods.split(","))
+    if not methods or "" in methods:
+        raise ConfigError(f"--methods: method names separated by commas (paper, robust, comparative), got {args.methods!r}")
     for m in methods:
         if m not in METHOD_ALIASES:
             raise ConfigError(f"--methods: unknown method {m!r} (known: paper, robust, comparative)")

@@ -137,10 +137,20 @@ class DaskExecutor(SerialExecutor):
         self._client.close()
 
 
+#: The most local worker processes a pool starts (each is a Python with the engine loaded).
+WORKERS_MAX = 512
+
+
+def check_workers(workers) -> None:
+    """``--workers``: None (every core) or a whole number within 1..:data:`WORKERS_MAX`; one-line
+    ConfigError otherwise."""
+    if workers is not None and not 1 <= workers <= WORKERS_MAX:
+        raise ConfigError(f"--workers must be within 1..{WORKERS_MAX}, got {workers}")
+
+
 def get_executor(scheduler: str | None = None, workers: int | None = None):
     """A Dask executor for a scheduler address, else a local pool (serial for ``workers=1``)."""
-    if workers is not None and workers < 1:
-        raise ConfigError(f"--workers must be >= 1, got {workers}")
+    check_workers(workers)
     if scheduler:
         return DaskExecutor(scheduler)
     if workers == 1:

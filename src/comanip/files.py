@@ -88,3 +88,15 @@ def save_figure(fig, path: str | Path, **savefig_kwargs) -> Path:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, **savefig_kwargs)
     return path
+
+
+def read_json(path: str | Path, max_bytes: int = 1_000_000):
+    """The JSON value of a small file (a ports file, a timing report): OSError if it cannot be
+    read, ValueError if it holds more than ``max_bytes`` bytes or is not JSON (the read is
+    bounded: a path such as /dev/zero ends it)."""
+    import json
+    with Path(path).open("rb") as fh:
+        raw = fh.read(max_bytes + 1)
+    if len(raw) > max_bytes:
+        raise ValueError(f"larger than {max_bytes:,} bytes")
+    return json.loads(raw.decode("utf-8"))

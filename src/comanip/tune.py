@@ -356,7 +356,8 @@ def tune(trials: int = 100, storage: str | None = "sqlite:///comanip-tune.db", s
     scenarios = tuning_scenarios(n_random, seed, base=base, max_steps=max_steps, noise_mN=noise_mN,
                                  quantum_mN=quantum_mN, faults=faults)
     space = search_space(method)
-    sampler = optuna.samplers.TPESampler(seed=sampler_seed if sampler_seed is not None else seed,
+    # the sampler takes a 32-bit seed
+    sampler = optuna.samplers.TPESampler(seed=(sampler_seed if sampler_seed is not None else seed) % 2 ** 32,
                                          n_startup_trials=min(20, max(trials // 5, 5)))
     study = _open_study(optuna, storage, study_name=study_name, direction="minimize", sampler=sampler,
                         load_if_exists=True)
@@ -497,12 +498,25 @@ def _check_writable(path: Path) -> None:
         raise ConfigError(f"--out {path}: cannot write there ({exc.strerror or exc})") from None
 
 
+#: The most trials a study runs, random scenarios it draws and noise seeds a scenario gets; a
+#: trial's batch (scenarios x seeds) is at most TRIAL_EPISODES_MAX episodes.
+TRIALS_MAX, SCENARIOS_MAX, SEEDS_PER_SCENARIO_MAX, TRIAL_EPISODES_MAX = 100_000, 100_000, 10_000, 1_000_000
+
+
 def run(args: argparse.Namespace) -> int:
-    for name, value, least in (("--trials", args.trials, 1), ("--seed", args.seed, 0),
-                               ("--scenarios", args.scenarios, 0), ("--seeds-per-scenario", args.seeds_per_scenario, 1),
-                               ("--max-steps", args.max_steps, 1), ("--workers", args.workers, 1)):
-        if value is not None and value < least:
-            raise ConfigError(f"{name} must be >= {least}, got {value}")
+    from comanip.config import MAX_STEPS, check_seed
+    from comanip.executors import check_workers
+    for name, value, least, most in (("--trials", args.trials, 1, TRIALS_MAX),
+                                     ("--scenarios", args.scenarios, 0, SCENARIOS_MAX),
+                                     ("--seeds-per-scenario", args.seeds_per_scenario, 1, SEEDS_PER_SCENARIO_MAX),
+                                     ("--max-steps", args.max_steps, 1, MAX_STEPS)):
+        if value is not None and not least <= value <= most:
+            raise ConfigError(f"{name} must be within {least}..{most:,}, got {value}")
+    if (args.scenarios + 1) * args.seeds_per_scenario > TRIAL_EPISODES_MAX:
+        raise ConfigError(f"--scenarios and --seeds-per-scenario: a trial would run ({args.scenarios} + 1) x "
+                          f"{args.seeds_per_scenario} episodes, more than {TRIAL_EPISODES_MAX:,}")
+    check_seed("--seed", args.seed)
+    check_workers(args.workers)
     base = load_scenario(args.scenario) if args.scenario is not None else None
     noise = None if args.noise is None else _mN("--noise", args.noise)
     quantum = None if args.quantum is None else _mN("--quantum", args.quantum)

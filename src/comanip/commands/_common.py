@@ -61,7 +61,8 @@ def parse_value(text: str, where: str = "--set"):
 
 
 def scenario_from_args(args) -> Scenario:
-    """The scenario of ``--scenario`` with ``--set`` applied; ``--seed`` (if any) checked too."""
+    """The scenario of ``--scenario`` with ``--set`` applied; ``--seed`` and ``--params`` (if
+    any) checked too."""
     seed = getattr(args, "seed", None)
     if seed is not None:
         check_seed("--seed", seed)
@@ -77,6 +78,10 @@ def scenario_from_args(args) -> Scenario:
                 raise ConfigError(f"--set {item}: expected KEY=VALUE")
             pairs[key.strip()] = parse_value(value.strip(), f"--set {key.strip()}")
         scenario = scenario.with_overrides(**pairs)
+    params = getattr(args, "params", None)
+    if params:                            # a bad --params file: one line now, before anything starts
+        from comanip.planners.params import load_params
+        scenario.planner_params(load_params(params))
     return scenario
 
 
@@ -112,6 +117,8 @@ def fragment_overrides(path: str | Path, scenario: Scenario | None = None) -> di
 def writable_folder(path: str | Path, option: str = "--out") -> Path:
     """``path`` as a folder this process can write into, made if missing; else a one-line
     :class:`ConfigError`. Called before any work, so that nothing runs whose result is lost."""
+    if not str(path).strip():
+        raise ConfigError(f"{option}: a folder's name, got {str(path)!r} (for this folder, give '.')")
     path = Path(path)
     if path.exists() and not path.is_dir():
         raise ConfigError(f"{option} {path}: is a file, not a folder")

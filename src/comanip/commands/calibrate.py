@@ -25,6 +25,7 @@ import sys
 from pathlib import Path
 
 from comanip.config import ConfigError
+from comanip.files import read_json
 
 EXIT_OK, EXIT_FAILED, EXIT_SENSOR, EXIT_STAGE = 0, 1, 3, 5
 ROLES = ("leader", "follower")
@@ -80,7 +81,7 @@ def _endpoints(args) -> tuple[tuple[str, int], str] | None:
     """``((sensor host, port), stage URL)`` of the options, or None for the simulated bench."""
     if args.ports_file:
         try:
-            ports = json.loads(Path(args.ports_file).read_text())
+            ports = read_json(args.ports_file)
             info = ports[args.role]
             sensor = (str(info["sensor"][0]), int(info["sensor"][1]))
             stage = f"socket://{info['stage'][0]}:{int(info['stage'][1])}"

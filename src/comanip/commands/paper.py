@@ -94,6 +94,10 @@ def seed_metrics(scenario, params, n: int, threads: int | None = None) -> list[t
     return out
 
 
+#: The most seeds ``--seeds`` runs (their metrics are held to print and write them).
+SEEDS_MAX = 100_000
+
+
 def seed_table(scenario, params, n: int, csv_path: str | Path | None = None) -> tuple[str, bool]:
     """Both methods on seeds 0..n-1: one line a seed; and whether every proposed run succeeded.
     ``csv_path``: also write every metric of both methods, one row a seed and method."""
@@ -121,8 +125,8 @@ def seed_table(scenario, params, n: int, csv_path: str | Path | None = None) -> 
 
 
 def run(args) -> int:
-    if args.seeds < 1:
-        raise ConfigError(f"--seeds must be >= 1, got {args.seeds}")
+    if not 1 <= args.seeds <= SEEDS_MAX:
+        raise ConfigError(f"--seeds must be within 1..{SEEDS_MAX:,}, got {args.seeds}")
     if args.seed is not None and args.seed < 0:
         raise ConfigError(f"--seed must be >= 0, got {args.seed}")
     scenario = scenario_from_args(args)

@@ -59,6 +59,10 @@ def run(args) -> int:
     if args.directory is None and args.leader_log is None and args.follower_log is None:
         print("comanip plot: give a folder of logs, or --leader-log / --follower-log", file=sys.stderr)
         return 2
+    if args.overrides and not args.scenario:
+        from comanip.config import ConfigError
+        raise ConfigError("--set: give --scenario too (the overrides apply to it; the logs' own scenario "
+                          "is drawn as it was run)")
     scenario = scenario_from_args(args) if args.scenario else None
     try:
         path = plot_run(args.directory, leader=args.leader_log, follower=args.follower_log, bench=args.bench_log,

@@ -67,17 +67,19 @@ def run(args) -> int:
     from pathlib import Path
 
     from comanip.config import ConfigError
+    from comanip.files import read_json
     from comanip.hardware import options
     from comanip.hardware.agent import check_sensor_options, make_sensor, sensor_to_stage
     from comanip.hardware.netft import RDT_PORT, SensorTimeout
     options.number("--seconds", args.seconds, 0, 86_400, low_open=True, unit="s")
     options.number("--rate", args.rate, 0, 10_000, low_open=True, unit="Hz")
     options.port("--port", args.port)
+    options.connect_host("--host", args.host)
     check_sensor_options(args)
     host, port = args.host, args.port
     if args.ports_file:
         try:
-            info = json.loads(Path(args.ports_file).read_text())[args.role]["sensor"]
+            info = read_json(args.ports_file)[args.role]["sensor"]
             host, port = info[0], port or int(info[1])
         except OSError as e:
             raise ConfigError(f"--ports-file {args.ports_file}: {e.strerror or e}") from None

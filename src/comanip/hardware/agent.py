@@ -70,6 +70,7 @@ import numpy as np
 
 from comanip.cycle import cycle
 from comanip.episode import HELD_STEPS
+from comanip.files import read_json
 from comanip.hardware.netft import NetFTClient, SensorTimeout
 from comanip.hardware.stage import LineStageDriver, StageError, shortening_first
 from comanip.scenarios import Scenario
@@ -683,14 +684,19 @@ def check_sensor_timeout(seconds) -> None:
         options.number("--sensor-timeout", seconds, 0, 3600, low_open=True, unit="s")
 
 
+#: The most cycles an agent's counts take (``--max-steps``, ``--done-cycles``, ``--held-cycles``):
+#: about four months at 100 Hz.
+CYCLES_MAX = 1_000_000_000
+
+
 def check_cycle_options(args) -> None:
     """The options of the agent's cycle that ``comanip demo`` passes on to both agents (rate in
     Hz, cycle counts, the move phase and catch-up window as fractions of the period): one-line
     ConfigError for a bad one. A ``max_steps`` of None (not given) passes."""
     from comanip.hardware import options
     options.number("--rate", args.rate, 0, 10_000, low_open=True, unit="Hz")
-    options.integer("--max-steps", args.max_steps, 1)
-    options.integer("--done-cycles", args.done_cycles, 1)
+    options.integer("--max-steps", args.max_steps, 1, CYCLES_MAX)
+    options.integer("--done-cycles", args.done_cycles, 1, CYCLES_MAX)
     options.number("--move-phase", args.move_phase, 0, 1, high_open=True, unit="(a fraction of the period)")
     options.number("--catch-up", args.catch_up, 0, 1, high_open=True, unit="(a fraction of the period)")
 
@@ -714,11 +720,12 @@ def check_arguments(args) -> None:
     connects or moves."""
     from comanip.hardware import options
     check_sensor_options(args)
+    options.connect_host("--host", args.host)
     options.port("--sensor-port", args.sensor_port)
     options.port("--stage-port", args.stage_port)
     check_stage_options(args)
     check_cycle_options(args)
-    options.integer("--held-cycles", args.held_cycles, 0)
+    options.integer("--held-cycles", args.held_cycles, 0, CYCLES_MAX)
     options.number("--startup-timeout", args.startup_timeout, 0, 3600, low_open=True, unit="s")
     options.number("--ports-wait", args.ports_wait, 0, 3600, unit="s")
     if args.ports_wait > 0 and not args.ports_file:
@@ -740,12 +747,13 @@ def _endpoints(args) -> tuple[str, int, str]:
     host, sensor_port, stage_port = args.host, args.sensor_port, args.stage_port
     if args.ports_file:
         try:
-            info = json.loads(Path(args.ports_file).read_text())[args.role]
+            ports = read_json(args.ports_file)
+            info = ports[args.role]
             host = info["sensor"][0]
             sensor_port = sensor_port or int(info["sensor"][1])
             stage_port = stage_port or int(info["stage"][1])
             stage_host = info["stage"][0]
-            served = json.loads(Path(args.ports_file).read_text()).get("stage_protocol", "line")
+            served = ports.get("stage_protocol", "line")
         except OSError as e:
             raise ConfigError(f"--ports-file {args.ports_file}: {e.strerror or e}") from None
         except (ValueError, KeyError, IndexError, TypeError) as e:
@@ -780,6 +788,10 @@ def sensor_to_stage(args) -> np.ndarray | None:
     return -m if invert else m
 
 
+#: The largest calibration file (bytes) read: a Net F/T box's page is a few KB.
+CALIBRATION_MAX_BYTES = 1_000_000
+
+
 def make_sensor(args, host: str, port: int) -> NetFTClient:
     """This arm's Net F/T client, scaled as the options say (``--calibration``, else
     ``--counts-per-force`` and ``--force-unit``). One-line ValueError on a bad calibration.
@@ -790,8 +802,16 @@ def make_sensor(args, host: str, port: int) -> NetFTClient:
     cpf = cpt = args.counts_per_force
     force_unit = args.force_unit
     if cal:
-        if Path(cal).is_file():
-            text = Path(cal).read_text(encoding="utf-8", errors="replace")
+        path = Path(cal)
+        if path.is_file():
+            with path.open("rb") as fh:
+                raw = fh.read(CALIBRATION_MAX_BYTES + 1)          # bounded: /dev/zero is a file too
+            if len(raw) > CALIBRATION_MAX_BYTES:
+                raise ValueError(f"{cal}: larger than {CALIBRATION_MAX_BYTES:,} bytes, not a Net F/T calibration")
+            text = raw.decode("utf-8", errors="replace")
+        elif path.exists() or cal.lower().endswith(".xml") or "/" in cal.split("://")[-1]:
+            raise ValueError(f"{cal}: {'not a file' if path.exists() else 'no such file'} "
+                             "(give the box's calibration page as a file, HOST[:PORT] or 'box')")
         else:
             text = fetch_calibration(host if cal == "box" else cal, timeout_s=2.0)
         cpf, cpt, force_unit, _ = read_calibration(text)

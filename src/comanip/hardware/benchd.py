@@ -36,6 +36,7 @@ clean stop a ``{"event": "stop", ...}`` line with the final state and the overal
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -417,15 +418,32 @@ class Bench:
         self.close()
 
 
+#: The longest line (characters) of a JSONL log that :func:`read_log` takes: a record is a few KB.
+LOG_LINE_MAX = 1_000_000
+
+
 def read_log(path: str | Path) -> list[dict]:
-    """The rows of a bench log; a torn last line (a crash mid-write) is skipped."""
+    """The rows of a JSONL log (the bench's or an agent's); a torn line (a crash mid-write) is
+    skipped. ValueError naming the file for anything that is no such log: a line that is JSON
+    but not an object, one longer than :data:`LOG_LINE_MAX`, or text that is not UTF-8."""
     rows = []
     with Path(path).open(encoding="utf-8") as fh:
-        for line in fh:
+        for number in itertools.count(1):
             try:
-                rows.append(json.loads(line))
+                line = fh.readline(LOG_LINE_MAX + 1)
+            except UnicodeDecodeError:
+                raise ValueError(f"{path}: not a text log (not UTF-8 near line {number})") from None
+            if not line:
+                break
+            if len(line) > LOG_LINE_MAX:
+                raise ValueError(f"{path}: line {number} is longer than {LOG_LINE_MAX:,} characters: not a log")
+            try:
+                row = json.loads(line)
             except json.JSONDecodeError:
                 continue
+            if not isinstance(row, dict):
+                raise ValueError(f"{path}: line {number} is not a log record (a JSON object)")
+            rows.append(row)
     return rows
 
 
@@ -457,9 +475,10 @@ def check_arguments(args) -> None:
     from comanip.hardware import options
     options.number("--rate", args.rate, 0, 10_000, low_open=True, unit="Hz")
     options.number("--sensor-rate", args.sensor_rate, 0, 100_000, low_open=True, unit="Hz")
-    options.number("--duration", args.duration, 0, unit="s")
+    options.number("--duration", args.duration, 0, 1e7, unit="s (at most about 116 days)")
     options.output_file("--ports-file", args.ports_file)
     options.append_file("--log", args.log)
+    options.listen_host("--host", args.host)
     if getattr(args, "stage_protocol", "line") == "ds102":
         from comanip.hardware.ds102_sim import server_options
         server_options(args)

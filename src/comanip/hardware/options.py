@@ -64,6 +64,32 @@ def port(flag: str, value):
     return integer(flag, value, 1, 65535)
 
 
+def listen_host(flag: str, host: str) -> str:
+    """A host this machine can listen on (an IPv4 name or address of its own: 127.0.0.1 by
+    default): tried with a UDP socket bound to a free port, closed at once."""
+    import socket
+    try:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            sock.bind((host, 0))
+    except socket.gaierror as e:
+        raise ConfigError(f"{flag}: {host!r} is no IPv4 name or address this machine resolves ({e.strerror})") from None
+    except (OSError, OverflowError, TypeError, UnicodeError) as e:
+        raise ConfigError(f"{flag}: cannot listen on {host!r} ({getattr(e, 'strerror', None) or e})") from None
+    return host
+
+
+def connect_host(flag: str, host: str) -> str:
+    """A host name or address that resolves (IPv4), for a client to connect to."""
+    import socket
+    try:
+        socket.getaddrinfo(host, None, socket.AF_INET)
+    except socket.gaierror as e:
+        raise ConfigError(f"{flag}: {host!r} is no IPv4 name or address this machine resolves ({e.strerror})") from None
+    except (UnicodeError, TypeError, ValueError) as e:
+        raise ConfigError(f"{flag}: {host!r} is not a host name ({e})") from None
+    return host
+
+
 def output_file(flag: str, path) -> Path | None:
     """A file that will be written whole (through :mod:`comanip.files`: a temporary file in
     its folder, then a rename): its folder must exist and take a new file, and the path must
