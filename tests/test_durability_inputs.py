@@ -201,3 +201,15 @@ def test_a_calibration_path_that_is_no_file_is_one_line(capsys):
     assert main(["sensor", "--port", "9", "--calibration", "/nonexistent/netft.xml"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "/nonexistent/netft.xml: no such file" in err, err
+
+
+@pytest.mark.parametrize("argv, says", [(["run", "--set-file", ""], "--set-file"), (["run", "--params", ""], "--params"),
+                                        (["agent", "leader", "--sensor-port", "1", "--stage-url", ""], "--stage-url")])
+def test_an_empty_name_is_one_line_naming_the_flag(capsys, argv, says):
+    assert main(argv) == 2
+    assert _one_line(capsys).startswith(f"comanip: {says}")
+
+
+def test_a_storage_without_its_database_driver_is_one_line(tmp_path, capsys):
+    assert main([*TUNE, "--storage", "mysql://nobody@127.0.0.1:1/x", "--out", str(tmp_path / "t.toml")]) == 2
+    assert _one_line(capsys).startswith("comanip: --storage mysql://")

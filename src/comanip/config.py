@@ -240,6 +240,8 @@ def load_toml(path: str | Path) -> dict:
     A missing file, a folder, an unreadable, binary or non-UTF-8 file, a syntax error and
     nesting too deep to parse are each reported by name (an empty file is an empty dict).
     """
+    if not str(path).strip():
+        raise ConfigError(f"{str(path)!r}: no file named (an empty path)")
     path = Path(path)
     try:
         with path.open("rb") as fh:

@@ -312,7 +312,7 @@ def _open_study(optuna, storage: str | None, **kw):
                 and not url.database.startswith("file:"):
             Path(url.database).parent.mkdir(parents=True, exist_ok=True)
         return optuna.create_study(storage=storage, **kw)
-    except (SQLAlchemyError, OSError) as exc:
+    except (SQLAlchemyError, OSError, ImportError) as exc:     # ImportError: the URL's database driver
         reason = (str(exc).strip().splitlines() or [type(exc).__name__])[0]
         raise ConfigError(f"--storage {storage}: cannot open it ({reason})") from None
 

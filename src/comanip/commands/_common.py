@@ -71,6 +71,8 @@ def scenario_from_args(args) -> Scenario:
         pairs = {}
         for item in args.overrides:
             if item.startswith("@"):         # --set-file FILE (forwarded by `comanip demo` as --set @FILE)
+                if not item[1:].strip():
+                    raise ConfigError("--set-file: a file's name, got ''")
                 pairs.update(fragment_overrides(item[1:], scenario))
                 continue
             key, sep, value = item.partition("=")
@@ -79,6 +81,8 @@ def scenario_from_args(args) -> Scenario:
             pairs[key.strip()] = parse_value(value.strip(), f"--set {key.strip()}")
         scenario = scenario.with_overrides(**pairs)
     params = getattr(args, "params", None)
+    if params is not None and not str(params).strip():
+        raise ConfigError("--params: a file's name, got ''")
     if params:                            # a bad --params file: one line now, before anything starts
         from comanip.planners.params import load_params
         scenario.planner_params(load_params(params))

@@ -552,6 +552,9 @@ def check_stage_options(args) -> None:
     if args.stage_protocol == "ds102":
         from comanip.hardware.ds102 import settings_from_args
         settings_from_args(args)
+    if args.stage_url is not None and not args.stage_url.strip():
+        from comanip.config import ConfigError
+        raise ConfigError("--stage-url: a pyserial URL (/dev/ttyUSB0, socket://HOST:PORT), got ''")
     if args.stage_protocol == ARM_SIM and args.stage_url is not None:
         from comanip.config import ConfigError
         raise ConfigError(f"--stage-url: not used with --stage-protocol {ARM_SIM} (the arm's joints are simulated)")
