@@ -215,7 +215,8 @@ def test_a_shipped_scenario_prints_as_a_toml_file_that_loads_back(tmp_path, caps
     assert mine.pop("name") == "mine" and shipped.pop("name") == "paper-bench" and mine == shipped
     (tmp_path / "mine.json").write_text("{}")
     monkeypatch.chdir(tmp_path)
-    assert main(["run", "--scenario", "mine.json"]) == 2           # a file, but not named as a scenario
-    assert "a scenario file is TOML" in capsys.readouterr().err
-    assert main(["run", "--scenario", str(tmp_path / "mine.json")]) == 2
-    assert "not valid TOML" in capsys.readouterr().err
+    for name in ("mine.json", str(tmp_path / "mine.json")):         # any file is read as TOML
+        assert main(["run", "--scenario", name]) == 2
+        assert "mine.json: not valid TOML" in capsys.readouterr().err
+    (tmp_path / "mine").write_text((tmp_path / "mine.toml").read_text())
+    assert load_scenario("mine").to_dict() == {**mine, "name": "mine"}

@@ -182,7 +182,7 @@ def test_a_bad_params_file_is_one_line_before_a_bench_or_an_agent_starts(tmp_pat
     assert not (tmp_path / "d").exists()
 
 
-@pytest.mark.parametrize("host", ["bogus.invalid", "::1"])
+@pytest.mark.parametrize("host", ["::1", "192.0.2.1"])   # no DNS: an IPv6 literal, an address not ours
 def test_a_host_the_bench_cannot_listen_on_is_one_line(capsys, host):
     assert main(["bench", "--duration", "1", "--host", host]) == 2
     assert "--host" in _one_line(capsys)
@@ -213,3 +213,10 @@ def test_an_empty_name_is_one_line_naming_the_flag(capsys, argv, says):
 def test_a_storage_without_its_database_driver_is_one_line(tmp_path, capsys):
     assert main([*TUNE, "--storage", "mysql://nobody@127.0.0.1:1/x", "--out", str(tmp_path / "t.toml")]) == 2
     assert _one_line(capsys).startswith("comanip: --storage mysql://")
+
+
+def test_an_unknown_flag_is_named_by_its_own_command_in_one_line(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        main(["run", "--bogus"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err == "comanip run: unrecognized arguments: --bogus (see comanip run --help)\n"

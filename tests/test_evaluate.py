@@ -168,3 +168,20 @@ def test_the_printed_table_counts_in_whole_numbers_and_the_json_has_no_nan(tmp_p
     rows = json.loads((tmp_path / "summary.json").read_text(),
                       parse_constant=lambda c: pytest.fail(f"summary.json holds {c}"))
     assert rows[0]["steps_to_done_p50"] is None and rows[0]["not_done"] == 1
+
+
+def test_success_is_100_percent_only_when_every_episode_succeeded():
+    from comanip.evaluate import TABLE_COLUMNS, format_table
+    def cell(rate):
+        row = {c: 0.0 for c in TABLE_COLUMNS}
+        row.update(method="robust", success_rate=rate)
+        return dict(zip(TABLE_COLUMNS, format_table([row]).splitlines()[2].strip("| ").split(" | ")))["success_rate"]
+    assert [cell(r) for r in (1.0, 0.9995, 0.998, 0.0004, 0.0)] == ["100 %", "99.9 %", "99.8 %", "0.1 %", "0 %"]
+
+
+def test_an_evaluation_bigger_than_its_bound_is_refused_before_anything_runs(tmp_path):
+    from comanip.config import ConfigError
+    from comanip.evaluate import EPISODES_MAX
+    with pytest.raises(ConfigError, match="is more than the"):
+        evaluate(episodes=EPISODES_MAX // 3 + 1, noise=(0.05, 0.5, 2.0), methods=("robust",), out=tmp_path / "e")
+    assert not (tmp_path / "e").exists()

@@ -48,7 +48,8 @@ PLANNING_RATE_HZ = 20.0
 NANO43_QUANTUM_MN = 1000.0 / 128.0
 METHOD_ALIASES = {"paper": "proposed", "proposed": "proposed", "robust": "robust",
                   "comparative": "comparative"}
-#: The most random episodes an evaluation runs a method and level (``--episodes``).
+#: The most random episodes an evaluation runs, over every method and level (``--episodes``
+#: times both): its list of jobs is held, about half a KB an episode.
 EPISODES_MAX = 1_000_000
 #: The most episodes a chunk of an evaluation runs (one run_batch); smaller for short runs.
 CHUNK_MAX = 100
@@ -413,7 +414,7 @@ def evaluate(episodes: int = 100, noise=None, methods=("paper", "robust", "compa
     options are required) or ``overwrite`` (start again, deleting them).
     """
     from comanip.config import ConfigError, record_to_dict
-    from comanip.executors import progress_bar
+    from comanip.executors import cores, progress_bar
     from comanip.planners.params import load_params
     out = Path(out)
     log = out / "episodes.jsonl"
@@ -421,6 +422,9 @@ def evaluate(episodes: int = 100, noise=None, methods=("paper", "robust", "compa
         if m not in METHOD_ALIASES:
             raise ValueError(f"unknown method {m!r} (known: paper, robust, comparative)")
     noise, quantum = evaluation_levels(scenario, noise, quantum)
+    if episodes * len(noise) * len(methods) > EPISODES_MAX:
+        raise ConfigError(f"--episodes {episodes} x {len(noise)} noise level(s) x {len(methods)} method(s) is more "
+                          f"than the {EPISODES_MAX:,} episodes an evaluation runs")
     p = load_params(params) if params is not None else None
     _prepare_out(out)
     # What the episodes depend on besides (index, method, noise): a resume must match it.
@@ -456,8 +460,7 @@ def evaluate(episodes: int = 100, noise=None, methods=("paper", "robust", "compa
     todo = [j for j in jobs if (j["index"], j["method"], j["noise"]) not in done]
     # a bad --scheduler fails before any write
     # no more processes than episodes to run
-    ex, threads, parallel = _executor(scheduler, None if workers is None else min(workers, len(todo))) \
-        if todo else (None, 1, 1)
+    ex, threads, parallel = _executor(scheduler, min(workers or cores(), len(todo))) if todo else (None, 1, 1)
     try:
         write_text(config_path, json.dumps(config, indent=2))
         if not resume:
@@ -570,8 +573,8 @@ def format_table(rows: list[dict]) -> str:
     def fmt(name, v):
         if isinstance(v, float) and math.isnan(v):
             return "-"
-        if name == "success_rate":
-            return f"{100 * v:.1f} %"
+        if name == "success_rate":          # 100 % and 0 % only when every episode or none succeeded
+            return "100 %" if v >= 1.0 else "0 %" if v <= 0.0 else f"{min(max(100 * v, 0.1), 99.9):.1f} %"
         if name in _COUNTS:
             return f"{v:.0f}"
         if name.endswith("_mN") and name.startswith("peak"):
@@ -633,7 +636,7 @@ def run(args) -> int:
     from comanip.executors import check_workers
     noise, args.quantum = evaluation_levels(args.scenario, args.noise, args.quantum)
     if not 1 <= args.episodes <= EPISODES_MAX:
-        raise ConfigError(f"--episodes must be within 1..{EPISODES_MAX:,} (a method and level), got {args.episodes}")
+        raise ConfigError(f"--episodes must be within 1..{EPISODES_MAX:,}, got {args.episodes}")
     if not (math.isfinite(args.quantum) and 0 <= args.quantum <= LEVEL_MAX_MN):
         raise ConfigError(f"--quantum must be within 0..{LEVEL_MAX_MN:g} mN, got {args.quantum!r}")
     check_seed("--seed", args.seed)

@@ -137,15 +137,17 @@ class DaskExecutor(SerialExecutor):
         self._client.close()
 
 
-#: The most local worker processes a pool starts (each is a Python with the engine loaded).
+#: The most local worker processes a pool starts (each is a Python with the engine loaded):
+#: 512, or four a core on a larger machine.
 WORKERS_MAX = 512
 
 
 def check_workers(workers) -> None:
-    """``--workers``: None (every core) or a whole number within 1..:data:`WORKERS_MAX`; one-line
-    ConfigError otherwise."""
-    if workers is not None and not 1 <= workers <= WORKERS_MAX:
-        raise ConfigError(f"--workers must be within 1..{WORKERS_MAX}, got {workers}")
+    """``--workers``: None (every core) or a whole number within 1..max(:data:`WORKERS_MAX`,
+    4 a core); one-line ConfigError otherwise."""
+    most = max(WORKERS_MAX, 4 * cores())
+    if workers is not None and not 1 <= workers <= most:
+        raise ConfigError(f"--workers must be within 1..{most}, got {workers}")
 
 
 def get_executor(scheduler: str | None = None, workers: int | None = None):

@@ -473,3 +473,36 @@ def test_warm_up_leaves_the_arm_as_it_was(guard):
     before = (agent.planner.state.tobytes(), agent.guard.state.tobytes() if guard else b"")
     agent.warm_up()
     assert (agent.planner.state.tobytes(), agent.guard.state.tobytes() if guard else b"") == before
+
+
+def test_an_agent_plans_with_the_parameters_scaled_as_the_episode_does():
+    """On a [scale] scenario (cable-ur5e) an agent's planners are run_episode's, scaled."""
+    import dataclasses
+
+    from comanip.episode import make_planners
+    from comanip.hardware.agent import make_planner
+    from comanip.planners.params import load_params
+    from comanip.scenarios import load_scenario
+    cable = load_scenario("cable-ur5e")
+    leader, follower = make_planners(cable, "robust", cable.planner_params(load_params(None)))
+    assert dataclasses.asdict(make_planner("leader", cable, "robust").params) == dataclasses.asdict(leader.params)
+    ours = make_planner("follower", cable, "robust").params
+    assert dataclasses.asdict(ours) == dataclasses.asdict(follower.params)
+    assert ours != make_planners(cable, "robust")[1].params          # the scaling changes them
+
+
+def test_the_ports_wait_passes_over_a_file_whose_bench_is_gone(tmp_path):
+    import os
+
+    from comanip.config import ConfigError
+    from comanip.hardware.agent import _bench_running, wait_for_ports_file
+    path = tmp_path / "ports.json"
+    done = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    path.write_text(json.dumps({"pid": int(done.stdout)}))            # a bench that has ended
+    assert not _bench_running(path)
+    with pytest.raises(ConfigError, match="no running bench wrote it within --ports-wait 0.05 s"):
+        wait_for_ports_file(path, 0.05)
+    path.write_text(json.dumps({"pid": os.getpid()}))                 # a process that runs
+    wait_for_ports_file(path, 0.05)
+    path.write_text(json.dumps({"pid": 0}))
+    assert not _bench_running(path)

@@ -34,8 +34,8 @@ BAD = [            # (argv, the flag the error names); TMP is a folder of the te
     ([*AGENT, "--held-cycles", "-1"], "--held-cycles"),
     ([*AGENT, "--held-cycles", str(10 ** 30)], "--held-cycles"),
     ([*AGENT, "--max-steps", str(10 ** 30)], "--max-steps"),
-    ([*AGENT, "--host", "bogus.invalid"], "--host"),
-    (["sensor", "--port", "9", "--host", "bogus.invalid"], "--host"),
+    ([*AGENT, "--host", "::1"], "--host"),                      # an IPv6 literal: refused with no DNS
+    (["sensor", "--port", "9", "--host", "::1"], "--host"),
     ([*AGENT, "--counts-per-force", "nan"], "--counts-per-force"),
     ([*AGENT, "--baud", "0"], "--baud"),
     (["agent", "leader", "--sensor-port", "70000", "--stage-port", "1"], "--sensor-port"),

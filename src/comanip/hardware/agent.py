@@ -91,8 +91,12 @@ EXIT_SIGNAL = {signal.SIGINT: 130, signal.SIGTERM: 143}
 
 def make_planner(role: str, scenario: Scenario, method: str = "proposed", params=None):
     """The planner of one arm, given only what that arm knows of ``scenario``
-    (:func:`comanip.episode.make_leader` / :func:`~comanip.episode.make_follower`)."""
+    (:func:`comanip.episode.make_leader` / :func:`~comanip.episode.make_follower`), with the
+    parameters scaled to the scenario's ``[scale]`` as :func:`~comanip.episode.run_episode`
+    scales them."""
     from comanip.episode import make_follower, make_leader
+    from comanip.planners.params import load_params
+    params = scenario.planner_params(load_params(params))
     if role == "leader":
         return make_leader(scenario, method, params)
     if role == "follower":
@@ -134,14 +138,32 @@ def warm_up(planner, guard=None) -> None:
 
 
 def wait_for_ports_file(path: str | Path, seconds: float) -> None:
-    """Wait up to ``seconds`` (s) for the ports file a bench started beside this agent writes
-    (whole, by a rename); one-line ConfigError if none came."""
+    """Wait up to ``seconds`` (s) for the ports file of a running bench, started beside this
+    agent (it writes the file whole, by a rename): one a bench no longer running left behind
+    (its ``pid`` gone) is waited past, for the new bench to replace. One-line ConfigError if
+    none came."""
     from comanip.config import ConfigError
     deadline = time.monotonic() + seconds
-    while not Path(path).exists():
+    while not _bench_running(path):
         if time.monotonic() >= deadline:
-            raise ConfigError(f"--ports-file {path}: no bench wrote it within --ports-wait {seconds:g} s")
+            raise ConfigError(f"--ports-file {path}: no running bench wrote it within --ports-wait {seconds:g} s")
         time.sleep(0.02)
+
+
+def _bench_running(path: str | Path) -> bool:
+    """Whether ``path`` is the ports file of a bench process that is running now."""
+    try:
+        pid = int(read_json(path)["pid"])
+        if pid <= 0:                       # 0 and below name process groups, not a bench
+            return False
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True                        # another user's bench: running
+    except (OSError, ValueError, KeyError, TypeError):
+        return False                       # not there (yet), or not a ports file
+    return True
 
 
 def make_guard(role: str, scenario: Scenario, held_cycles: int | None = HELD_CYCLES, **options):

@@ -430,12 +430,12 @@ def read_log(path: str | Path) -> list[dict]:
     with Path(path).open(encoding="utf-8") as fh:
         for number in itertools.count(1):
             try:
-                line = fh.readline(LOG_LINE_MAX + 1)
+                line = fh.readline(LOG_LINE_MAX + 2)         # the line and its newline
             except UnicodeDecodeError:
                 raise ValueError(f"{path}: not a text log (not UTF-8 near line {number})") from None
             if not line:
                 break
-            if len(line) > LOG_LINE_MAX:
+            if len(line.rstrip("\n")) > LOG_LINE_MAX:
                 raise ValueError(f"{path}: line {number} is longer than {LOG_LINE_MAX:,} characters: not a log")
             try:
                 row = json.loads(line)

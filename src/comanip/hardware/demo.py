@@ -412,9 +412,13 @@ def run(args) -> int:
     for role in ("leader", "follower"):
         path = out_dir / f"{role}-timing.json"
         timings[role] = json.loads(path.read_text()) if path.exists() else {"code": codes.get(role), "reason": "no report"}
-    agent_rows = {role: read_log(out_dir / f"{role}.jsonl") for role in ("leader", "follower")
-                  if (out_dir / f"{role}.jsonl").exists()}
-    bench_rows = read_log(bench_log)
+    try:
+        agent_rows = {role: read_log(out_dir / f"{role}.jsonl") for role in ("leader", "follower")
+                      if (out_dir / f"{role}.jsonl").exists()}
+        bench_rows = read_log(bench_log)
+    except (OSError, ValueError) as e:     # the logs are the processes' own: this is no input of the user's
+        print(f"comanip demo: cannot read the run's logs in {out_dir}: {e}", file=sys.stderr)
+        return 1
     if args.kill:
         o = kill_outcome(scenario, bench_rows, agent_rows, args.kill, killed_at, codes)
         o["out_dir"] = str(out_dir)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from comanip.config import ConfigError
 
-__all__ = ["number", "integer", "port", "output_file", "append_file"]
+__all__ = ["number", "integer", "port", "listen_host", "connect_host", "output_file", "append_file"]
 
 
 def _range(low, high, low_open: bool, high_open: bool) -> str:

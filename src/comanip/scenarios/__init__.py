@@ -332,9 +332,8 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         return scenario_from_dict(data, where=path.stem)
     if text not in scenario_names():
         from comanip.config import show
-        if Path(text).is_file():
-            raise ConfigError(f"{show(text)}: a scenario file is TOML, its name ending in .toml "
-                              "(comanip scenarios NAME --toml prints a shipped one as such a file)")
+        if Path(text).is_file():          # a file of any name, read as TOML
+            return load_scenario(Path(text))
         raise ConfigError(f"unknown scenario {show(text)} (shipped: {', '.join(scenario_names())})")
     res = resources.files(__name__).joinpath(f"{text}.toml")
     with resources.as_file(res) as path:
