@@ -59,6 +59,10 @@ BAD = [            # (argv, the flag the error names); TMP is a folder of the te
     (["sensor", "--port", "9", "--sensor-timeout", "nan"], "--sensor-timeout"),
     (["sensor", "--port", "9", "--sensor-rotation", "0", "inf", "0"], "--sensor-rotation"),
     (["sensor", "--port", "0"], "--port"),
+    ([*AGENT, "--force-unit", "bogus"], "--force-unit"),
+    (["calibrate", "--stage-timeout", "nan"], "--stage-timeout"),    # checked on the simulated bench too
+    (["calibrate", "--force-unit", "bogus"], "--force-unit"),
+    (["calibrate", "--move-timeout", "-1"], "--move-timeout"),
 ]
 
 

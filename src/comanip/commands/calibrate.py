@@ -128,13 +128,13 @@ def check_arguments(args):
     options.number("--precision", args.precision, 0, 0.5, low_open=True, unit="(relative)")
     plan = CalibrationPlan(readings=args.readings, repeats=args.repeats, force_fraction=args.force_fraction,
                            turn_rad=args.turn, precision=args.precision)
-    endpoints = _endpoints(args)
-    if endpoints is not None:
-        check_sensor_options(args)
-        check_stage_options(args)
-        options.number("--move-timeout", args.move_timeout, 0, 3600, low_open=True, unit="s")
-        options.number("--startup-timeout", args.startup_timeout, 0, 3600, low_open=True, unit="s")
-    return plan, endpoints
+    # The hardware's options are checked on the simulated bench too: a bad one is a mistake
+    # there as well, and would be found only on the bench.
+    check_sensor_options(args)
+    check_stage_options(args)
+    options.number("--move-timeout", args.move_timeout, 0, 3600, low_open=True, unit="s")
+    options.number("--startup-timeout", args.startup_timeout, 0, 3600, low_open=True, unit="s")
+    return plan, _endpoints(args)
 
 
 def run(args) -> int:

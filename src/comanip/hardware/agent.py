@@ -71,7 +71,7 @@ import numpy as np
 from comanip.cycle import cycle
 from comanip.episode import HELD_STEPS
 from comanip.files import read_json
-from comanip.hardware.netft import NetFTClient, SensorTimeout
+from comanip.hardware.netft import NetFTClient, SensorTimeout, force_unit_scale_mN
 from comanip.hardware.stage import LineStageDriver, StageError, shortening_first
 from comanip.scenarios import Scenario
 
@@ -695,6 +695,11 @@ def check_sensor_options(args) -> None:
         except ImportError as e:
             raise ConfigError(f"--sensor-backend pynetft: {e}") from None
     options.number("--counts-per-force", args.counts_per_force, 0, low_open=True)
+    try:
+        force_unit_scale_mN(args.force_unit)
+    except ValueError as e:
+        from comanip.config import ConfigError
+        raise ConfigError(f"--force-unit: {e}") from None
     if args.sensor_rotation is not None:
         for axis, angle in zip("XYZ", args.sensor_rotation):
             options.number(f"--sensor-rotation R{axis}", angle, -360, 360, unit="deg")
@@ -822,7 +827,7 @@ def make_sensor(args, host: str, port: int) -> NetFTClient:
     ``--counts-per-force`` and ``--force-unit``). One-line ValueError on a bad calibration.
     With ``--sensor-backend pynetft`` a :class:`~comanip.hardware.pynetft_sensor.PyNetFTSensor`
     on the same scale (it reads as a NetFTClient does)."""
-    from comanip.hardware.netft import fetch_calibration, force_unit_scale_mN, read_calibration
+    from comanip.hardware.netft import fetch_calibration, read_calibration
     cal = getattr(args, "calibration", None)
     cpf = cpt = args.counts_per_force
     force_unit = args.force_unit
