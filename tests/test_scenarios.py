@@ -101,3 +101,11 @@ def test_odd_mappings_are_one_line(data):
     with pytest.raises(ConfigError) as exc:
         scenario_from_dict(data, where="t")
     assert "\n" not in str(exc.value) and len(str(exc.value)) < 400
+
+
+def test_a_leader_start_or_goal_beyond_the_stage_travel_is_one_line():
+    paper = load_scenario("paper")
+    with pytest.raises(ConfigError, match=r"paper.leader.goal_um: \[30000.0, 0.0, 0.0\] um is beyond the stage's travel"):
+        paper.with_overrides(**{"leader.goal_um": [30000.0, 0.0, 0.0]})
+    with pytest.raises(ConfigError, match="leader.start_um"):
+        paper.with_overrides(**{"leader.start_um": [0.0, -25000.5, 0.0]})

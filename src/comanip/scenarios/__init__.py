@@ -269,6 +269,11 @@ class Scenario:
                          ("follower.frame_offset_um", self.follower.frame_offset_um)):
             if max(abs(v) for v in vec) > limit:
                 raise ConfigError(f"{self.name}.{key}: must be within {limit:g} um per axis, got {list(vec)}")
+        travel = self.stage.travel_um             # the leader's stage has its zero at the world's
+        for key, vec in (("leader.start_um", self.leader.start_um), ("leader.goal_um", self.leader.goal_um)):
+            if self.leader.arm is None and max(abs(v) for v in vec) > travel:
+                raise ConfigError(f"{self.name}.{key}: {list(vec)} um is beyond the stage's travel "
+                                  f"(stage.travel_um: {travel:g} um either way of its zero, per axis)")
         length = self.wire.natural_length + f0 / self.wire.stiffness
         if length > limit:
             raise ConfigError(f"{self.name}.follower.initial_force_mN: stretches the wire to {length:g} um "
