@@ -242,11 +242,12 @@ def load_toml(path: str | Path) -> dict:
     """
     if not str(path).strip():
         raise ConfigError(f"{str(path)!r}: no file named (an empty path)")
+    from comanip.files import FileTooLarge, read_bounded
     path = Path(path)
     try:
-        with path.open("rb") as fh:
-            raw = fh.read(TOML_MAX_BYTES + 1)     # a bounded read: /dev/zero is a path too
-        data = tomllib.loads(raw.decode("utf-8")) if len(raw) <= TOML_MAX_BYTES else None
+        data = tomllib.loads(read_bounded(path, TOML_MAX_BYTES).decode("utf-8"))
+    except FileTooLarge:
+        raise ConfigError(f"{path}: larger than {TOML_MAX_BYTES // 1_000_000} MB, not a scenario or parameter file") from None
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
     except IsADirectoryError:
@@ -263,8 +264,6 @@ def load_toml(path: str | Path) -> dict:
         raise ConfigError(f"{path}: nested too deeply to read") from None
     except ValueError as exc:                   # a path open() refuses (an embedded NUL)
         raise ConfigError(f"{show(str(path))}: not a usable path ({exc})") from None
-    if data is None:
-        raise ConfigError(f"{path}: larger than {TOML_MAX_BYTES // 1_000_000} MB, not a scenario or parameter file")
     return data
 
 

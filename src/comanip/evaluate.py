@@ -635,8 +635,8 @@ def run(args) -> int:
     from comanip.config import ConfigError, check_seed
     from comanip.executors import check_workers
     noise, args.quantum = evaluation_levels(args.scenario, args.noise, args.quantum)
-    if not 1 <= args.episodes <= EPISODES_MAX:
-        raise ConfigError(f"--episodes must be within 1..{EPISODES_MAX:,}, got {args.episodes}")
+    if args.episodes < 1:                 # the most: evaluate()'s bound on episodes x levels x methods
+        raise ConfigError(f"--episodes must be >= 1, got {args.episodes}")
     if not (math.isfinite(args.quantum) and 0 <= args.quantum <= LEVEL_MAX_MN):
         raise ConfigError(f"--quantum must be within 0..{LEVEL_MAX_MN:g} mN, got {args.quantum!r}")
     check_seed("--seed", args.seed)

@@ -90,13 +90,24 @@ def save_figure(fig, path: str | Path, **savefig_kwargs) -> Path:
     return path
 
 
-def read_json(path: str | Path, max_bytes: int = 1_000_000):
-    """The JSON value of a small file (a ports file, a timing report): OSError if it cannot be
-    read, ValueError if it holds more than ``max_bytes`` bytes or is not JSON (the read is
-    bounded: a path such as /dev/zero ends it)."""
-    import json
+class FileTooLarge(ValueError):
+    """A file holds more bytes than its reader takes (:func:`read_bounded`)."""
+
+
+def read_bounded(path: str | Path, max_bytes: int) -> bytes:
+    """The bytes of a file that should be small (a scenario, a ports file, a calibration page):
+    OSError if it cannot be read, :class:`FileTooLarge` if it holds more than ``max_bytes``. The
+    read stops there, so a path such as /dev/zero ends it too."""
     with Path(path).open("rb") as fh:
         raw = fh.read(max_bytes + 1)
     if len(raw) > max_bytes:
-        raise ValueError(f"larger than {max_bytes:,} bytes")
-    return json.loads(raw.decode("utf-8"))
+        raise FileTooLarge(f"larger than {max_bytes:,} bytes")
+    return raw
+
+
+def read_json(path: str | Path, max_bytes: int = 1_000_000):
+    """The JSON value of a small file (a ports file, a timing report): OSError if it cannot be
+    read, ValueError if it holds more than ``max_bytes`` bytes (:func:`read_bounded`) or is not
+    JSON."""
+    import json
+    return json.loads(read_bounded(path, max_bytes).decode("utf-8"))

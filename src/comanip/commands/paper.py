@@ -127,8 +127,6 @@ def seed_table(scenario, params, n: int, csv_path: str | Path | None = None) -> 
 def run(args) -> int:
     if not 1 <= args.seeds <= SEEDS_MAX:
         raise ConfigError(f"--seeds must be within 1..{SEEDS_MAX:,}, got {args.seeds}")
-    if args.seed is not None and args.seed < 0:
-        raise ConfigError(f"--seed must be >= 0, got {args.seed}")
     scenario = scenario_from_args(args)
     writable_folder(args.out)
     summary = run_paper(scenario, params=args.params, seed=args.seed, out=args.out,

@@ -70,7 +70,7 @@ import numpy as np
 
 from comanip.cycle import cycle
 from comanip.episode import HELD_STEPS
-from comanip.files import read_json
+from comanip.files import FileTooLarge, read_bounded, read_json
 from comanip.hardware.netft import NetFTClient, SensorTimeout, force_unit_scale_mN
 from comanip.hardware.stage import LineStageDriver, StageError, shortening_first
 from comanip.scenarios import Scenario
@@ -834,11 +834,10 @@ def make_sensor(args, host: str, port: int) -> NetFTClient:
     if cal:
         path = Path(cal)
         if path.is_file():
-            with path.open("rb") as fh:
-                raw = fh.read(CALIBRATION_MAX_BYTES + 1)          # bounded: /dev/zero is a file too
-            if len(raw) > CALIBRATION_MAX_BYTES:
-                raise ValueError(f"{cal}: larger than {CALIBRATION_MAX_BYTES:,} bytes, not a Net F/T calibration")
-            text = raw.decode("utf-8", errors="replace")
+            try:
+                text = read_bounded(path, CALIBRATION_MAX_BYTES).decode("utf-8", errors="replace")
+            except FileTooLarge as e:
+                raise ValueError(f"{cal}: {e}, not a Net F/T calibration") from None
         elif path.exists() or cal.lower().endswith(".xml") or "/" in cal.split("://")[-1]:
             raise ValueError(f"{cal}: {'not a file' if path.exists() else 'no such file'} "
                              "(give the box's calibration page as a file, HOST[:PORT] or 'box')")
@@ -872,11 +871,11 @@ def run(args) -> int:
     if args.stage_protocol == ARM_SIM:
         arm_spec(args, scenario)
     sched = set_realtime() if args.realtime else "normal"
-    guard_options = (not args.no_guard) and {"tare_watch": args.tare_watch}
+    guard = (not args.no_guard) and {"tare_watch": args.tare_watch}     # the Agent's guard keywords
     if args.ports_wait > 0:
         # Beside a bench still starting: load the engine while it does, then read its ports.
         warm_up(make_planner(args.role, scenario, args.method, args.params),
-                make_guard(args.role, scenario, args.held_cycles or None, **guard_options) if guard_options else None)
+                make_guard(args.role, scenario, args.held_cycles or None, **guard) if guard else None)
         wait_for_ports_file(args.ports_file, args.ports_wait)
     host, sensor_port, url = _endpoints(args)
     try:
@@ -896,7 +895,7 @@ def run(args) -> int:
         agent = Agent(args.role, scenario, sensor, stage, rate_hz=args.rate, max_steps=args.max_steps,
                       done_cycles=args.done_cycles, sensor_timeout_s=args.sensor_timeout, log_path=args.log,
                       method=args.method, params=args.params,
-                      guard=guard_options,
+                      guard=guard,
                       move_phase=args.move_phase, held_cycles=args.held_cycles or None,
                       catch_up=args.catch_up, sensor_to_stage=sensor_to_stage(args), average=args.average,
                       move_timeout_s=args.move_timeout, mcap_path=args.mcap)

@@ -308,11 +308,15 @@ def scenario_names() -> list[str]:
     return sorted(p.name[:-5] for p in resources.files(__name__).iterdir() if p.name.endswith(".toml"))
 
 
+def _unknown(name: str) -> ConfigError:
+    from comanip.config import show
+    return ConfigError(f"unknown scenario {show(name)} (shipped: {', '.join(scenario_names())})")
+
+
 def scenario_text(name: str) -> str:
     """The TOML text of the shipped scenario ``name``, comments and all (a start for one's own)."""
     if name not in scenario_names():
-        from comanip.config import show
-        raise ConfigError(f"unknown scenario {show(name)} (shipped: {', '.join(scenario_names())})")
+        raise _unknown(name)
     return resources.files(__name__).joinpath(f"{name}.toml").read_text(encoding="utf-8")
 
 
@@ -336,10 +340,9 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         data.setdefault("name", path.stem)
         return scenario_from_dict(data, where=path.stem)
     if text not in scenario_names():
-        from comanip.config import show
         if Path(text).is_file():          # a file of any name, read as TOML
             return load_scenario(Path(text))
-        raise ConfigError(f"unknown scenario {show(text)} (shipped: {', '.join(scenario_names())})")
+        raise _unknown(text)
     res = resources.files(__name__).joinpath(f"{text}.toml")
     with resources.as_file(res) as path:
         data = load_toml(path)
